@@ -1,0 +1,2 @@
+//! Criterion benches of the kernels at model shapes.
+fn main() {}

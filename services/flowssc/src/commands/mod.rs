@@ -1,0 +1,8 @@
+//! One module per subcommand; each has an `Args` struct (clap) and a `run` function.
+
+pub mod bench;
+pub mod eval;
+pub mod init_weights;
+pub mod model_info;
+pub mod render;
+pub mod synth;

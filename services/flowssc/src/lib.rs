@@ -1,0 +1,5 @@
+//! The `flowssc` command line as a library: one module per subcommand, so integration tests and
+//! other tools can call the same code the binary runs.
+
+pub mod commands;
+pub mod logging;

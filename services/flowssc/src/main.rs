@@ -1,0 +1,51 @@
+//! `flowssc`: the single command-line entry point (`flowssc --help` lists the subcommands).
+
+use clap::{Parser, Subcommand};
+use flowssc_cli::commands;
+
+/// FlowSSC monocular semantic scene completion on CPUs.
+#[derive(Parser)]
+#[command(name = "flowssc", version, about, propagate_version = true)]
+struct Cli {
+    /// Log filter (tracing `EnvFilter` syntax), e.g. `info` or `flowssc_model=debug`.
+    #[arg(long, global = true, default_value = "info", env = "FLOWSSC_LOG")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Measure kernels against this machine's own peaks.
+    Bench(commands::bench::BenchArgs),
+    /// Score predictions against ground truth with the official SemanticKITTI SSC metrics.
+    Eval(commands::eval::EvalArgs),
+    /// Render voxel grids (and camera images) to a PNG, or export PLY.
+    Render(commands::render::RenderArgs),
+    /// Generate a synthetic KITTI-layout driving-scene dataset.
+    Synth(commands::synth::SynthArgs),
+    /// Print parameters, FLOPs per stage and activation memory of a model config.
+    ModelInfo(commands::model_info::ModelInfoArgs),
+    /// Write deterministic random weights for a model config.
+    InitWeights(commands::init_weights::InitWeightsArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    flowssc_cli::logging::init(&cli.log);
+    let result = match cli.command {
+        Command::Bench(args) => commands::bench::run(args),
+        Command::Eval(args) => commands::eval::run(args),
+        Command::Render(args) => commands::render::run(args),
+        Command::Synth(args) => commands::synth::run(args),
+        Command::ModelInfo(args) => commands::model_info::run(args),
+        Command::InitWeights(args) => commands::init_weights::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
