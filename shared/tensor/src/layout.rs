@@ -209,7 +209,8 @@ impl Layout {
         }
         let mut layout = *self;
         layout.dims[axis] = len;
-        let offset = if len == 0 {
+        // An empty sub-view reaches no element: keep its offset 0 so it fits any buffer.
+        let offset = if layout.is_empty() {
             0
         } else {
             start * self.strides[axis]
@@ -233,10 +234,13 @@ impl Layout {
         let mut strides = self.strides().to_vec();
         dims.remove(axis);
         strides.remove(axis);
-        Ok((
-            index * self.strides[axis],
-            Layout::with_strides(&dims, &strides)?,
-        ))
+        let layout = Layout::with_strides(&dims, &strides)?;
+        let offset = if layout.is_empty() {
+            0
+        } else {
+            index * self.strides[axis]
+        };
+        Ok((offset, layout))
     }
 
     fn check_axis(&self, axis: usize) -> Result<(), TensorError> {

@@ -4,6 +4,11 @@ use crate::{Element, Layout, TensorError, TensorView, TensorViewMut};
 use ndarray::{ArrayViewD, ArrayViewMutD, IxDyn, ShapeBuilder};
 
 fn ndarray_shape(layout: &Layout) -> ndarray::StrideShape<IxDyn> {
+    if layout.is_empty() {
+        // ndarray bounds-checks strides even when an axis is empty; no element is addressed,
+        // so the row-major strides describe the same (empty) view.
+        return IxDyn(layout.dims()).into();
+    }
     IxDyn(layout.dims()).strides(IxDyn(layout.strides()))
 }
 
