@@ -4,3 +4,15 @@
 //! Everything here matches the community's definitions (`semantic-kitti-api`, MonoScene) byte for
 //! byte; readers reject bad input with an error naming the file, the expectation and what was
 //! found.
+
+pub mod calib;
+pub mod error;
+pub mod grid;
+pub mod labels;
+pub mod render;
+pub mod synth;
+pub mod voxel_io;
+
+pub use calib::{Calib, Mat34};
+pub use error::{Result, SceneError};
+pub use grid::{GridDims, LabelGrid, VoxelMask};

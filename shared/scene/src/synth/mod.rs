@@ -1,0 +1,1 @@
+//! Synthetic KITTI-layout driving scenes (placeholder; owned by the synth/render helper).
