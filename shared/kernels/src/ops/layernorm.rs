@@ -1,0 +1,232 @@
+//! LayerNorm over the last dimension of a `rows x dim` matrix, optionally with an affine
+//! (`gamma`, `beta`) or fused with the AdaLN modulate of DiT (`* (1 + scale) + shift`).
+//!
+//! Numerics: two passes over the row (which sits in L1 for model widths): first the mean, then
+//! the variance as the mean of squared deviations `(x - mean)^2`. Unlike the one-pass
+//! `E[x^2] - E[x]^2` this cannot cancel catastrophically when the mean is large against the
+//! spread. Sums are taken in f32 over several independent partial sums (16- or 8-lane vectors),
+//! which keeps the rounding error at `O(dim / lanes)` ulp; for `dim <= 4096` the result is within
+//! the "Close" tolerance of an f64 reference. The variance is the biased one (divide by `dim`),
+//! as in PyTorch; `rstd = 1 / sqrt(var + eps)`.
+
+use rayon::prelude::*;
+
+use super::{OpsError, check_isa, check_len, checked_elems, rows_per_task};
+use crate::Isa;
+
+#[cfg(target_arch = "x86_64")]
+use super::vmath::{hsum_avx2, tail_mask16};
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+/// What LayerNorm does after normalising: `y = (x - mean) * rstd`, then
+#[derive(Clone, Copy, Debug)]
+pub enum LnAffine<'a> {
+    /// nothing (DiT's `elementwise_affine=False`).
+    None,
+    /// `y * gamma[d] + beta[d]` (PyTorch `LayerNorm` with affine weights).
+    Affine {
+        /// Per-column weight, `dim` elements.
+        gamma: &'a [f32],
+        /// Per-column bias, `dim` elements.
+        beta: &'a [f32],
+    },
+    /// `y * (1 + scale[d]) + shift[d]` (DiT's `modulate(norm(x), shift, scale)`).
+    Modulate {
+        /// Per-column scale, `dim` elements (the `1 +` is applied by the kernel).
+        scale: &'a [f32],
+        /// Per-column shift, `dim` elements.
+        shift: &'a [f32],
+    },
+}
+
+/// LayerNorm of each row of `x` (`rows x dim`, row-major) into `out` (same shape), with `eps`
+/// added to the variance (DiT uses `1e-6`) and the post-normalisation step `affine`.
+pub fn layer_norm(
+    isa: Isa,
+    x: &[f32],
+    out: &mut [f32],
+    rows: usize,
+    dim: usize,
+    eps: f32,
+    affine: LnAffine<'_>,
+) -> Result<(), OpsError> {
+    const OP: &str = "layer_norm";
+    check_isa(OP, isa)?;
+    let n = checked_elems(OP, rows, dim)?;
+    check_len(OP, "x", n, x.len())?;
+    check_len(OP, "out", n, out.len())?;
+    // (mul, add) vectors: y * mul + add, with `mul_one` adding 1 to `mul` (modulate).
+    let (mul, add, mul_one) = match affine {
+        LnAffine::None => (None, None, false),
+        LnAffine::Affine { gamma, beta } => {
+            check_len(OP, "gamma", dim, gamma.len())?;
+            check_len(OP, "beta", dim, beta.len())?;
+            (Some(gamma), Some(beta), false)
+        }
+        LnAffine::Modulate { scale, shift } => {
+            check_len(OP, "scale", dim, scale.len())?;
+            check_len(OP, "shift", dim, shift.len())?;
+            (Some(scale), Some(shift), true)
+        }
+    };
+    if n == 0 {
+        return Ok(());
+    }
+    let post = Post { mul, add, mul_one };
+    let block = rows_per_task(dim, 1 << 14) * dim;
+    out.par_chunks_mut(block)
+        .zip(x.par_chunks(block))
+        .for_each(|(out_block, x_block)| {
+            for (y, xr) in out_block
+                .chunks_exact_mut(dim)
+                .zip(x_block.chunks_exact(dim))
+            {
+                row(isa, xr, y, eps, post);
+            }
+        });
+    Ok(())
+}
+
+/// The post-normalisation step: `y * (mul (+ 1)) + add`.
+#[derive(Clone, Copy)]
+struct Post<'a> {
+    mul: Option<&'a [f32]>,
+    add: Option<&'a [f32]>,
+    mul_one: bool,
+}
+
+fn row(isa: Isa, x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
+    match isa {
+        Isa::Scalar => row_scalar(x, y, eps, post),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `layer_norm` checked that this CPU supports the path's features.
+        Isa::Avx2 => unsafe { row_avx2(x, y, eps, post) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Isa::Avx512 | Isa::Avx512Bf16 => unsafe { row_avx512(x, y, eps, post) },
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => row_scalar(x, y, eps, post),
+    }
+}
+
+fn row_scalar(x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
+    let dim = x.len() as f32;
+    let mean = x.iter().sum::<f32>() / dim;
+    let var = x.iter().map(|&v| (v - mean) * (v - mean)).sum::<f32>() / dim;
+    let rstd = 1.0 / (var + eps).sqrt();
+    let one = if post.mul_one { 1.0 } else { 0.0 };
+    for (d, (o, &v)) in y.iter_mut().zip(x).enumerate() {
+        let mut r = (v - mean) * rstd;
+        if let Some(mul) = post.mul {
+            r *= mul[d] + one;
+        }
+        if let Some(add) = post.add {
+            r += add[d];
+        }
+        *o = r;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn row_avx512(x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
+    let dim = x.len();
+    let xp = x.as_ptr();
+    // Loads lanes [i, i + 16) masked to the row; masked lanes read as 0.
+    let load = |p: *const f32, i: usize| {
+        let mask = tail_mask16((dim - i).min(16));
+        // SAFETY: lanes at or beyond `dim` are masked off and not read.
+        unsafe { _mm512_maskz_loadu_ps(mask, p.add(i)) }
+    };
+    let mut acc = [_mm512_setzero_ps(); 4];
+    let mut i = 0;
+    while i < dim {
+        acc[(i / 16) % 4] = _mm512_add_ps(acc[(i / 16) % 4], load(xp, i));
+        i += 16;
+    }
+    let sum = _mm512_add_ps(_mm512_add_ps(acc[0], acc[1]), _mm512_add_ps(acc[2], acc[3]));
+    let mean = _mm512_reduce_add_ps(sum) / dim as f32;
+    let meanv = _mm512_set1_ps(mean);
+    let mut acc = [_mm512_setzero_ps(); 4];
+    let mut i = 0;
+    while i < dim {
+        let mask = tail_mask16((dim - i).min(16));
+        let dev = _mm512_maskz_sub_ps(mask, load(xp, i), meanv);
+        acc[(i / 16) % 4] = _mm512_fmadd_ps(dev, dev, acc[(i / 16) % 4]);
+        i += 16;
+    }
+    let sq = _mm512_add_ps(_mm512_add_ps(acc[0], acc[1]), _mm512_add_ps(acc[2], acc[3]));
+    let var = _mm512_reduce_add_ps(sq) / dim as f32;
+    let rstd = _mm512_set1_ps(1.0 / (var + eps).sqrt());
+    let one = _mm512_set1_ps(if post.mul_one { 1.0 } else { 0.0 });
+    let yp = y.as_mut_ptr();
+    let mut i = 0;
+    while i < dim {
+        let mask = tail_mask16((dim - i).min(16));
+        let mut r = _mm512_mul_ps(_mm512_sub_ps(load(xp, i), meanv), rstd);
+        if let Some(mul) = post.mul {
+            r = _mm512_mul_ps(r, _mm512_add_ps(load(mul.as_ptr(), i), one));
+        }
+        if let Some(add) = post.add {
+            r = _mm512_add_ps(r, load(add.as_ptr(), i));
+        }
+        // SAFETY: `y` has `dim` elements; lanes at or beyond `dim` are masked off.
+        unsafe { _mm512_mask_storeu_ps(yp.add(i), mask, r) };
+        i += 16;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn row_avx2(x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
+    let dim = x.len();
+    let full = dim - dim % 8;
+    let load = |s: &[f32], i: usize| {
+        // SAFETY: callers pass `i + 8 <= full <= s.len()`.
+        unsafe { _mm256_loadu_ps(s.as_ptr().add(i)) }
+    };
+    let mut acc = [_mm256_setzero_ps(); 4];
+    for i in (0..full).step_by(8) {
+        acc[(i / 8) % 4] = _mm256_add_ps(acc[(i / 8) % 4], load(x, i));
+    }
+    let sum = _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_add_ps(acc[2], acc[3]));
+    let mean = (hsum_avx2(sum) + x[full..].iter().sum::<f32>()) / dim as f32;
+    let meanv = _mm256_set1_ps(mean);
+    let mut acc = [_mm256_setzero_ps(); 4];
+    for i in (0..full).step_by(8) {
+        let dev = _mm256_sub_ps(load(x, i), meanv);
+        acc[(i / 8) % 4] = _mm256_fmadd_ps(dev, dev, acc[(i / 8) % 4]);
+    }
+    let sq = _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_add_ps(acc[2], acc[3]));
+    let tail_sq = x[full..]
+        .iter()
+        .map(|&v| (v - mean) * (v - mean))
+        .sum::<f32>();
+    let var = (hsum_avx2(sq) + tail_sq) / dim as f32;
+    let rstd_s = 1.0 / (var + eps).sqrt();
+    let rstd = _mm256_set1_ps(rstd_s);
+    let one_s = if post.mul_one { 1.0 } else { 0.0 };
+    let one = _mm256_set1_ps(one_s);
+    for i in (0..full).step_by(8) {
+        let mut r = _mm256_mul_ps(_mm256_sub_ps(load(x, i), meanv), rstd);
+        if let Some(mul) = post.mul {
+            r = _mm256_mul_ps(r, _mm256_add_ps(load(mul, i), one));
+        }
+        if let Some(add) = post.add {
+            r = _mm256_add_ps(r, load(add, i));
+        }
+        // SAFETY: `i + 8 <= full <= y.len()`.
+        unsafe { _mm256_storeu_ps(y.as_mut_ptr().add(i), r) };
+    }
+    for d in full..dim {
+        let mut r = (x[d] - mean) * rstd_s;
+        if let Some(mul) = post.mul {
+            r *= mul[d] + one_s;
+        }
+        if let Some(add) = post.add {
+            r += add[d];
+        }
+        y[d] = r;
+    }
+}
