@@ -1,13 +1,14 @@
 //! LayerNorm over the last dimension of a `rows x dim` matrix, optionally with an affine
 //! (`gamma`, `beta`) or fused with the AdaLN modulate of DiT (`* (1 + scale) + shift`).
 //!
-//! Numerics: two passes over the row (which sits in L1 for model widths): first the mean, then
-//! the variance as the mean of squared deviations `(x - mean)^2`. Unlike the one-pass
-//! `E[x^2] - E[x]^2` this cannot cancel catastrophically when the mean is large against the
-//! spread. Sums are taken in f32 over several independent partial sums (16- or 8-lane vectors),
-//! which keeps the rounding error at `O(dim / lanes)` ulp; for `dim <= 4096` the result is within
-//! the "Close" tolerance of an f64 reference. The variance is the biased one (divide by `dim`),
-//! as in PyTorch; `rstd = 1 / sqrt(var + eps)`.
+//! Numerics: the corrected two-pass algorithm (Chan, Golub and LeVeque). Pass 1 sums the row
+//! for a first mean `m`; pass 2 sums the deviations `d = x - m` and their squares; then
+//! `mean = m + sum(d) / n` and `var = sum(d^2) / n - (sum(d) / n)^2`. The deviations are nearly
+//! exact (`x` and `m` are close), so the mean is accurate to about an ulp of itself even when it
+//! is large against the spread, and the variance cannot cancel catastrophically as the one-pass
+//! `E[x^2] - E[x]^2` does. Sums run over 4 independent vector accumulators (16 or 8 lanes) in a
+//! fixed order. The variance is the biased one (divide by `dim`), as in PyTorch;
+//! `rstd = 1 / sqrt(var + eps)`.
 
 use rayon::prelude::*;
 
@@ -96,6 +97,13 @@ struct Post<'a> {
     mul_one: bool,
 }
 
+/// `(mean, rstd)` from the first mean `m` and the sums of deviations from it and their squares.
+fn finish_stats(m: f32, sum_d: f32, sum_sq: f32, dim: f32, eps: f32) -> (f32, f32) {
+    let shift = sum_d / dim;
+    let var = (sum_sq / dim - shift * shift).max(0.0);
+    (m + shift, 1.0 / (var + eps).sqrt())
+}
+
 fn row(isa: Isa, x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
     match isa {
         Isa::Scalar => row_scalar(x, y, eps, post),
@@ -112,9 +120,12 @@ fn row(isa: Isa, x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
 
 fn row_scalar(x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
     let dim = x.len() as f32;
-    let mean = x.iter().sum::<f32>() / dim;
-    let var = x.iter().map(|&v| (v - mean) * (v - mean)).sum::<f32>() / dim;
-    let rstd = 1.0 / (var + eps).sqrt();
+    let m = x.iter().sum::<f32>() / dim;
+    let (sum_d, sum_sq) = x.iter().fold((0.0f32, 0.0f32), |(s, q), &v| {
+        let d = v - m;
+        (s + d, q + d * d)
+    });
+    let (mean, rstd) = finish_stats(m, sum_d, sum_sq, dim, eps);
     let one = if post.mul_one { 1.0 } else { 0.0 };
     for (d, (o, &v)) in y.iter_mut().zip(x).enumerate() {
         let mut r = (v - mean) * rstd;
@@ -146,19 +157,28 @@ fn row_avx512(x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
         i += 16;
     }
     let sum = _mm512_add_ps(_mm512_add_ps(acc[0], acc[1]), _mm512_add_ps(acc[2], acc[3]));
-    let mean = _mm512_reduce_add_ps(sum) / dim as f32;
-    let meanv = _mm512_set1_ps(mean);
-    let mut acc = [_mm512_setzero_ps(); 4];
+    let m = _mm512_reduce_add_ps(sum) / dim as f32;
+    let mv = _mm512_set1_ps(m);
+    let mut acc_d = [_mm512_setzero_ps(); 4];
+    let mut acc_sq = [_mm512_setzero_ps(); 4];
     let mut i = 0;
     while i < dim {
         let mask = tail_mask16((dim - i).min(16));
-        let dev = _mm512_maskz_sub_ps(mask, load(xp, i), meanv);
-        acc[(i / 16) % 4] = _mm512_fmadd_ps(dev, dev, acc[(i / 16) % 4]);
+        let dev = _mm512_maskz_sub_ps(mask, load(xp, i), mv);
+        let k = (i / 16) % 4;
+        acc_d[k] = _mm512_add_ps(acc_d[k], dev);
+        acc_sq[k] = _mm512_fmadd_ps(dev, dev, acc_sq[k]);
         i += 16;
     }
-    let sq = _mm512_add_ps(_mm512_add_ps(acc[0], acc[1]), _mm512_add_ps(acc[2], acc[3]));
-    let var = _mm512_reduce_add_ps(sq) / dim as f32;
-    let rstd = _mm512_set1_ps(1.0 / (var + eps).sqrt());
+    let sum4 = |a: [__m512; 4]| {
+        _mm512_reduce_add_ps(_mm512_add_ps(
+            _mm512_add_ps(a[0], a[1]),
+            _mm512_add_ps(a[2], a[3]),
+        ))
+    };
+    let (mean, rstd) = finish_stats(m, sum4(acc_d), sum4(acc_sq), dim as f32, eps);
+    let meanv = _mm512_set1_ps(mean);
+    let rstd = _mm512_set1_ps(rstd);
     let one = _mm512_set1_ps(if post.mul_one { 1.0 } else { 0.0 });
     let yp = y.as_mut_ptr();
     let mut i = 0;
@@ -191,20 +211,29 @@ fn row_avx2(x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
         acc[(i / 8) % 4] = _mm256_add_ps(acc[(i / 8) % 4], load(x, i));
     }
     let sum = _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_add_ps(acc[2], acc[3]));
-    let mean = (hsum_avx2(sum) + x[full..].iter().sum::<f32>()) / dim as f32;
-    let meanv = _mm256_set1_ps(mean);
-    let mut acc = [_mm256_setzero_ps(); 4];
+    let m = (hsum_avx2(sum) + x[full..].iter().sum::<f32>()) / dim as f32;
+    let mv = _mm256_set1_ps(m);
+    let mut acc_d = [_mm256_setzero_ps(); 4];
+    let mut acc_sq = [_mm256_setzero_ps(); 4];
     for i in (0..full).step_by(8) {
-        let dev = _mm256_sub_ps(load(x, i), meanv);
-        acc[(i / 8) % 4] = _mm256_fmadd_ps(dev, dev, acc[(i / 8) % 4]);
+        let dev = _mm256_sub_ps(load(x, i), mv);
+        let k = (i / 8) % 4;
+        acc_d[k] = _mm256_add_ps(acc_d[k], dev);
+        acc_sq[k] = _mm256_fmadd_ps(dev, dev, acc_sq[k]);
     }
-    let sq = _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_add_ps(acc[2], acc[3]));
-    let tail_sq = x[full..]
-        .iter()
-        .map(|&v| (v - mean) * (v - mean))
-        .sum::<f32>();
-    let var = (hsum_avx2(sq) + tail_sq) / dim as f32;
-    let rstd_s = 1.0 / (var + eps).sqrt();
+    let sum4 = |a: [__m256; 4]| {
+        hsum_avx2(_mm256_add_ps(
+            _mm256_add_ps(a[0], a[1]),
+            _mm256_add_ps(a[2], a[3]),
+        ))
+    };
+    let (tail_d, tail_sq) = x[full..].iter().fold((0.0f32, 0.0f32), |(s, q), &v| {
+        let d = v - m;
+        (s + d, q + d * d)
+    });
+    let (sum_d, sum_sq) = (sum4(acc_d) + tail_d, sum4(acc_sq) + tail_sq);
+    let (mean, rstd_s) = finish_stats(m, sum_d, sum_sq, dim as f32, eps);
+    let meanv = _mm256_set1_ps(mean);
     let rstd = _mm256_set1_ps(rstd_s);
     let one_s = if post.mul_one { 1.0 } else { 0.0 };
     let one = _mm256_set1_ps(one_s);
