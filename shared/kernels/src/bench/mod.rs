@@ -8,7 +8,10 @@
 pub mod attention;
 pub mod conv;
 pub mod gemm;
+pub mod harness;
 pub mod ops;
+pub mod peaks;
+pub mod report;
 
 /// Which measured peak a case is compared against.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -67,6 +70,37 @@ impl Case {
             peak,
             run: Box::new(run),
         }
+    }
+}
+
+impl Case {
+    /// Builds a case whose inputs are made by `init` on the first call (the harness's untimed
+    /// warm-up), so cases that are filtered out never allocate their (often large) buffers.
+    pub fn lazy<S: Send + 'static>(
+        kernel: &'static str,
+        dtype: &'static str,
+        shape: impl Into<String>,
+        work: f64,
+        peak: PeakKind,
+        init: impl FnOnce() -> S + Send + 'static,
+        mut run: impl FnMut(&mut S) + Send + 'static,
+    ) -> Self {
+        let mut init = Some(init);
+        let mut state: Option<S> = None;
+        Case::new(kernel, dtype, shape, work, peak, move || {
+            if state.is_none() {
+                state = init.take().map(|make| make());
+            }
+            if let Some(s) = state.as_mut() {
+                run(s);
+            }
+        })
+    }
+
+    /// Whether the case matches a `--filter` text: a substring of its kernel name, or of
+    /// `kernel/dtype`.
+    pub fn matches(&self, filter: &str) -> bool {
+        format!("{}/{}", self.kernel, self.dtype).contains(filter)
     }
 }
 
