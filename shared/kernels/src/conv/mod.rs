@@ -1,1 +1,75 @@
-//! (module under construction)
+//! Channels-last convolutions: conv2d, conv3d, x2 transposed conv and a fused 1x1 + argmax head.
+//!
+//! # Layouts
+//! - **conv3d** activations are `[X][Y][Z][C]` (row-major, `Z` the fastest spatial axis, channels
+//!   innermost and contiguous): element `(x, y, z, c)` sits at `((x * Y + y) * Z + z) * C + c`.
+//!   This is PyTorch's NDHWC with `D = X`, `H = Y`, `W = Z`, batch 1.
+//! - **conv2d** activations are `[H][W][C]` (NHWC, batch 1). Internally a 2-D conv is a 3-D conv
+//!   with `X = 1` and a kernel depth of 1, so both share one implementation.
+//! - Weights come in PyTorch's layout and are packed once ([`Conv::new`]):
+//!   `Conv3d` `[Cout][Cin][kX][kY][kZ]`, `Conv2d` `[Cout][Cin][kH][kW]`,
+//!   `ConvTranspose3d` `[Cin][Cout][kX][kY][kZ]`, the head `[n_classes][C]` (or `[n][C][1][1][1]`).
+//!
+//! # Packing
+//! Output channels are cut into panels of [`PANEL`] (16) channels. An f32 panel stores, for each
+//! kernel tap `t = (kx * kY + ky) * kZ + kz` and each input channel `ci`, the 16 weights of its
+//! output channels: `[panel][tap][ci][16]`. A bf16 panel interleaves input channels in pairs for
+//! `vdpbf16ps`: `[panel][tap][ci / 2][16][2]` (`Cin` padded to even with zeros). Trailing output
+//! channels of the last panel are zero. Batch norm is folded into weights and bias before packing
+//! ([`fold_batch_norm`]).
+//!
+//! # Computation (implicit GEMM, brgemm style)
+//! An output tile is `MR` consecutive output positions (flattened, so tiles may span rows) times
+//! one or two panels. For each kernel tap the tile gathers `MR` input row pointers (a shared zero
+//! row stands in for padding; taps where every row is padding are skipped) and the microkernel
+//! accumulates `taps x Cin` rank-1 updates in registers: 12 x 32 (AVX-512, f32 FMA or bf16
+//! `vdpbf16ps`), 6 x 16 (AVX2 + FMA), 4 x 16 (scalar). No im2col is ever materialised. The
+//! epilogue (bias, optional residual, activation) runs on the tile while it is in L1.
+//!
+//! The bf16 path converts the f32 input once per call into a bf16 copy held by the caller's
+//! [`ConvWorkspace`] (grown once, reused), with `Cin` padded to even; the result is f32. bf16
+//! weights on a path without `avx512_bf16` run a portable scalar bf16 kernel with the same
+//! rounding of inputs (correct, slow).
+//!
+//! # Threading and determinism
+//! Work is split with rayon into chunks of output tiles whose size depends only on the problem
+//! (never on the thread count), and every output element is accumulated in one fixed order by one
+//! task, so results are bit-identical for any thread count. Per-thread tile tables live in a
+//! thread-local buffer grown once.
+//!
+//! # Example
+//! ```
+//! use flowssc_kernels::Isa;
+//! use flowssc_kernels::conv::{Activation, Conv, ConvSpec, ConvWorkspace, WeightDtype};
+//!
+//! // A 3x3x3 conv, 2 -> 4 channels, padding 1, on a 3 x 4 x 5 grid.
+//! let spec = ConvSpec::conv3d(2, 4, [3, 3, 3], [1, 1, 1], [1, 1, 1]);
+//! let weights = vec![0.01_f32; 4 * 2 * 27]; // PyTorch [Cout][Cin][kX][kY][kZ]
+//! let conv = Conv::new(spec, &weights, None, Activation::Relu, WeightDtype::F32).unwrap();
+//! let input = vec![1.0_f32; 3 * 4 * 5 * 2]; // [X][Y][Z][Cin]
+//! let out_dims = conv.output_dims([3, 4, 5]).unwrap();
+//! let mut output = vec![0.0_f32; out_dims.iter().product::<usize>() * 4];
+//! let mut workspace = ConvWorkspace::new();
+//! conv.forward(Isa::active(), &input, [3, 4, 5], None, &mut output, &mut workspace).unwrap();
+//! assert!((output[0] - 0.16).abs() < 1e-5); // corner voxel: 8 valid taps x 2 channels x 0.01
+//! ```
+
+mod bf16;
+mod direct;
+mod epilogue;
+mod error;
+mod head;
+mod micro;
+mod pack;
+mod spec;
+mod tile;
+mod transpose;
+
+pub use bf16::ConvWorkspace;
+pub use direct::Conv;
+pub use epilogue::{Activation, Residual, ResidualAt};
+pub use error::ConvError;
+pub use head::ArgmaxHead;
+pub use pack::{BatchNorm, PANEL, WeightDtype, fold_batch_norm};
+pub use spec::ConvSpec;
+pub use transpose::ConvTranspose;

@@ -1,0 +1,187 @@
+//! Weight packing into microkernel panels, and batch-norm folding.
+
+use super::error::{ConvError, check_len};
+
+/// Output channels per packed panel (one zmm of f32, two ymm).
+pub const PANEL: usize = 16;
+
+/// How packed weights are stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightDtype {
+    /// f32 weights, f32 activations, f32 FMA.
+    F32,
+    /// bf16 weights; activations are rounded to bf16 on load, products accumulate in f32
+    /// (`vdpbf16ps` on AVX-512 BF16).
+    Bf16,
+}
+
+/// Packed weight panels of one convolution-like operator.
+///
+/// `F32`: `[panel][tap][ci][16]`; `Bf16`: `[panel][tap][ci / 2][16]` of `u32` words, each word
+/// holding the bf16 weights of input channels `2i` (low half) and `2i + 1` (high half).
+#[derive(Clone, Debug)]
+pub(crate) enum PanelData {
+    F32(Vec<f32>),
+    Bf16(Vec<u32>),
+}
+
+/// Weights packed into panels, with the sizes the kernels need.
+#[derive(Clone, Debug)]
+pub(crate) struct Panels {
+    pub data: PanelData,
+    /// Real output channels (columns).
+    pub cols: usize,
+    /// Taps per panel.
+    pub taps: usize,
+    /// Number of panels (`ceil(cols / 16)`).
+    pub count: usize,
+}
+
+impl Panels {
+    /// Packs `weight(col, ci, tap)` for `cols` output columns.
+    pub fn pack(
+        dtype: WeightDtype,
+        cols: usize,
+        cin: usize,
+        taps: usize,
+        weight: impl Fn(usize, usize, usize) -> f32,
+    ) -> Self {
+        let count = cols.div_ceil(PANEL);
+        let value = |panel: usize, lane: usize, ci: usize, tap: usize| {
+            let col = panel * PANEL + lane;
+            if col < cols && ci < cin {
+                weight(col, ci, tap)
+            } else {
+                0.0
+            }
+        };
+        let data = match dtype {
+            WeightDtype::F32 => {
+                let mut data = Vec::with_capacity(count * taps * cin * PANEL);
+                for panel in 0..count {
+                    for tap in 0..taps {
+                        for ci in 0..cin {
+                            data.extend((0..PANEL).map(|lane| value(panel, lane, ci, tap)));
+                        }
+                    }
+                }
+                PanelData::F32(data)
+            }
+            WeightDtype::Bf16 => {
+                let pairs = cin.div_ceil(2);
+                let mut data = Vec::with_capacity(count * taps * pairs * PANEL);
+                for panel in 0..count {
+                    for tap in 0..taps {
+                        for pair in 0..pairs {
+                            data.extend((0..PANEL).map(|lane| {
+                                let lo = bf16_bits(value(panel, lane, 2 * pair, tap));
+                                let hi = bf16_bits(value(panel, lane, 2 * pair + 1, tap));
+                                u32::from(lo) | (u32::from(hi) << 16)
+                            }));
+                        }
+                    }
+                }
+                PanelData::Bf16(data)
+            }
+        };
+        Panels {
+            data,
+            cols,
+            taps,
+            count,
+        }
+    }
+
+    /// The storage type.
+    pub fn dtype(&self) -> WeightDtype {
+        match self.data {
+            PanelData::F32(_) => WeightDtype::F32,
+            PanelData::Bf16(_) => WeightDtype::Bf16,
+        }
+    }
+}
+
+/// Rounds to bf16 (nearest even) and returns its bits.
+pub(crate) fn bf16_bits(value: f32) -> u16 {
+    half::bf16::from_f32(value).to_bits()
+}
+
+/// Checks an optional bias and returns it, zeros when absent.
+pub(crate) fn bias_or_zeros(
+    op: &'static str,
+    bias: Option<&[f32]>,
+    cols: usize,
+) -> Result<Vec<f32>, ConvError> {
+    match bias {
+        Some(bias) => {
+            check_len(op, "bias", cols, bias.len())?;
+            Ok(bias.to_vec())
+        }
+        None => Ok(vec![0.0; cols]),
+    }
+}
+
+/// Batch-norm parameters of one layer (inference mode, running statistics), one value per
+/// channel.
+#[derive(Clone, Copy, Debug)]
+pub struct BatchNorm<'a> {
+    /// Scale (`weight` in PyTorch).
+    pub gamma: &'a [f32],
+    /// Shift (`bias` in PyTorch).
+    pub beta: &'a [f32],
+    /// Running mean.
+    pub running_mean: &'a [f32],
+    /// Running variance.
+    pub running_var: &'a [f32],
+    /// Added to the variance before the square root.
+    pub eps: f32,
+}
+
+/// Folds an inference-mode batch norm that follows a convolution into the convolution's weights
+/// and bias: `bn(conv(x) + b) = conv'(x) + b'` with `s = gamma / sqrt(var + eps)`,
+/// `w' = w * s` (per output channel) and `b' = (b - mean) * s + beta`.
+///
+/// `weights` are in PyTorch's layout with the output channel first (`[Cout][Cin][k...]`, as for
+/// `Conv2d` / `Conv3d` and a linear head), so `weights.len()` must be a multiple of
+/// `out_channels`. Returns the folded weights and bias, ready for [`super::Conv::new`].
+pub fn fold_batch_norm(
+    weights: &[f32],
+    bias: Option<&[f32]>,
+    out_channels: usize,
+    bn: &BatchNorm<'_>,
+) -> Result<(Vec<f32>, Vec<f32>), ConvError> {
+    const OP: &str = "fold batch norm";
+    if out_channels == 0 || weights.len() % out_channels != 0 {
+        return Err(ConvError::Parameter {
+            op: OP,
+            what: "weights length",
+            expected: "a non-zero multiple of out_channels",
+            found: weights.len(),
+        });
+    }
+    for (what, values) in [
+        ("gamma", bn.gamma),
+        ("beta", bn.beta),
+        ("running_mean", bn.running_mean),
+        ("running_var", bn.running_var),
+    ] {
+        check_len(OP, what, out_channels, values.len())?;
+    }
+    let bias = bias_or_zeros(OP, bias, out_channels)?;
+    let per_channel = weights.len() / out_channels;
+    let scale: Vec<f64> = (0..out_channels)
+        .map(|c| f64::from(bn.gamma[c]) / (f64::from(bn.running_var[c]) + f64::from(bn.eps)).sqrt())
+        .collect();
+    let folded_weights = weights
+        .iter()
+        .enumerate()
+        .map(|(i, &w)| (f64::from(w) * scale[i / per_channel]) as f32)
+        .collect();
+    let folded_bias = (0..out_channels)
+        .map(|c| {
+            ((f64::from(bias[c]) - f64::from(bn.running_mean[c])) * scale[c]
+                + f64::from(bn.beta[c])) as f32
+        })
+        .collect();
+    Ok((folded_weights, folded_bias))
+}

@@ -1,0 +1,121 @@
+//! What every operator shares: the thread-local tile tables, and one output tile computed over
+//! all panels of packed weights and stored through the epilogue.
+
+use std::cell::RefCell;
+
+use super::epilogue::{Activation, ResidualAt, TileOut, store_tile};
+use super::micro::{ACC_COLS, MAX_MR, Micro, MicroArgs};
+use super::pack::{PANEL, Panels};
+use crate::Isa;
+
+/// Per-thread tile tables: row pointers (`[tap entry][mr]`, as addresses) and tap indices.
+#[derive(Default)]
+pub(crate) struct Tables {
+    pub rows: Vec<usize>,
+    pub taps: Vec<u32>,
+}
+
+thread_local! {
+    static TABLES: RefCell<Tables> = RefCell::new(Tables::default());
+}
+
+/// Runs `f` with this thread's tables, grown (once) to hold `taps` entries of `mr` rows.
+pub(crate) fn with_tables<R>(taps: usize, mr: usize, f: impl FnOnce(&mut Tables) -> R) -> R {
+    TABLES.with(|tables| {
+        let mut tables = tables.borrow_mut();
+        if tables.rows.len() < taps * mr {
+            tables.rows.resize(taps * mr, 0);
+        }
+        if tables.taps.len() < taps {
+            tables.taps.resize(taps, 0);
+        }
+        f(&mut tables)
+    })
+}
+
+/// Packed weights bound to a microkernel and epilogue: everything needed to compute tiles.
+pub(crate) struct TileGemm<'a, E> {
+    pub isa: Isa,
+    pub kernel: Micro<E>,
+    /// Panel data (`[panel][tap][k][PANEL]`).
+    pub b: &'a [E],
+    /// Reduction steps per tap.
+    pub k: usize,
+    /// Elements per panel.
+    pub panel_len: usize,
+    pub panels: &'a Panels,
+    pub bias: &'a [f32],
+    pub act: Activation,
+}
+
+impl<'a, E> TileGemm<'a, E> {
+    /// Binds `panels` whose data is `b`, with `k` steps per tap.
+    pub fn new(
+        isa: Isa,
+        kernel: Micro<E>,
+        b: &'a [E],
+        k: usize,
+        panels: &'a Panels,
+        bias: &'a [f32],
+        act: Activation,
+    ) -> Self {
+        TileGemm {
+            isa,
+            kernel,
+            b,
+            k,
+            panel_len: panels.taps * k * PANEL,
+            panels,
+            bias,
+            act,
+        }
+    }
+
+    /// Computes one tile over the first `ntaps` tap entries in `tables` for every panel and
+    /// stores rows `0 .. m_valid` through the epilogue into `out_rows` / `residual`.
+    ///
+    /// # Safety
+    /// `tables` must hold `ntaps` valid entries of `kernel.mr` row pointers, each valid for `k`
+    /// elements; the output / residual row pointers must be valid for all `panels.cols`
+    /// columns, and output rows must not overlap.
+    pub unsafe fn tile(
+        &self,
+        tables: &Tables,
+        ntaps: usize,
+        out_rows: [*mut f32; MAX_MR],
+        residual: Option<([*const f32; MAX_MR], ResidualAt)>,
+        m_valid: usize,
+    ) {
+        let mut acc = [0.0_f32; MAX_MR * ACC_COLS];
+        let step = self.kernel.max_panels;
+        for first in (0..self.panels.count).step_by(step) {
+            let panels = step.min(self.panels.count - first);
+            let args = MicroArgs {
+                rows: tables.rows.as_ptr().cast::<*const E>(),
+                taps: tables.taps.as_ptr(),
+                ntaps,
+                k: self.k,
+                // SAFETY: `first < count`, so the offset is inside the panel data.
+                b: unsafe { self.b.as_ptr().add(first * self.panel_len) },
+                panel_len: self.panel_len,
+                panels,
+                acc: acc.as_mut_ptr(),
+                acc_stride: ACC_COLS,
+            };
+            // SAFETY: the caller's contract covers the rows; `acc` holds MAX_MR x ACC_COLS.
+            unsafe { self.kernel.run(&args) };
+            let col0 = first * PANEL;
+            let out = TileOut {
+                rows: out_rows,
+                residual,
+                m_valid,
+                col0,
+                ncols: self.panels.cols.min(col0 + panels * PANEL) - col0,
+                bias: self.bias,
+                act: self.act,
+            };
+            // SAFETY: the caller guarantees the output rows; `acc` has `m_valid` rows.
+            unsafe { store_tile(self.isa, acc.as_ptr(), ACC_COLS, &out) };
+        }
+    }
+}
