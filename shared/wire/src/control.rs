@@ -1,0 +1,80 @@
+//! Small control-plane messages: stage heartbeats and completed-frame acknowledgements.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Life-cycle state a stage reports in its [`Heartbeat`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum StageState {
+    /// Ports are being created.
+    Starting = 0,
+    /// All ports exist; the stage waits for or processes frames.
+    Ready = 1,
+    /// A finite source has delivered (and seen completed) every frame.
+    Finished = 2,
+    /// The stage is shutting down.
+    Stopping = 3,
+}
+
+impl StageState {
+    /// The state for a wire code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            0 => Some(Self::Starting),
+            1 => Some(Self::Ready),
+            2 => Some(Self::Finished),
+            3 => Some(Self::Stopping),
+            _ => None,
+        }
+    }
+}
+
+/// Liveness and progress report a stage publishes on the health service: on every heartbeat
+/// interval tick and around every frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("flowssc.HeartbeatV1")]
+pub struct Heartbeat {
+    /// Send time, ns since the Unix epoch.
+    pub timestamp_ns: u64,
+    /// Heartbeats sent by this process so far.
+    pub beat: u64,
+    /// Frames this process has published.
+    pub frames_out: u64,
+    /// Frames this process has dropped (gaps seen, stale or out-of-order input, compute errors).
+    pub frames_dropped: u64,
+    /// Start of the frame being processed, ns since the Unix epoch; 0 when idle.
+    pub busy_since_ns: u64,
+    /// Sequence number of the last frame published, `u64::MAX` before the first.
+    pub last_sequence: u64,
+    /// Process id of the sender.
+    pub pid: u32,
+    /// [`Stage`](crate::Stage) code of the sender.
+    pub stage: u32,
+    /// [`StageState`] code.
+    pub state: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// Acknowledgement the last stage publishes on the progress service after each output frame:
+/// ingest's credit window (dataset mode) and resume point after a restart.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("flowssc.FrameDoneV1")]
+pub struct FrameDone {
+    /// Sequence number of the completed frame.
+    pub sequence: u64,
+    /// Frame id of the completed frame.
+    pub frame_id: u64,
+    /// The output header's flags.
+    pub flags: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// Event ids on the control event service (supervisor -> stages).
+pub mod control_event {
+    /// A stage was restarted and is ready again: ingest re-sends unacknowledged frames.
+    pub const REPLAY: usize = 1;
+}
