@@ -6,9 +6,13 @@
 //! found.
 
 pub mod calib;
+pub mod camera;
+pub mod downsample;
 pub mod error;
 pub mod grid;
+pub mod kitti;
 pub mod labels;
+pub mod npy;
 pub mod render;
 pub mod synth;
 pub mod voxel_io;
