@@ -1,0 +1,186 @@
+//! AVX2 + FMA (+ F16C) microkernel: 6 rows x 16 columns (12 ymm accumulators), run twice per
+//! 32-column weight panel.
+
+use std::arch::x86_64::*;
+
+use super::NR;
+use super::epilogue::{Activation, GELU_2C, GELU_A};
+use super::tile::{Tile, W_BF16, W_F16, W_F32};
+
+/// Rows per tile.
+pub(crate) const MR: usize = 6;
+
+type Acc = [[__m256; 2]; MR];
+
+/// The microkernel for weights stored as `W` (f32, f16, or bf16 widened in registers).
+///
+/// # Safety
+/// See [`super::tile::Microkernel`]; the CPU must support AVX2, FMA and F16C.
+#[target_feature(enable = "avx2,fma,f16c")]
+pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
+    for half in 0..2 {
+        if half * 16 >= t.cols {
+            break;
+        }
+        // SAFETY: forwarded Tile contract; `half` selects columns 16 * half .. 16 * half + 16.
+        unsafe { half_tile::<W>(t, half) };
+    }
+}
+
+/// One 6 x 16 half of the tile.
+///
+/// # Safety
+/// Tile's contract.
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn half_tile<const W: u8>(t: &Tile, half: usize) {
+    let mut acc: Acc = [[_mm256_setzero_ps(); 2]; MR];
+    let a = t.a as *const f32;
+    let hi_mask = _mm256_set1_epi32(0xFFFF_0000_u32 as i32);
+    let scratch = |r: usize, c: usize| r * NR + half * 16 + c * 8;
+    // SAFETY: the driver hands a scratch tile of MR x NR f32, an A panel of MR x kb f32 and a
+    // weight slice of kb rows (Tile's contract); every load below stays inside them.
+    unsafe {
+        if t.load_acc {
+            for (r, row) in acc.iter_mut().enumerate() {
+                for (c, v) in row.iter_mut().enumerate() {
+                    *v = _mm256_loadu_ps(t.acc.add(scratch(r, c)));
+                }
+            }
+        }
+        for kk in 0..t.kb {
+            let col = half * 16;
+            let [b0, b1] = match W {
+                W_F32 => {
+                    let p = (t.b as *const f32).add(kk * NR + col);
+                    [_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))]
+                }
+                W_F16 => {
+                    let p = (t.b as *const u16).add(kk * NR + col) as *const __m128i;
+                    [
+                        _mm256_cvtph_ps(_mm_loadu_si128(p)),
+                        _mm256_cvtph_ps(_mm_loadu_si128(p.add(1))),
+                    ]
+                }
+                W_BF16 => {
+                    let p = (t.b as *const u16).add((kk / 2) * 2 * NR + col * 2) as *const __m256i;
+                    let (v0, v1) = (_mm256_loadu_si256(p), _mm256_loadu_si256(p.add(1)));
+                    let widen = |v: __m256i| {
+                        if kk % 2 == 0 {
+                            _mm256_castsi256_ps(_mm256_slli_epi32::<16>(v))
+                        } else {
+                            _mm256_castsi256_ps(_mm256_and_si256(v, hi_mask))
+                        }
+                    };
+                    [widen(v0), widen(v1)]
+                }
+                _ => unreachable!("unknown weight selector {W}"),
+            };
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av = _mm256_set1_ps(*a.add(r * t.kb + kk));
+                row[0] = _mm256_fmadd_ps(av, b0, row[0]);
+                row[1] = _mm256_fmadd_ps(av, b1, row[1]);
+            }
+        }
+        if !t.last {
+            for (r, row) in acc.iter().enumerate() {
+                for (c, v) in row.iter().enumerate() {
+                    _mm256_storeu_ps(t.acc.add(scratch(r, c)), *v);
+                }
+            }
+            return;
+        }
+        finish(t, &acc, half);
+    }
+}
+
+/// Applies the epilogue to one half tile and writes C.
+///
+/// # Safety
+/// Tile's contract.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn finish(t: &Tile, acc: &Acc, half: usize) {
+    let e = &t.epi;
+    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let masks: [__m256i; 2] = std::array::from_fn(|c| {
+        let first = (half * 16 + c * 8) as i32;
+        _mm256_cmpgt_epi32(_mm256_set1_epi32(t.cols as i32 - first), lanes)
+    });
+    // SAFETY: C, residual and per-column vectors are only touched through masks limited to the
+    // tile's valid rows and columns.
+    unsafe {
+        let column = |p: *const f32, c: usize, default: f32| {
+            if p.is_null() {
+                _mm256_set1_ps(default)
+            } else {
+                _mm256_maskload_ps(p.add(half * 16 + c * 8), masks[c])
+            }
+        };
+        let bias = [column(e.bias, 0, 0.0), column(e.bias, 1, 0.0)];
+        let scale = [column(e.scale, 0, 1.0), column(e.scale, 1, 1.0)];
+        let shift = [column(e.shift, 0, 0.0), column(e.shift, 1, 0.0)];
+        for (r, row) in acc.iter().enumerate().take(t.rows) {
+            for c in 0..2 {
+                let offset = half * 16 + c * 8;
+                let mut v = activate(e.act, _mm256_add_ps(row[c], bias[c]));
+                v = _mm256_fmadd_ps(v, scale[c], shift[c]);
+                if !e.res.is_null() {
+                    let res = _mm256_maskload_ps(e.res.add(r * e.res_ld + offset), masks[c]);
+                    v = _mm256_add_ps(res, v);
+                }
+                _mm256_maskstore_ps(e.c.add(r * e.ldc + offset), masks[c], v);
+            }
+        }
+    }
+}
+
+/// The activation on 8 lanes.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn activate(act: Activation, x: __m256) -> __m256 {
+    match act {
+        Activation::None => x,
+        Activation::Relu => _mm256_max_ps(x, _mm256_setzero_ps()),
+        Activation::Silu => _mm256_mul_ps(x, sigmoid(x)),
+        Activation::GeluTanh => {
+            let x3 = _mm256_mul_ps(_mm256_mul_ps(x, x), x);
+            let u = _mm256_fmadd_ps(_mm256_set1_ps(GELU_A), x3, x);
+            _mm256_mul_ps(x, sigmoid(_mm256_mul_ps(_mm256_set1_ps(GELU_2C), u)))
+        }
+    }
+}
+
+/// `1 / (1 + exp(-x))` on 8 lanes.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn sigmoid(x: __m256) -> __m256 {
+    let one = _mm256_set1_ps(1.0);
+    _mm256_div_ps(
+        one,
+        _mm256_add_ps(one, exp(_mm256_sub_ps(_mm256_setzero_ps(), x))),
+    )
+}
+
+/// `exp(x)` on 8 lanes (relative error about 2 ulp; inputs clamped to [-87, 88]).
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn exp(x: __m256) -> __m256 {
+    let x = _mm256_min_ps(
+        _mm256_max_ps(x, _mm256_set1_ps(-87.0)),
+        _mm256_set1_ps(88.0),
+    );
+    let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_ps(
+        x,
+        _mm256_set1_ps(std::f32::consts::LOG2_E),
+    ));
+    let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693_145_75), x);
+    let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(1.428_606_8e-6), r);
+    let mut p = _mm256_set1_ps(1.0 / 720.0);
+    for coeff in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(coeff));
+    }
+    let pow2 = _mm256_slli_epi32::<23>(_mm256_add_epi32(
+        _mm256_cvtps_epi32(n),
+        _mm256_set1_epi32(127),
+    ));
+    _mm256_mul_ps(p, _mm256_castsi256_ps(pow2))
+}

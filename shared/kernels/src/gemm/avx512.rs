@@ -1,0 +1,240 @@
+//! AVX-512 microkernels: 12 rows x 32 columns (24 zmm accumulators), f32 / f16 / bf16 weights,
+//! and the `vdpbf16ps` kernel for bf16 x bf16.
+
+use std::arch::x86_64::*;
+
+use super::NR;
+use super::epilogue::{Activation, GELU_2C, GELU_A};
+use super::tile::{Tile, W_BF16, W_F16, W_F32};
+
+/// Rows per tile.
+pub(crate) const MR: usize = 12;
+
+type Acc = [[__m512; 2]; MR];
+
+/// The f32-compute microkernel for weights stored as `W` (f32, f16 or bf16 widened in registers).
+///
+/// # Safety
+/// See [`super::tile::Microkernel`]; the CPU must support AVX-512 F/BW/DQ/VL, F16C and FMA.
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,f16c,fma")]
+pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
+    let mut acc: Acc = [[_mm512_setzero_ps(); 2]; MR];
+    let a = t.a as *const f32;
+    let hi_mask = _mm512_set1_epi32(0xFFFF_0000_u32 as i32);
+    // SAFETY: the driver hands a scratch tile of MR x NR f32, an A panel of MR x kb f32 and a
+    // weight slice of kb rows (Tile's contract); every load below stays inside them.
+    unsafe {
+        if t.load_acc {
+            load_acc(&mut acc, t.acc);
+        }
+        let mut b = t.b;
+        for kk in (0..t.kb).step_by(2) {
+            let [b0e, b1e, b0o, b1o] = match W {
+                W_F32 => {
+                    let p = b as *const f32;
+                    [
+                        _mm512_loadu_ps(p),
+                        _mm512_loadu_ps(p.add(16)),
+                        _mm512_loadu_ps(p.add(32)),
+                        _mm512_loadu_ps(p.add(48)),
+                    ]
+                }
+                W_F16 => {
+                    let p = b as *const __m256i;
+                    [
+                        _mm512_cvtph_ps(_mm256_loadu_si256(p)),
+                        _mm512_cvtph_ps(_mm256_loadu_si256(p.add(1))),
+                        _mm512_cvtph_ps(_mm256_loadu_si256(p.add(2))),
+                        _mm512_cvtph_ps(_mm256_loadu_si256(p.add(3))),
+                    ]
+                }
+                W_BF16 => {
+                    let p = b as *const __m512i;
+                    let (v0, v1) = (_mm512_loadu_si512(p), _mm512_loadu_si512(p.add(1)));
+                    [
+                        _mm512_castsi512_ps(_mm512_slli_epi32::<16>(v0)),
+                        _mm512_castsi512_ps(_mm512_slli_epi32::<16>(v1)),
+                        _mm512_castsi512_ps(_mm512_and_si512(v0, hi_mask)),
+                        _mm512_castsi512_ps(_mm512_and_si512(v1, hi_mask)),
+                    ]
+                }
+                _ => unreachable!("unknown weight selector {W}"),
+            };
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av = _mm512_set1_ps(*a.add(r * t.kb + kk));
+                row[0] = _mm512_fmadd_ps(av, b0e, row[0]);
+                row[1] = _mm512_fmadd_ps(av, b1e, row[1]);
+            }
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av = _mm512_set1_ps(*a.add(r * t.kb + kk + 1));
+                row[0] = _mm512_fmadd_ps(av, b0o, row[0]);
+                row[1] = _mm512_fmadd_ps(av, b1o, row[1]);
+            }
+            b = b.add(2 * NR * if W == W_F32 { 4 } else { 2 });
+        }
+        finish(t, &acc);
+    }
+}
+
+/// The bf16 x bf16 microkernel (`vdpbf16ps`): A packed as bf16, rows of `kb` elements.
+///
+/// # Safety
+/// See [`super::tile::Microkernel`]; the CPU must support AVX-512 F/BW and `avx512_bf16`.
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,avx512bf16,f16c,fma")]
+pub(crate) unsafe fn kernel_dpbf16(t: &Tile) {
+    let mut acc: Acc = [[_mm512_setzero_ps(); 2]; MR];
+    let a = t.a as *const i32;
+    let pairs = t.kb / 2;
+    // SAFETY: as in `kernel`, with A holding MR rows of kb bf16 (read as kb / 2 pairs).
+    unsafe {
+        if t.load_acc {
+            load_acc(&mut acc, t.acc);
+        }
+        let mut b = t.b as *const __m512i;
+        for kp in 0..pairs {
+            let b0: __m512bh = std::mem::transmute(_mm512_loadu_si512(b));
+            let b1: __m512bh = std::mem::transmute(_mm512_loadu_si512(b.add(1)));
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(*a.add(r * pairs + kp)));
+                row[0] = _mm512_dpbf16_ps(row[0], av, b0);
+                row[1] = _mm512_dpbf16_ps(row[1], av, b1);
+            }
+            b = b.add(2);
+        }
+        finish(t, &acc);
+    }
+}
+
+/// Loads parked accumulators.
+///
+/// # Safety
+/// `src` must hold MR x NR f32.
+#[target_feature(enable = "avx512f")]
+unsafe fn load_acc(acc: &mut Acc, src: *const f32) {
+    for (r, row) in acc.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            // SAFETY: inside the MR x NR scratch tile.
+            *v = unsafe { _mm512_loadu_ps(src.add(r * NR + c * 16)) };
+        }
+    }
+}
+
+/// Parks the accumulators (not the last K block) or applies the epilogue and writes C.
+///
+/// # Safety
+/// Tile's contract.
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
+unsafe fn finish(t: &Tile, acc: &Acc) {
+    // SAFETY: stores stay inside the scratch tile; C, residual and per-column vectors are only
+    // touched through masks limited to the tile's valid rows and columns.
+    unsafe {
+        if !t.last {
+            for (r, row) in acc.iter().enumerate() {
+                for (c, v) in row.iter().enumerate() {
+                    _mm512_storeu_ps(t.acc.add(r * NR + c * 16), *v);
+                }
+            }
+            return;
+        }
+        let e = &t.epi;
+        let masks: [__mmask16; 2] = [col_mask(t.cols), col_mask(t.cols.saturating_sub(16))];
+        let column = |p: *const f32, c: usize, default: f32| {
+            if p.is_null() {
+                _mm512_set1_ps(default)
+            } else {
+                _mm512_maskz_loadu_ps(masks[c], p.add(c * 16))
+            }
+        };
+        let bias = [column(e.bias, 0, 0.0), column(e.bias, 1, 0.0)];
+        let scale = [column(e.scale, 0, 1.0), column(e.scale, 1, 1.0)];
+        let shift = [column(e.shift, 0, 0.0), column(e.shift, 1, 0.0)];
+        for (r, row) in acc.iter().enumerate().take(t.rows) {
+            for c in 0..2 {
+                let mut v = activate(e.act, _mm512_add_ps(row[c], bias[c]));
+                v = _mm512_fmadd_ps(v, scale[c], shift[c]);
+                if !e.res.is_null() {
+                    let res = _mm512_maskz_loadu_ps(masks[c], e.res.add(r * e.res_ld + c * 16));
+                    v = _mm512_add_ps(res, v);
+                }
+                _mm512_mask_storeu_ps(e.c.add(r * e.ldc + c * 16), masks[c], v);
+            }
+        }
+    }
+}
+
+/// The mask of the first `cols` (clamped to 16) lanes.
+fn col_mask(cols: usize) -> __mmask16 {
+    if cols >= 16 {
+        0xFFFF
+    } else {
+        ((1u32 << cols) - 1) as __mmask16
+    }
+}
+
+/// The activation on 16 lanes.
+#[target_feature(enable = "avx512f,avx512dq,fma")]
+#[inline]
+fn activate(act: Activation, x: __m512) -> __m512 {
+    match act {
+        Activation::None => x,
+        Activation::Relu => _mm512_max_ps(x, _mm512_setzero_ps()),
+        Activation::Silu => _mm512_mul_ps(x, sigmoid(x)),
+        Activation::GeluTanh => {
+            let x3 = _mm512_mul_ps(_mm512_mul_ps(x, x), x);
+            let u = _mm512_fmadd_ps(_mm512_set1_ps(GELU_A), x3, x);
+            _mm512_mul_ps(x, sigmoid(_mm512_mul_ps(_mm512_set1_ps(GELU_2C), u)))
+        }
+    }
+}
+
+/// `1 / (1 + exp(-x))` on 16 lanes.
+#[target_feature(enable = "avx512f,avx512dq,fma")]
+#[inline]
+fn sigmoid(x: __m512) -> __m512 {
+    let one = _mm512_set1_ps(1.0);
+    _mm512_div_ps(
+        one,
+        _mm512_add_ps(one, exp(_mm512_sub_ps(_mm512_setzero_ps(), x))),
+    )
+}
+
+/// `exp(x)` on 16 lanes (relative error about 2 ulp; inputs clamped to [-87, 88]).
+#[target_feature(enable = "avx512f,avx512dq,fma")]
+#[inline]
+fn exp(x: __m512) -> __m512 {
+    let x = _mm512_min_ps(
+        _mm512_max_ps(x, _mm512_set1_ps(-87.0)),
+        _mm512_set1_ps(88.0),
+    );
+    let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+        _mm512_mul_ps(x, _mm512_set1_ps(std::f32::consts::LOG2_E)),
+    );
+    let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_145_75), x);
+    let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(1.428_606_8e-6), r);
+    let mut p = _mm512_set1_ps(1.0 / 720.0);
+    for coeff in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(coeff));
+    }
+    _mm512_scalef_ps(p, n)
+}
+
+/// Converts a row of f32 to bf16 (round to nearest even), for packing A.
+///
+/// # Safety
+/// The CPU must support `avx512_bf16`; `dst` must be at least as long as `src`.
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16")]
+pub(crate) unsafe fn f32_to_bf16_row(src: &[f32], dst: &mut [u16]) {
+    assert!(dst.len() >= src.len());
+    let mut i = 0;
+    while i < src.len() {
+        let n = (src.len() - i).min(16);
+        let mask = col_mask(n);
+        // SAFETY: the masks keep loads and stores within `src[i..i + n]` and `dst[i..i + n]`.
+        unsafe {
+            let v = _mm512_maskz_loadu_ps(mask, src.as_ptr().add(i));
+            let h: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(v));
+            _mm256_mask_storeu_epi16(dst.as_mut_ptr().add(i) as *mut i16, mask, h);
+        }
+        i += n;
+    }
+}

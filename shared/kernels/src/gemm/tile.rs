@@ -1,0 +1,62 @@
+//! The contract between the blocking driver and the microkernels: one output tile per call.
+
+use super::epilogue::Activation;
+
+/// Weight storage selector of a microkernel (const generic): f32.
+pub(crate) const W_F32: u8 = 0;
+/// Weight storage selector of a microkernel (const generic): f16, converted in the kernel.
+pub(crate) const W_F16: u8 = 1;
+/// Weight storage selector of a microkernel (const generic): bf16 pairs, widened to f32 in the
+/// kernel (paths without `vdpbf16ps`).
+pub(crate) const W_BF16: u8 = 2;
+
+/// The epilogue with every pointer already offset to the tile's first row and column.
+pub(crate) struct TileEpilogue {
+    /// `bias[n0..]`, or null.
+    pub bias: *const f32,
+    /// `scale[n0..]`, or null.
+    pub scale: *const f32,
+    /// `shift[n0..]`, or null.
+    pub shift: *const f32,
+    /// The activation.
+    pub act: Activation,
+    /// The residual at `(r0, n0)`, or null; may alias `c` (in-place accumulate).
+    pub res: *const f32,
+    /// Row stride of `res`.
+    pub res_ld: usize,
+    /// C at `(r0, n0)`.
+    pub c: *mut f32,
+    /// Row stride of C.
+    pub ldc: usize,
+}
+
+/// One microkernel call: `acc (+)= A_panel x B_slice` over `kb` (even) steps of K, then either
+/// park the raw accumulators in `acc` (more K blocks follow) or apply the epilogue into C.
+pub(crate) struct Tile {
+    /// K steps in this block (even).
+    pub kb: usize,
+    /// Packed A panel: `mr` rows of `kb` elements (f32, or bf16 for the `vdpbf16ps` kernel),
+    /// row `r` at element `r * kb`; rows past `rows` and columns past K are zero.
+    pub a: *const u8,
+    /// The weight panel at this block's first K row (see `PackedWeights`).
+    pub b: *const u8,
+    /// Valid rows of the tile (`1..=mr`).
+    pub rows: usize,
+    /// Valid columns of the tile (`1..=32`).
+    pub cols: usize,
+    /// Scratch tile of `mr x 32` f32, row-major, for accumulators between K blocks.
+    pub acc: *mut f32,
+    /// Start from the accumulators parked in `acc` (not from zero).
+    pub load_acc: bool,
+    /// This is the last K block: apply the epilogue and write C.
+    pub last: bool,
+    /// Where and how to write C.
+    pub epi: TileEpilogue,
+}
+
+/// A microkernel.
+///
+/// # Safety
+/// Every pointer of the [`Tile`] must be valid for the extent the tile describes, and the CPU
+/// must support the kernel's instruction set.
+pub(crate) type Microkernel = unsafe fn(&Tile);
