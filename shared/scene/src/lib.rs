@@ -12,6 +12,7 @@ pub mod error;
 pub mod grid;
 pub mod kitti;
 pub mod labels;
+pub mod metrics;
 pub mod npy;
 pub mod render;
 pub mod synth;
