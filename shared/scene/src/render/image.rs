@@ -108,8 +108,8 @@ impl RgbImage {
                 for yy in y0..y1 {
                     for xx in x0..x1 {
                         let o = (yy * self.width + xx) * 3;
-                        for c in 0..3 {
-                            acc[c] += u32::from(self.data[o + c]);
+                        for (a, &v) in acc.iter_mut().zip(&self.data[o..o + 3]) {
+                            *a += u32::from(v);
                         }
                     }
                 }
