@@ -191,3 +191,33 @@ fn one_and_two_threads_are_bit_identical_at_model_channels() {
         );
     }
 }
+
+#[test]
+fn unrolled_channel_counts_match_grid_sample() {
+    // 16, 32 and 64 channels take the unrolled AVX-512 kernel; 48 and 80 the generic blend.
+    for c in [16usize, 32, 48, 64, 80] {
+        let (x, y, z) = (9, 7, 5);
+        let xy = pseudo_random(x * y * c, 1, -1.0, 1.0);
+        let xz = pseudo_random(x * z * c, 2, -1.0, 1.0);
+        let yz = pseudo_random(y * z * c, 3, -1.0, 1.0);
+        let planes = Triplane::new(
+            Plane::new(&xy, x, y, c).unwrap(),
+            Plane::new(&xz, x, z, c).unwrap(),
+            Plane::new(&yz, y, z, c).unwrap(),
+        )
+        .unwrap();
+        let points = pseudo_random(3 * 50, c as u64, -1.2, 1.2);
+        let mut want = Vec::new();
+        for p in points.chunks(3) {
+            let a = grid_sample_ref(&xy, x, y, c, p[0], p[1]);
+            let b = grid_sample_ref(&xz, x, z, c, p[0], p[2]);
+            let d = grid_sample_ref(&yz, y, z, c, p[1], p[2]);
+            want.extend((0..c).map(|i| a[i] + b[i] + d[i]));
+        }
+        for isa in Isa::available() {
+            let mut out = vec![f32::NAN; 50 * c];
+            sample_triplane(isa, &planes, &points, &mut out).unwrap();
+            assert_close(&out, &want, Tol::Close, &format!("triplane {isa} c={c}"));
+        }
+    }
+}

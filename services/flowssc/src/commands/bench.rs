@@ -1,10 +1,98 @@
-//! `flowssc bench` (under construction: its owner replaces this file).
+//! `flowssc bench`: measurements against this machine's own peaks.
+//!
+//! `flowssc bench kernels [--json] [--filter NAME] [--threads 1,2] [--quick]` measures the f32
+//! FMA peak, the `vdpbf16ps` peak and stream-copy bandwidth, then every kernel case at model
+//! shapes, for each thread count, and reports value, peak and ratio (see
+//! `flowssc_kernels::bench`).
+
+use std::io::Write;
+
+use anyhow::Context;
+use flowssc_kernels::bench::{all_cases, harness, report};
 
 /// Arguments of `flowssc bench`.
 #[derive(clap::Args)]
-pub struct BenchArgs {}
+pub struct BenchArgs {
+    /// What to measure.
+    #[command(subcommand)]
+    pub command: BenchCommand,
+}
+
+/// The `flowssc bench` subcommands.
+#[derive(clap::Subcommand)]
+pub enum BenchCommand {
+    /// Kernels at model shapes against the f32 FMA, dpbf16 and bandwidth peaks of this CPU.
+    Kernels(KernelsArgs),
+}
+
+/// Arguments of `flowssc bench kernels`.
+#[derive(clap::Args)]
+pub struct KernelsArgs {
+    /// Print one JSON object per line (peaks first, then cases) instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Only cases whose `kernel/dtype` contains this text (e.g. `gemm`, `attention/bf16`).
+    #[arg(long)]
+    pub filter: Option<String>,
+    /// Thread counts to measure, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    pub threads: Vec<usize>,
+    /// Short budgets (about 0.3 s per case) for a smoke run.
+    #[arg(long)]
+    pub quick: bool,
+}
 
 /// Runs the subcommand.
-pub fn run(_args: BenchArgs) -> anyhow::Result<()> {
-    anyhow::bail!("this subcommand is not built yet")
+pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    match args.command {
+        BenchCommand::Kernels(args) => kernels(args),
+    }
+}
+
+fn kernels(args: KernelsArgs) -> anyhow::Result<()> {
+    let mut config = if args.quick {
+        harness::HarnessConfig::quick(args.threads)
+    } else {
+        harness::HarnessConfig::full(args.threads)
+    };
+    config.filter = args.filter;
+    let mut cases = all_cases();
+    if let Some(filter) = &config.filter
+        && !cases.iter().any(|c| c.matches(filter))
+    {
+        let known: Vec<String> = cases
+            .iter()
+            .map(|c| format!("{}/{}", c.kernel, c.dtype))
+            .collect();
+        anyhow::bail!(
+            "--filter {filter:?} matches no kernel case; cases: {}",
+            known.join(", ")
+        );
+    }
+    let stdout = std::io::stdout();
+    let mut write_error = None;
+    let records = harness::run(&config, &mut cases, |record| {
+        if args.json && write_error.is_none() {
+            let mut out = stdout.lock();
+            if let Err(err) = writeln!(out, "{}", record.to_json()).and_then(|()| out.flush()) {
+                write_error = Some(err);
+            }
+        } else if !args.json {
+            tracing::info!(
+                kernel = record.kernel,
+                shape = record.shape,
+                threads = record.threads,
+                value = record.value,
+                unit = record.unit,
+                "measured"
+            );
+        }
+    })?;
+    if let Some(err) = write_error {
+        return Err(err).context("writing JSON lines to stdout");
+    }
+    if !args.json {
+        print!("{}", report::table(&records));
+    }
+    Ok(())
 }

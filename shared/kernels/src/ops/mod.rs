@@ -13,6 +13,7 @@
 
 mod activation;
 mod argmax;
+mod blend;
 mod embedding;
 mod layernorm;
 mod softmax;

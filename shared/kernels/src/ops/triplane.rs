@@ -27,10 +27,9 @@ use rayon::prelude::*;
 use super::{OpsError, check_isa, check_len, checked_elems};
 use crate::Isa;
 
+use super::blend::MAX_TAPS;
 #[cfg(target_arch = "x86_64")]
-use super::vmath::tail_mask16;
-#[cfg(target_arch = "x86_64")]
-use std::arch::x86_64::*;
+use super::blend::{blend_avx2, blend_avx512, blend12_avx512};
 
 /// Points per rayon task.
 const POINTS_PER_TASK: usize = 2048;
@@ -98,9 +97,9 @@ fn axis(u: f32, size: usize) -> (usize, usize, f32) {
     let hi = (size - 1) as f32;
     // `max` ignores NaN, so a NaN coordinate lands on cell 0.
     let p = (((u + 1.0) * size as f32 - 1.0) * 0.5).max(0.0).min(hi);
-    let i0 = p.floor();
-    let f = p - i0;
-    let i0 = i0 as usize;
+    // `p >= 0`, so truncation is `floor` (and avoids a libm call on baseline x86-64).
+    let i0 = p as usize;
+    let f = p - i0 as f32;
     (i0, (i0 + 1).min(size - 1), f)
 }
 
@@ -205,6 +204,13 @@ pub fn sample_triplane<'a>(
         out.len(),
     )?;
     let Triplane { xy, xz, yz } = planes;
+    // Fully unrolled AVX-512 kernel for 16, 32 or 64 channels (0: the generic blend).
+    let vectors = match (isa, c) {
+        (Isa::Avx512 | Isa::Avx512Bf16, 16 | 32 | 64) => c / 16,
+        _ => 0,
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = vectors;
     out.par_chunks_mut(POINTS_PER_TASK * c)
         .zip(points.par_chunks(POINTS_PER_TASK * 3))
         .for_each(|(out_block, point_block)| {
@@ -212,27 +218,36 @@ pub fn sample_triplane<'a>(
                 .chunks_exact_mut(c)
                 .zip(point_block.chunks_exact(3))
             {
-                let (a, b, d) = (
+                let corners = [
                     xy.taps(p[0], p[1]),
                     xz.taps(p[0], p[2]),
                     yz.taps(p[1], p[2]),
-                );
-                let tap =
-                    |plane: &Plane<'a>, (off, w): (usize, f32)| (&plane.data[off..off + c], w);
-                let taps = [
-                    tap(xy, a[0]),
-                    tap(xy, a[1]),
-                    tap(xy, a[2]),
-                    tap(xy, a[3]),
-                    tap(xz, b[0]),
-                    tap(xz, b[1]),
-                    tap(xz, b[2]),
-                    tap(xz, b[3]),
-                    tap(yz, d[0]),
-                    tap(yz, d[1]),
-                    tap(yz, d[2]),
-                    tap(yz, d[3]),
                 ];
+                #[cfg(target_arch = "x86_64")]
+                if vectors > 0 {
+                    let bases = [xy.data.as_ptr(), xz.data.as_ptr(), yz.data.as_ptr()];
+                    // SAFETY: AVX-512F was checked by `check_isa` (`vectors > 0` only on that
+                    // path); every tap offset comes from `Plane::taps`, so `offset + c` lies in
+                    // its plane, and `o` has `c = 16 * vectors` elements.
+                    unsafe {
+                        match vectors {
+                            1 => blend12_avx512::<1>(bases, &corners, o),
+                            2 => blend12_avx512::<2>(bases, &corners, o),
+                            _ => blend12_avx512::<4>(bases, &corners, o),
+                        }
+                    }
+                    continue;
+                }
+                let planes = [xy, xz, yz];
+                let mut taps = [(&[][..], 0.0f32); MAX_TAPS];
+                for (slot, (plane, &(off, w))) in taps.iter_mut().zip(
+                    planes
+                        .iter()
+                        .flat_map(|pl| std::iter::repeat_n(*pl, 4))
+                        .zip(corners.iter().flatten()),
+                ) {
+                    *slot = (&plane.data[off..off + c], w);
+                }
                 blend(isa, &taps, o, false);
             }
         });
@@ -262,69 +277,5 @@ fn blend_scalar(taps: &[(&[f32], f32)], out: &mut [f32], accumulate: bool) {
             acc += w * cell[ch];
         }
         *o = acc;
-    }
-}
-
-/// Most taps a blend takes (the triplane's 12).
-const MAX_TAPS: usize = 12;
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn blend_avx512(taps: &[(&[f32], f32)], out: &mut [f32], accumulate: bool) {
-    debug_assert!(taps.len() <= MAX_TAPS && taps.iter().all(|t| t.0.len() == out.len()));
-    let mut weights = [_mm512_setzero_ps(); MAX_TAPS];
-    for (w, &(_, tw)) in weights.iter_mut().zip(taps) {
-        *w = _mm512_set1_ps(tw);
-    }
-    let n = out.len();
-    let mut i = 0;
-    while i < n {
-        let mask = tail_mask16((n - i).min(16));
-        // SAFETY: every cell and `out` have `n` elements; lanes at or beyond `n` are masked off.
-        unsafe {
-            let mut acc = if accumulate {
-                _mm512_maskz_loadu_ps(mask, out.as_ptr().add(i))
-            } else {
-                _mm512_setzero_ps()
-            };
-            for (w, &(cell, _)) in weights.iter().zip(taps) {
-                acc = _mm512_fmadd_ps(*w, _mm512_maskz_loadu_ps(mask, cell.as_ptr().add(i)), acc);
-            }
-            _mm512_mask_storeu_ps(out.as_mut_ptr().add(i), mask, acc);
-        }
-        i += 16;
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn blend_avx2(taps: &[(&[f32], f32)], out: &mut [f32], accumulate: bool) {
-    debug_assert!(taps.len() <= MAX_TAPS && taps.iter().all(|t| t.0.len() == out.len()));
-    let mut weights = [_mm256_setzero_ps(); MAX_TAPS];
-    for (w, &(_, tw)) in weights.iter_mut().zip(taps) {
-        *w = _mm256_set1_ps(tw);
-    }
-    let n = out.len();
-    let full = n - n % 8;
-    for i in (0..full).step_by(8) {
-        // SAFETY: every cell and `out` have `n >= i + 8` elements.
-        unsafe {
-            let mut acc = if accumulate {
-                _mm256_loadu_ps(out.as_ptr().add(i))
-            } else {
-                _mm256_setzero_ps()
-            };
-            for (w, &(cell, _)) in weights.iter().zip(taps) {
-                acc = _mm256_fmadd_ps(*w, _mm256_loadu_ps(cell.as_ptr().add(i)), acc);
-            }
-            _mm256_storeu_ps(out.as_mut_ptr().add(i), acc);
-        }
-    }
-    for ch in full..n {
-        let mut acc = if accumulate { out[ch] } else { 0.0 };
-        for &(cell, w) in taps {
-            acc = w.mul_add(cell[ch], acc);
-        }
-        out[ch] = acc;
     }
 }
