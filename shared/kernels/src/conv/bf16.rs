@@ -53,7 +53,7 @@ impl ConvWorkspace {
 /// Converts whole rows of `cin` channels.
 fn convert_rows(isa: Isa, src: &[f32], dst: &mut [u32], cin: usize) {
     #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx512Bf16 && cin % 2 == 0 {
+    if isa == Isa::Avx512Bf16 && cin.is_multiple_of(2) {
         // SAFETY: the ISA is supported (an `Isa` is only handed out for this CPU's paths), and
         // with an even `cin` the pair words are exactly the flat bf16 array of `src`.
         unsafe { convert_flat_avx512bf16(src, dst) };
@@ -90,8 +90,8 @@ unsafe fn convert_flat_avx512bf16(src: &[f32], dst: &mut [u32]) {
             _mm512_storeu_si512(out.add(32 * i).cast(), packed);
         }
     }
-    for j in 32 * full..src.len() {
+    for (j, &value) in src.iter().enumerate().skip(32 * full) {
         // SAFETY: j < src.len() == 2 * dst.len() bf16 slots.
-        unsafe { *out.add(j) = bf16_bits(src[j]) };
+        unsafe { *out.add(j) = bf16_bits(value) };
     }
 }

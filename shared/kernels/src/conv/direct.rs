@@ -217,11 +217,11 @@ impl Job<'_> {
                     let kk = [tap / (k1 * k2), (tap / k2) % k1, tap % k2];
                     debug_assert!(kk[0] < k0);
                     let mut any = false;
-                    for m in 0..mr {
+                    let entry = &mut tables.rows[ntaps * mr..(ntaps + 1) * mr];
+                    for (m, (slot, origin)) in entry.iter_mut().zip(&origin).enumerate() {
                         let mut row = zero;
                         if m < m_valid {
-                            let i: [isize; 3] =
-                                std::array::from_fn(|a| origin[m][a] + kk[a] as isize);
+                            let i: [isize; 3] = std::array::from_fn(|a| origin[a] + kk[a] as isize);
                             let inside =
                                 (0..3).all(|a| i[a] >= 0 && (i[a] as usize) < self.in_dims[a]);
                             if inside {
@@ -232,7 +232,7 @@ impl Job<'_> {
                                 any = true;
                             }
                         }
-                        tables.rows[ntaps * mr + m] = row as usize;
+                        *slot = row as usize;
                     }
                     if any {
                         tables.taps[ntaps] = tap as u32;

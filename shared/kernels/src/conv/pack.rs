@@ -151,7 +151,7 @@ pub fn fold_batch_norm(
     bn: &BatchNorm<'_>,
 ) -> Result<(Vec<f32>, Vec<f32>), ConvError> {
     const OP: &str = "fold batch norm";
-    if out_channels == 0 || weights.len() % out_channels != 0 {
+    if out_channels == 0 || !weights.len().is_multiple_of(out_channels) {
         return Err(ConvError::Parameter {
             op: OP,
             what: "weights length",
