@@ -1,1 +1,63 @@
-//! placeholder
+//! The FlowSSC pipeline's process framework.
+//!
+//! * [`PipelineConfig`]: `config/pipeline.toml` (kebab-case, unknown keys rejected).
+//! * Stage runtime: [`run_transform`] runs a [`StageCompute`] (coarse, refine, decode) and
+//!   [`run_ingest`] a [`FrameSource`] as one process each, blocking on iceoryx2 events.
+//! * [`Supervisor`]: spawns, watches, restarts and stops the stage processes.
+//! * [`test_transform`]: TEST ONLY deterministic stand-ins for the models.
+//!
+//! Process layout: the single `flowssc` binary is every process; the supervisor starts
+//! `flowssc stage <name> --config <file>` for each stage (see [`Launcher`]).
+
+mod compute;
+mod config;
+mod health;
+mod ingest;
+mod order;
+mod process;
+mod runtime;
+mod supervise;
+pub mod test_transform;
+
+pub use compute::{ComputeError, FrameSource, StageCompute};
+pub use config::{
+    ComputeKind, ConfigError, FlowConfig, Mode, PipelineConfig, SourceConfig, SourceKind,
+    StageConfig, StagesConfig, SupervisorConfig, default_config_text,
+};
+pub use health::HealthReporter;
+pub use ingest::run_ingest;
+pub use order::{GapCounter, OrderGate};
+pub use process::{
+    ProcessError, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,
+};
+pub use runtime::{StageError, StageExit, node_name, run_transform};
+pub use supervise::{Launcher, RunOutcome, SuperviseError, Supervisor};
+
+use flowssc_wire::{CoarseHop, ImageHop, LabelsHop, LatentHop, Stage};
+
+/// Runs `stage` with the TEST ONLY transform / test-pattern source of [`test_transform`].
+pub fn run_test_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit, StageError> {
+    use test_transform::{HashTransform, TestPatternSource};
+    let t = &config.transport;
+    match stage {
+        Stage::Ingest => run_ingest(
+            config,
+            TestPatternSource::new(config.source.frames, config.source.image_shape),
+        ),
+        Stage::Coarse => run_transform(
+            config,
+            stage,
+            HashTransform::<ImageHop, CoarseHop>::new(stage, t.coarse.max_len),
+        ),
+        Stage::Refine => run_transform(
+            config,
+            stage,
+            HashTransform::<CoarseHop, LatentHop>::new(stage, t.latent.max_len),
+        ),
+        Stage::Decode => run_transform(
+            config,
+            stage,
+            HashTransform::<LatentHop, LabelsHop>::new(stage, t.labels.max_len),
+        ),
+    }
+}

@@ -1,0 +1,54 @@
+//! What a transform stage computes: the [`StageCompute`] trait the models implement.
+
+use flowssc_wire::{FrameHeader, Hop};
+
+/// A frame a stage could not process (the frame is dropped and counted; the stage goes on).
+#[derive(Debug, thiserror::Error)]
+#[error("frame {frame_id}: {message}")]
+pub struct ComputeError {
+    /// Frame id of the input.
+    pub frame_id: u64,
+    /// What went wrong (expected versus found).
+    pub message: String,
+}
+
+/// One transform stage: reads the input sample in place and writes its output straight into
+/// the loaned output sample (zero-copy: the output slice IS the shared-memory payload).
+pub trait StageCompute {
+    /// Input hop.
+    type In: Hop;
+    /// Output hop.
+    type Out: Hop;
+
+    /// Output elements for this input (at most the output hop's `max-len`).
+    fn output_len(&self, input: &FrameHeader) -> Result<usize, ComputeError>;
+
+    /// Computes one frame. `out_header` arrives with the input's identity and timings copied
+    /// ([`FrameHeader::derive_from`]); the compute sets the shape (and model identity or flags).
+    /// It must write every element of `output`.
+    fn compute(
+        &mut self,
+        in_header: &FrameHeader,
+        input: &[<Self::In as Hop>::Elem],
+        out_header: &mut FrameHeader,
+        output: &mut [<Self::Out as Hop>::Elem],
+    ) -> Result<(), ComputeError>;
+}
+
+/// A frame source for the ingest stage: fills the loaned image in place.
+pub trait FrameSource {
+    /// Frames available (`None` = endless).
+    fn frame_count(&self) -> Option<u64>;
+
+    /// Image elements of frame `index` (at most the image hop's `max-len`).
+    fn image_len(&self, index: u64) -> usize;
+
+    /// Writes frame `index` into `image` (every element) and sets the header's frame id, scene,
+    /// shape and capture time.
+    fn fill(
+        &mut self,
+        index: u64,
+        header: &mut FrameHeader,
+        image: &mut [f32],
+    ) -> Result<(), ComputeError>;
+}

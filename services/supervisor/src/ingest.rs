@@ -1,0 +1,257 @@
+//! The ingest stage process: fills loaned images from a [`FrameSource`] and paces them.
+//!
+//! Dataset mode is lossless through credits: at most `flow.window` frames are in flight
+//! (sent, not yet acknowledged on the progress service); after a stage restart (control event
+//! REPLAY) or `flow.replay-after` without progress, the unacknowledged frames are sent again.
+//! Live mode sends at `source.rate-hz` and never waits.
+
+use std::time::{Duration, Instant};
+
+use flowssc_wire::iceoryx2::prelude::*;
+use flowssc_wire::{
+    FrameDone, FrameHeader, ImageHop, MessageReceiver, Stage, StageState, TensorPublisher,
+    control_event, create_node, flags, now_ns, open_control, open_health, open_progress,
+    open_tensor_service,
+};
+
+use crate::compute::FrameSource;
+use crate::config::{Mode, PipelineConfig};
+use crate::health::HealthReporter;
+use crate::process::{parent_is, supervisor_pid};
+use crate::runtime::{StageError, StageExit, node_name, waitset_error};
+
+/// Credit and replay bookkeeping of the ingest stage.
+struct Ingest<'a, S: FrameSource> {
+    source: S,
+    publisher: &'a TensorPublisher<ImageHop>,
+    progress: &'a MessageReceiver<FrameDone>,
+    health: HealthReporter,
+    dataset: bool,
+    window: u64,
+    frames: Option<u64>,
+    checksum: bool,
+    /// First sequence number not yet acknowledged.
+    acked: u64,
+    /// Next sequence number to send.
+    next: u64,
+    /// Highest sequence number sent so far plus one (frames below it re-sent are replays).
+    sent_high: u64,
+    last_progress: Instant,
+}
+
+impl<S: FrameSource> Ingest<'_, S> {
+    fn read_progress(&mut self) -> Result<(), StageError> {
+        let mut acked = self.acked;
+        self.progress
+            .drain(|done| acked = acked.max(done.sequence + 1))?;
+        if acked > self.acked {
+            self.acked = acked;
+            self.next = self.next.max(acked);
+            self.last_progress = Instant::now();
+        }
+        Ok(())
+    }
+
+    fn replay(&mut self, why: &str) {
+        if self.dataset && self.next > self.acked {
+            tracing::info!(
+                from = self.acked,
+                to = self.next,
+                "re-sending unfinished frames: {why}"
+            );
+            self.next = self.acked;
+            self.last_progress = Instant::now();
+        }
+    }
+
+    fn may_send(&self) -> bool {
+        let more = self.frames.is_none_or(|n| self.next < n);
+        more && (!self.dataset || self.next - self.acked < self.window)
+    }
+
+    fn finished(&self) -> bool {
+        match self.frames {
+            Some(n) if self.dataset => self.acked >= n,
+            Some(n) => self.next >= n,
+            None => false,
+        }
+    }
+
+    /// Sends up to `budget` frames the credits allow.
+    fn pump(&mut self, budget: usize) -> Result<(), StageError> {
+        for _ in 0..budget {
+            if !self.may_send() {
+                break;
+            }
+            self.send_next()?;
+        }
+        Ok(())
+    }
+
+    fn send_next(&mut self) -> Result<(), StageError> {
+        let seq = self.next;
+        let index = match self.frames {
+            Some(n) if n > 0 => seq % n,
+            _ => seq,
+        };
+        self.health.begin_frame()?;
+        let start = now_ns();
+        let mut sample = self.publisher.loan(self.source.image_len(index))?;
+        let mut header = FrameHeader {
+            sequence: seq,
+            ack_floor: self.acked,
+            dtype: flowssc_wire::DType::F32 as u32,
+            ..FrameHeader::default()
+        };
+        if let Err(err) = self.source.fill(index, &mut header, sample.payload_mut()) {
+            tracing::warn!(seq, "frame dropped: {err}");
+            self.next += 1;
+            self.health.end_frame(None)?;
+            return Ok(());
+        }
+        header.sequence = seq;
+        header.ack_floor = self.acked;
+        header.stage_start_ns[Stage::Ingest.index()] = start;
+        header.stage_end_ns[Stage::Ingest.index()] = now_ns();
+        if seq < self.sent_high {
+            header.flags |= flags::REPLAYED;
+        }
+        if self.frames.is_some_and(|n| index + 1 == n) {
+            header.flags |= flags::LAST;
+        }
+        if self.checksum {
+            header.seal_checksum(bytemuck::cast_slice(sample.payload()));
+        }
+        *sample.user_header_mut() = header;
+        self.publisher.send(sample)?;
+        self.next += 1;
+        self.sent_high = self.sent_high.max(self.next);
+        self.health.end_frame(Some(seq))?;
+        Ok(())
+    }
+}
+
+/// Runs the ingest stage until the source is exhausted (and, in dataset mode, every frame is
+/// acknowledged), SIGTERM/SIGINT, or the supervisor's death. A restarted ingest resumes after
+/// the last acknowledged frame (the progress service keeps it as history).
+pub fn run_ingest<S: FrameSource>(
+    config: &PipelineConfig,
+    source: S,
+) -> Result<StageExit, StageError> {
+    let stage = Stage::Ingest;
+    let transport = &config.transport;
+    let supervisor = supervisor_pid();
+    let node = create_node(transport, &node_name(stage))?;
+    let image = open_tensor_service::<ImageHop>(&node, transport)?;
+    let publisher = image.publisher()?;
+    let progress = open_progress(&node, transport)?.receiver()?;
+    let control = open_control(&node, transport)?;
+    let control_listener = control
+        .listener_builder()
+        .create()
+        .map_err(|e| waitset_error(stage, e))?;
+    let health = HealthReporter::new(open_health(&node, transport)?.sender()?, stage);
+    let frames = source.frame_count().or(match config.source.frames {
+        0 => None,
+        n => Some(n),
+    });
+    let mut ingest = Ingest {
+        source,
+        publisher: &publisher,
+        progress: &progress,
+        health,
+        dataset: config.mode == Mode::Dataset,
+        window: config.flow.window as u64,
+        frames,
+        checksum: config.flow.checksum,
+        acked: 0,
+        next: 0,
+        sent_high: 0,
+        last_progress: Instant::now(),
+    };
+    ingest.read_progress()?;
+    ingest.sent_high = ingest.next;
+
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| waitset_error(stage, e))?;
+    let progress_guard = waitset
+        .attach_notification(progress.listener())
+        .map_err(|e| waitset_error(stage, e))?;
+    let control_guard = waitset
+        .attach_notification(&control_listener)
+        .map_err(|e| waitset_error(stage, e))?;
+    let tick_guard = waitset
+        .attach_interval(config.flow.heartbeat_interval)
+        .map_err(|e| waitset_error(stage, e))?;
+    let rate = config.source.rate_hz;
+    let pace_guard = if rate > 0.0 {
+        let period = Duration::from_secs_f64(1.0 / rate);
+        Some(
+            waitset
+                .attach_interval(period)
+                .map_err(|e| waitset_error(stage, e))?,
+        )
+    } else {
+        None
+    };
+    // Without a rate, send whatever the credits allow after every event.
+    let budget = if pace_guard.is_some() { 0 } else { usize::MAX };
+    ingest.health.send(StageState::Ready)?;
+    tracing::info!(%stage, pid = std::process::id(), resume_at = ingest.next, "stage ready");
+    ingest.pump(budget)?;
+
+    let replay_after = config.flow.replay_after;
+    let mut failure = None;
+    let mut exit = StageExit::Terminated;
+    let outcome = waitset.wait_and_process(|id| {
+        let step = (|| -> Result<(), StageError> {
+            if id.has_event_from(&progress_guard) {
+                ingest.read_progress()?;
+            } else if id.has_event_from(&control_guard) {
+                let mut replay = false;
+                control_listener
+                    .try_wait(|ev| replay |= ev.id.as_value() == control_event::REPLAY)
+                    .map_err(|e| waitset_error(stage, e))?;
+                if replay {
+                    ingest.replay("a stage was restarted");
+                }
+            } else if id.has_event_from(&tick_guard) {
+                ingest.read_progress()?;
+                if ingest.last_progress.elapsed() > replay_after {
+                    ingest.replay("no progress within flow.replay-after");
+                }
+                ingest.health.send(StageState::Ready)?;
+            } else if pace_guard.as_ref().is_some_and(|g| id.has_event_from(g)) {
+                ingest.pump(1)?;
+            }
+            ingest.pump(budget)
+        })();
+        if let Err(e) = step {
+            failure = Some(e);
+            return CallbackProgression::Stop;
+        }
+        if supervisor.is_some_and(|pid| !parent_is(pid)) {
+            exit = StageExit::Orphaned;
+            return CallbackProgression::Stop;
+        }
+        if ingest.finished() {
+            exit = StageExit::Finished;
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    outcome.map_err(|e| waitset_error(stage, e))?;
+    let state = if exit == StageExit::Finished {
+        StageState::Finished
+    } else {
+        StageState::Stopping
+    };
+    let _ = ingest.health.send(state);
+    let beat = ingest.health.current();
+    tracing::info!(%stage, frames_out = beat.frames_out, dropped = beat.frames_dropped, ?exit, "stage stopped");
+    Ok(exit)
+}

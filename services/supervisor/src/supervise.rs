@@ -1,0 +1,406 @@
+//! The supervisor: spawns the four stage processes, waits for readiness, reaps them, detects
+//! death (exit, signal) and stalls (no heartbeat within the stage deadline), restarts with
+//! backoff after cleaning the dead node's iceoryx2 resources, and shuts everything down on
+//! SIGTERM/SIGINT, leaving no shared-memory files of its prefix behind.
+
+use std::os::unix::process::ExitStatusExt;
+use std::path::PathBuf;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use flowssc_wire::iceoryx2::prelude::*;
+use flowssc_wire::{
+    Heartbeat, Stage, StageState, cleanup_dead_nodes, control_event, create_node, footprints,
+    open_control, open_health, release_namespace,
+};
+
+use crate::config::PipelineConfig;
+use crate::process::SUPERVISOR_PID_ENV;
+use crate::runtime::{StageError, waitset_error};
+
+/// How a supervised run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunOutcome {
+    /// The source was exhausted and every frame completed.
+    Finished,
+    /// SIGTERM or SIGINT.
+    Stopped,
+}
+
+/// Failures of the supervisor itself.
+#[derive(Debug, thiserror::Error)]
+pub enum SuperviseError {
+    /// Transport or WaitSet failure.
+    #[error(transparent)]
+    Stage(#[from] StageError),
+    /// A stage process could not be spawned.
+    #[error("cannot spawn stage {stage} ({exe}): {source}")]
+    Spawn {
+        /// The stage.
+        stage: Stage,
+        /// The executable.
+        exe: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A stage failed more often than `supervisor.max-restarts`.
+    #[error("stage {stage} failed {restarts} times (supervisor.max-restarts); giving up")]
+    TooManyRestarts {
+        /// The stage.
+        stage: Stage,
+        /// Restarts so far.
+        restarts: u32,
+    },
+}
+
+impl From<flowssc_wire::WireError> for SuperviseError {
+    fn from(e: flowssc_wire::WireError) -> Self {
+        Self::Stage(e.into())
+    }
+}
+
+/// How to start a stage process: `<exe> <args...> <stage-name> --config <path>`.
+#[derive(Debug, Clone)]
+pub struct Launcher {
+    /// The executable (normally `std::env::current_exe()`, the `flowssc` binary).
+    pub exe: PathBuf,
+    /// Arguments before the stage name (`["stage"]` for `flowssc stage <name>`).
+    pub args: Vec<String>,
+    /// The config file every stage reads.
+    pub config_path: PathBuf,
+}
+
+impl Launcher {
+    fn spawn(&self, stage: Stage) -> Result<Child, SuperviseError> {
+        Command::new(&self.exe)
+            .args(&self.args)
+            .arg(stage.name())
+            .arg("--config")
+            .arg(&self.config_path)
+            .env(SUPERVISOR_PID_ENV, std::process::id().to_string())
+            .spawn()
+            .map_err(|source| SuperviseError::Spawn {
+                stage,
+                exe: self.exe.clone(),
+                source,
+            })
+    }
+}
+
+/// One supervised stage.
+struct Slot {
+    stage: Stage,
+    child: Option<Child>,
+    spawned_at: Instant,
+    last_beat: Instant,
+    ready: bool,
+    finished: bool,
+    failures: u32,
+    restart_at: Option<Instant>,
+    restarted: bool,
+}
+
+impl Slot {
+    fn new(stage: Stage) -> Self {
+        let now = Instant::now();
+        Self {
+            stage,
+            child: None,
+            spawned_at: now,
+            last_beat: now,
+            ready: false,
+            finished: false,
+            failures: 0,
+            restart_at: None,
+            restarted: false,
+        }
+    }
+
+    fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+}
+
+/// The supervisor of one pipeline.
+pub struct Supervisor {
+    config: PipelineConfig,
+    launcher: Launcher,
+    slots: Vec<Slot>,
+}
+
+fn signal(child: &Child, sig: libc::c_int) {
+    // SAFETY: kill() only takes a pid and a signal number; the pid is our own unreaped child, so
+    // it cannot have been recycled for another process.
+    unsafe { libc::kill(child.id() as libc::pid_t, sig) };
+}
+
+impl Supervisor {
+    /// A supervisor for `config`, starting stages with `launcher`.
+    pub fn new(config: PipelineConfig, launcher: Launcher) -> Self {
+        // Downstream first, so every subscriber exists before ingest sends.
+        let slots = [Stage::Decode, Stage::Refine, Stage::Coarse, Stage::Ingest]
+            .into_iter()
+            .map(Slot::new)
+            .collect();
+        Self {
+            config,
+            launcher,
+            slots,
+        }
+    }
+
+    fn start(&mut self, index: usize) -> Result<(), SuperviseError> {
+        let child = self.launcher.spawn(self.slots[index].stage)?;
+        let slot = &mut self.slots[index];
+        tracing::info!(stage = %slot.stage, pid = child.id(), "stage spawned");
+        let now = Instant::now();
+        slot.child = Some(child);
+        slot.spawned_at = now;
+        slot.last_beat = now;
+        slot.ready = false;
+        slot.restart_at = None;
+        Ok(())
+    }
+
+    /// Index of the next stage to start initially: downstream stages must be ready first.
+    fn next_initial(&self) -> Option<usize> {
+        let first_unstarted = self
+            .slots
+            .iter()
+            .position(|s| s.child.is_none() && s.restart_at.is_none() && s.failures == 0)?;
+        self.slots[..first_unstarted]
+            .iter()
+            .all(|s| s.ready)
+            .then_some(first_unstarted)
+    }
+
+    fn on_heartbeat(&mut self, beat: Heartbeat) {
+        let Some(slot) = self
+            .slots
+            .iter_mut()
+            .find(|s| s.pid() == Some(beat.pid) && s.stage as u32 == beat.stage)
+        else {
+            return;
+        };
+        slot.last_beat = Instant::now();
+        match StageState::from_code(beat.state) {
+            Some(StageState::Ready) if !slot.ready => {
+                slot.ready = true;
+                tracing::info!(stage = %slot.stage, pid = beat.pid, "stage ready");
+            }
+            Some(StageState::Finished) => slot.finished = true,
+            _ => {}
+        }
+    }
+
+    fn fail(&mut self, index: usize, why: &str) -> Result<(), SuperviseError> {
+        let cfg = &self.config.supervisor;
+        let slot = &mut self.slots[index];
+        slot.child = None;
+        slot.ready = false;
+        slot.failures += 1;
+        if slot.failures > cfg.max_restarts {
+            return Err(SuperviseError::TooManyRestarts {
+                stage: slot.stage,
+                restarts: slot.failures - 1,
+            });
+        }
+        let exp = (slot.failures - 1).min(16);
+        let backoff = cfg
+            .restart_backoff
+            .saturating_mul(1 << exp)
+            .min(cfg.restart_backoff_max);
+        tracing::warn!(stage = %slot.stage, failures = slot.failures, ?backoff, "stage failed: {why}; restarting");
+        slot.restart_at = Some(Instant::now() + backoff);
+        slot.restarted = true;
+        Ok(())
+    }
+
+    /// Reaps, checks stalls and restarts; `Some(outcome)` when the run is complete.
+    fn supervise_tick(
+        &mut self,
+        node: &flowssc_wire::IpcNode,
+    ) -> Result<Option<RunOutcome>, SuperviseError> {
+        let now = Instant::now();
+        for index in 0..self.slots.len() {
+            let deadline = self.config.stages.get(self.slots[index].stage).deadline;
+            let ready_timeout = self.config.supervisor.ready_timeout;
+            let slot = &mut self.slots[index];
+            let Some(child) = slot.child.as_mut() else {
+                continue;
+            };
+            match child.try_wait() {
+                Ok(Some(status)) => {
+                    if slot.stage == Stage::Ingest && status.success() && slot.finished {
+                        tracing::info!("ingest delivered every frame");
+                        slot.child = None;
+                        return Ok(Some(RunOutcome::Finished));
+                    }
+                    let why = match status.signal() {
+                        Some(sig) => format!("killed by signal {sig}"),
+                        None => format!("exited with {status}"),
+                    };
+                    self.fail(index, &why)?;
+                    continue;
+                }
+                Ok(None) => {}
+                Err(e) => tracing::warn!(stage = %slot.stage, "waitpid failed: {e}"),
+            }
+            let silent = now.duration_since(slot.last_beat);
+            let stalled = if slot.ready {
+                (silent > deadline)
+                    .then(|| format!("no heartbeat for {silent:?} (deadline {deadline:?})"))
+            } else {
+                (now.duration_since(slot.spawned_at) > ready_timeout)
+                    .then(|| format!("not ready within {ready_timeout:?}"))
+            };
+            if let Some(why) = stalled {
+                signal(child, libc::SIGKILL);
+                let _ = child.wait();
+                self.fail(index, &format!("stalled: {why}"))?;
+            }
+        }
+        for index in 0..self.slots.len() {
+            if self.slots[index].restart_at.is_some_and(|t| t <= now) {
+                let (cleaned, failed) = cleanup_dead_nodes(node);
+                tracing::info!(cleaned, failed, "cleaned dead iceoryx2 nodes");
+                self.start(index)?;
+            }
+        }
+        if let Some(index) = self.next_initial() {
+            self.start(index)?;
+        }
+        Ok(None)
+    }
+
+    /// Runs the pipeline until the source is exhausted or SIGTERM/SIGINT, then stops every
+    /// stage and releases the prefix's shared memory.
+    pub fn run(mut self) -> Result<RunOutcome, SuperviseError> {
+        let transport = self.config.transport.clone();
+        for (service, bytes) in footprints(&transport) {
+            tracing::info!(
+                service,
+                mib = bytes as f64 / (1 << 20) as f64,
+                "shared memory per publisher"
+            );
+        }
+        let result = {
+            let node = create_node(&transport, "flowssc-supervisor")?;
+            let (cleaned, _) = cleanup_dead_nodes(&node);
+            if cleaned > 0 {
+                tracing::info!(cleaned, "removed stale nodes of an earlier run");
+            }
+            let result = self.supervise(&node);
+            self.stop_all();
+            let (cleaned, failed) = cleanup_dead_nodes(&node);
+            if cleaned + failed > 0 {
+                tracing::info!(cleaned, failed, "cleaned dead iceoryx2 nodes at shutdown");
+            }
+            result
+        };
+        match release_namespace(&transport) {
+            Ok(true) => {}
+            Ok(false) => tracing::warn!(
+                prefix = transport.prefix,
+                "other nodes still use the prefix; left its management segment"
+            ),
+            Err(e) => tracing::warn!("cannot release the prefix: {e}"),
+        }
+        result
+    }
+
+    fn supervise(&mut self, node: &flowssc_wire::IpcNode) -> Result<RunOutcome, SuperviseError> {
+        let transport = &self.config.transport;
+        let health = open_health(node, transport)?.receiver()?;
+        let control = open_control(node, transport)?;
+        let replay = control
+            .notifier_builder()
+            .default_event_id(EventId::new(control_event::REPLAY))
+            .create()
+            .map_err(|e| waitset_error(Stage::Ingest, e))?;
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| waitset_error(Stage::Ingest, e))?;
+        let health_guard = waitset
+            .attach_notification(health.listener())
+            .map_err(|e| waitset_error(Stage::Ingest, e))?;
+        let _tick = waitset
+            .attach_interval(self.config.supervisor.tick)
+            .map_err(|e| waitset_error(Stage::Ingest, e))?;
+        self.supervise_tick(node)?;
+
+        let mut failure = None;
+        let mut outcome = RunOutcome::Stopped;
+        let result = waitset.wait_and_process(|id| {
+            let step = (|| -> Result<Option<RunOutcome>, SuperviseError> {
+                if id.has_event_from(&health_guard) {
+                    let mut beats = Vec::new();
+                    health.drain(|b| beats.push(b))?;
+                    beats.into_iter().for_each(|b| self.on_heartbeat(b));
+                } else {
+                    if let Some(done) = self.supervise_tick(node)? {
+                        return Ok(Some(done));
+                    }
+                }
+                // A restarted stage that is ready again: ingest re-sends what was lost.
+                for slot in &mut self.slots {
+                    if slot.restarted && slot.ready {
+                        slot.restarted = false;
+                        tracing::info!(stage = %slot.stage, "stage recovered; requesting replay");
+                        let _ = replay.notify();
+                    }
+                }
+                Ok(None)
+            })();
+            match step {
+                Ok(None) => CallbackProgression::Continue,
+                Ok(Some(done)) => {
+                    outcome = done;
+                    CallbackProgression::Stop
+                }
+                Err(e) => {
+                    failure = Some(e);
+                    CallbackProgression::Stop
+                }
+            }
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        let result = result.map_err(|e| waitset_error(Stage::Ingest, e))?;
+        tracing::info!(?result, ?outcome, "supervisor stopping");
+        Ok(outcome)
+    }
+
+    /// SIGTERM to every stage, SIGKILL after `shutdown-grace`, reaping each.
+    fn stop_all(&mut self) {
+        for slot in &self.slots {
+            if let Some(child) = &slot.child {
+                signal(child, libc::SIGTERM);
+            }
+        }
+        let give_up = Instant::now() + self.config.supervisor.shutdown_grace;
+        for slot in &mut self.slots {
+            let Some(mut child) = slot.child.take() else {
+                continue;
+            };
+            loop {
+                match child.try_wait() {
+                    Ok(Some(status)) => {
+                        tracing::info!(stage = %slot.stage, %status, "stage stopped");
+                        break;
+                    }
+                    Ok(None) if Instant::now() < give_up => {
+                        std::thread::sleep(Duration::from_millis(10));
+                    }
+                    _ => {
+                        tracing::warn!(stage = %slot.stage, "stage ignored SIGTERM; killing it");
+                        signal(&child, libc::SIGKILL);
+                        let _ = child.wait();
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
