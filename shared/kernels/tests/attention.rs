@@ -26,8 +26,8 @@ impl Tier {
 
     fn tolerance(self) -> f64 {
         match self {
-            Tier::F32 => 2e-5,
-            Tier::Bf16Dot => 1e-2,
+            Tier::F32 => 5e-6,
+            Tier::Bf16Dot => 4e-3,
         }
     }
 }
@@ -43,13 +43,7 @@ fn effective<T: Element>(x: T, precision: Precision) -> f64 {
 
 /// Full-softmax f64 reference for dense `[rows, width]` matrices; a query without valid keys
 /// gives zeros.
-fn reference<T: Element>(
-    attn: &Attention,
-    q: &[T],
-    k: &[T],
-    v: &[T],
-    valid: &[bool],
-) -> Vec<f64> {
+fn reference<T: Element>(attn: &Attention, q: &[T], k: &[T], v: &[T], valid: &[bool]) -> Vec<f64> {
     let (dh, width) = (attn.head_dim, attn.width());
     let p = attn.precision;
     let mut out = vec![0.0f64; attn.queries * width];
@@ -59,7 +53,10 @@ fn reference<T: Element>(
             let mut max = f64::NEG_INFINITY;
             for j in 0..attn.keys {
                 let dot: f64 = (0..dh)
-                    .map(|d| effective(q[i * width + h * dh + d], p) * effective(k[j * width + h * dh + d], p))
+                    .map(|d| {
+                        effective(q[i * width + h * dh + d], p)
+                            * effective(k[j * width + h * dh + d], p)
+                    })
                     .sum();
                 scores[j] = dot * attn.scale as f64;
                 if valid[j] {
@@ -129,7 +126,9 @@ enum MaskKind {
     Length(usize),
 }
 
-fn check_case(
+/// One randomised comparison against the reference.
+#[derive(Clone, Debug)]
+struct Check {
     heads: usize,
     head_dim: usize,
     queries: usize,
@@ -138,7 +137,19 @@ fn check_case(
     bf16_inputs: bool,
     precision: Precision,
     seed: u64,
-) {
+}
+
+fn check_case(check: Check) {
+    let Check {
+        heads,
+        head_dim,
+        queries,
+        keys,
+        mask_kind,
+        bf16_inputs,
+        precision,
+        seed,
+    } = check;
     let attn = Attention::new(heads, head_dim, queries, keys).with_precision(precision);
     let width = attn.width();
     // Amplitude 2 gives logits of a few units: a peaked but not degenerate softmax.
@@ -156,15 +167,24 @@ fn check_case(
         MaskKind::Length(n) => KeyMask::Length(n.min(keys)),
         _ => KeyMask::Valid(&flags),
     };
-    let vmax = v.iter().fold(0.0f64, |m, x| m.max(x.abs() as f64)).max(1e-30);
+    let vmax = v
+        .iter()
+        .fold(0.0f64, |m, x| m.max(x.abs() as f64))
+        .max(1e-30);
     for isa in Isa::available() {
         let tol = Tier::of(isa, precision).tolerance() * vmax;
         let (got, want) = if bf16_inputs {
             let cast = |x: &[f32]| x.iter().map(|&x| bf16::from_f32(x)).collect::<Vec<_>>();
             let (q, k, v) = (cast(&q), cast(&k), cast(&v));
-            (run_dense(&attn, isa, &q, &k, &v, mask), reference(&attn, &q, &k, &v, &flags))
+            (
+                run_dense(&attn, isa, &q, &k, &v, mask),
+                reference(&attn, &q, &k, &v, &flags),
+            )
         } else {
-            (run_dense(&attn, isa, &q, &k, &v, mask), reference(&attn, &q, &k, &v, &flags))
+            (
+                run_dense(&attn, isa, &q, &k, &v, mask),
+                reference(&attn, &q, &k, &v, &flags),
+            )
         };
         for (i, (g, w)) in got.iter().zip(&want).enumerate() {
             let err = (*g as f64 - w).abs();
@@ -178,15 +198,24 @@ fn check_case(
 }
 
 fn around(sizes: &[usize]) -> Vec<usize> {
-    sizes.iter().flat_map(|&s| [s.saturating_sub(1), s, s + 1]).collect()
+    sizes
+        .iter()
+        .flat_map(|&s| [s.saturating_sub(1), s, s + 1])
+        .collect()
 }
 
 fn query_counts() -> impl Strategy<Value = usize> {
-    prop_oneof![prop::sample::select(around(&[1, 6, QUERY_BLOCK])), 1usize..150]
+    prop_oneof![
+        prop::sample::select(around(&[1, 6, QUERY_BLOCK])),
+        1usize..150
+    ]
 }
 
 fn key_counts() -> impl Strategy<Value = usize> {
-    prop_oneof![prop::sample::select(around(&[0, 1, 16, 64, KEY_BLOCK])), 0usize..600]
+    prop_oneof![
+        prop::sample::select(around(&[0, 1, 16, 64, KEY_BLOCK])),
+        0usize..600
+    ]
 }
 
 fn mask_kinds() -> impl Strategy<Value = MaskKind> {
@@ -213,7 +242,7 @@ proptest! {
         seed in any::<u64>(),
     ) {
         let precision = if bf16_precision { Precision::Bf16 } else { Precision::F32 };
-        check_case(heads, head_dim, queries, keys, mask, bf16_inputs, precision, seed);
+        check_case(Check { heads, head_dim, queries, keys, mask_kind: mask, bf16_inputs, precision, seed });
     }
 }
 
@@ -221,7 +250,16 @@ proptest! {
 fn fast_path_head_dims_match_the_reference() {
     for head_dim in [32, 64, 128] {
         for precision in [Precision::F32, Precision::Bf16] {
-            check_case(2, head_dim, 97, 257, MaskKind::Random(7), false, precision, 11);
+            check_case(Check {
+                heads: 2,
+                head_dim,
+                queries: 97,
+                keys: 257,
+                mask_kind: MaskKind::Random(7),
+                bf16_inputs: false,
+                precision,
+                seed: 11,
+            });
         }
     }
 }
@@ -229,14 +267,36 @@ fn fast_path_head_dims_match_the_reference() {
 #[test]
 fn single_query_single_key_and_no_keys() {
     for precision in [Precision::F32, Precision::Bf16] {
-        check_case(1, 17, 1, 1, MaskKind::All, false, precision, 3);
-        check_case(3, 16, 5, 0, MaskKind::All, true, precision, 4);
+        check_case(Check {
+            heads: 1,
+            head_dim: 17,
+            queries: 1,
+            keys: 1,
+            mask_kind: MaskKind::All,
+            bf16_inputs: false,
+            precision,
+            seed: 3,
+        });
+        check_case(Check {
+            heads: 3,
+            head_dim: 16,
+            queries: 5,
+            keys: 0,
+            mask_kind: MaskKind::All,
+            bf16_inputs: true,
+            precision,
+            seed: 4,
+        });
     }
     // With no keys every output is exactly zero.
     let attn = Attention::new(2, 8, 3, 0);
     let q = random(3 * 16, 1, 1.0);
     for isa in Isa::available() {
-        assert!(run_dense(&attn, isa, &q, &[], &[], KeyMask::All).iter().all(|&x| x == 0.0));
+        assert!(
+            run_dense(&attn, isa, &q, &[], &[], KeyMask::All)
+                .iter()
+                .all(|&x| x == 0.0)
+        );
     }
 }
 
@@ -270,7 +330,11 @@ fn fully_masked_queries_give_zeros_and_masked_garbage_never_leaks() {
 fn key_length_equals_the_matching_validity_mask_bit_for_bit() {
     let attn = Attention::new(3, 64, 40, 300);
     let width = attn.width();
-    let (q, k, v) = (random(40 * width, 8, 2.0), random(300 * width, 9, 2.0), random(300 * width, 10, 1.0));
+    let (q, k, v) = (
+        random(40 * width, 8, 2.0),
+        random(300 * width, 9, 2.0),
+        random(300 * width, 10, 1.0),
+    );
     for isa in Isa::available() {
         for n in [0, 1, 63, 64, 65, 200] {
             let prefix: Vec<bool> = (0..300).map(|j| j < n).collect();
@@ -292,7 +356,9 @@ fn fused_qkv_in_place_matches_separate_matrices_and_leaves_other_columns() {
     let attn = Attention::new(heads, head_dim, n, n);
     let qkv = random(n * 3 * width, 12, 2.0);
     let split = |part: usize| -> Vec<f32> {
-        (0..n).flat_map(|i| qkv[i * 3 * width + part * width..][..width].to_vec()).collect()
+        (0..n)
+            .flat_map(|i| qkv[i * 3 * width + part * width..][..width].to_vec())
+            .collect()
     };
     for isa in Isa::available() {
         let dense = run_dense(&attn, isa, &split(0), &split(1), &split(2), KeyMask::All);
@@ -311,8 +377,15 @@ fn fused_qkv_in_place_matches_separate_matrices_and_leaves_other_columns() {
         )
         .unwrap();
         for i in 0..n {
-            assert_eq!(bits(&out[i * out_stride..][..width]), bits(&dense[i * width..][..width]));
-            assert!(out[i * out_stride + width..][..5].iter().all(|&x| x == -7.0));
+            assert_eq!(
+                bits(&out[i * out_stride..][..width]),
+                bits(&dense[i * width..][..width])
+            );
+            assert!(
+                out[i * out_stride + width..][..5]
+                    .iter()
+                    .all(|&x| x == -7.0)
+            );
         }
     }
 }
@@ -324,8 +397,16 @@ fn one_and_two_threads_are_bit_identical() {
     let q = random(attn.queries * width, 13, 2.0);
     let k = random(attn.keys * width, 14, 2.0);
     let v = random(attn.keys * width, 15, 1.0);
-    let flags: Vec<bool> = random(attn.keys, 16, 1.0).iter().map(|x| *x > -0.5).collect();
-    let pool = |threads| rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let flags: Vec<bool> = random(attn.keys, 16, 1.0)
+        .iter()
+        .map(|x| *x > -0.5)
+        .collect();
+    let pool = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+    };
     let (one, two) = (pool(1), pool(2));
     for isa in Isa::available() {
         for p in [Precision::F32, Precision::Bf16] {
@@ -345,29 +426,42 @@ fn bad_inputs_are_rejected_with_the_offending_field() {
     let (q, k, v) = (vec![0.0f32; 24], vec![0.0f32; 40], vec![0.0f32; 40]);
     let mut out = vec![0.0f32; 24];
     let mut ws = vec![0.0f32; attn.workspace_len(isa)];
-    let mut call = |attn: &Attention, q: &[f32], stride: usize, mask: KeyMask<'_>, ws: &mut [f32]| {
-        attn.run(
-            isa,
-            Tokens::new(q, stride),
-            Tokens::new(&k, 8),
-            Tokens::new(&v, 8),
-            mask,
-            TokensMut::new(&mut out, 8),
-            ws,
-        )
-    };
+    let mut call =
+        |attn: &Attention, q: &[f32], stride: usize, mask: KeyMask<'_>, ws: &mut [f32]| {
+            attn.run(
+                isa,
+                Tokens::new(q, stride),
+                Tokens::new(&k, 8),
+                Tokens::new(&v, 8),
+                mask,
+                TokensMut::new(&mut out, 8),
+                ws,
+            )
+        };
     assert_eq!(call(&attn, &q, 8, KeyMask::All, &mut ws), Ok(()));
     assert_eq!(
         call(&attn, &q[..23], 8, KeyMask::All, &mut ws),
-        Err(AttentionError::TooShort { matrix: "q", rows: 3, expected: 24, found: 23 })
+        Err(AttentionError::TooShort {
+            matrix: "q",
+            rows: 3,
+            expected: 24,
+            found: 23
+        })
     );
     assert_eq!(
         call(&attn, &q, 7, KeyMask::All, &mut ws),
-        Err(AttentionError::RowStride { matrix: "q", expected: 8, found: 7 })
+        Err(AttentionError::RowStride {
+            matrix: "q",
+            expected: 8,
+            found: 7
+        })
     );
     assert_eq!(
         call(&attn, &q, 8, KeyMask::Valid(&[true; 4]), &mut ws),
-        Err(AttentionError::MaskLength { expected: 5, found: 4 })
+        Err(AttentionError::MaskLength {
+            expected: 5,
+            found: 4
+        })
     );
     assert_eq!(
         call(&attn, &q, 8, KeyMask::Length(6), &mut ws),
@@ -376,11 +470,17 @@ fn bad_inputs_are_rejected_with_the_offending_field() {
     let need = attn.workspace_len(isa);
     assert_eq!(
         call(&attn, &q, 8, KeyMask::All, &mut ws[..need - 1]),
-        Err(AttentionError::Workspace { expected: need, found: need - 1 })
+        Err(AttentionError::Workspace {
+            expected: need,
+            found: need - 1
+        })
     );
     assert_eq!(
         call(&Attention::new(0, 4, 3, 5), &q, 8, KeyMask::All, &mut ws),
-        Err(AttentionError::EmptyHeads { heads: 0, head_dim: 4 })
+        Err(AttentionError::EmptyHeads {
+            heads: 0,
+            head_dim: 4
+        })
     );
     assert_eq!(
         call(&attn.with_scale(f32::NAN), &q, 8, KeyMask::All, &mut ws).map_err(|e| e.to_string()),

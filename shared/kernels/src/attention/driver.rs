@@ -31,7 +31,13 @@ impl OutPtr {
 }
 
 /// Runs the packed problem on the current rayon pool, writing `out`.
-pub(super) fn run(attn: &Attention, isa: Isa, layout: &Layout, workspace: &[f32], out: TokensMut<'_>) {
+pub(super) fn run(
+    attn: &Attention,
+    isa: Isa,
+    layout: &Layout,
+    workspace: &[f32],
+    out: TokensMut<'_>,
+) {
     match (isa, layout.format) {
         #[cfg(target_arch = "x86_64")]
         (Isa::Avx512Bf16, Format::Bf16Pairs) => {

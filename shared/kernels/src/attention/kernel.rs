@@ -7,16 +7,16 @@ pub(super) const MR: usize = 6;
 /// constant term fixed to 1): the f32 paths.
 pub(super) const EXP2_F32: [f32; 6] = [
     1.0,
-    0.693_146_856,
+    0.693_146_9,
     0.240_222_38,
-    0.055_508_929_5,
-    0.009_671_697_94,
-    0.001_321_867_25,
+    0.055_508_93,
+    0.009_671_698,
+    0.001_321_867_2,
 ];
 
 /// `2^f` on `[-0.5, 0.5]`, degree 3, relative error ~1.2e-4 (far below bf16's 3.9e-3 step): the
 /// bf16 path, whose probabilities are rounded to bf16 anyway.
-pub(super) const EXP2_BF16: [f32; 4] = [1.0, 0.693_368_601, 0.242_217_838, 0.054_592_824_7];
+pub(super) const EXP2_BF16: [f32; 4] = [1.0, 0.693_368_6, 0.242_217_84, 0.054_592_825];
 
 /// Exponents below this give exactly zero (masked keys have score `-inf`).
 pub(super) const EXP2_FLOOR: f32 = -200.0;

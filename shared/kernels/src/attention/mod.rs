@@ -154,7 +154,9 @@ pub enum KeyMask<'a> {
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum AttentionError {
     /// `heads` or `head_dim` is zero.
-    #[error("attention: heads and head_dim must be at least 1, found heads={heads} head_dim={head_dim}")]
+    #[error(
+        "attention: heads and head_dim must be at least 1, found heads={heads} head_dim={head_dim}"
+    )]
     EmptyHeads {
         /// Heads given.
         heads: usize,
@@ -165,7 +167,9 @@ pub enum AttentionError {
     #[error("attention: scale must be finite, found {0}")]
     Scale(f32),
     /// A row stride is smaller than a row.
-    #[error("attention: {matrix} row_stride must be at least heads*head_dim = {expected}, found {found}")]
+    #[error(
+        "attention: {matrix} row_stride must be at least heads*head_dim = {expected}, found {found}"
+    )]
     RowStride {
         /// `"q"`, `"k"`, `"v"` or `"out"`.
         matrix: &'static str,
@@ -175,7 +179,9 @@ pub enum AttentionError {
         found: usize,
     },
     /// A matrix slice is too short for its rows.
-    #[error("attention: {matrix} must hold at least {expected} elements for {rows} rows, found {found}")]
+    #[error(
+        "attention: {matrix} must hold at least {expected} elements for {rows} rows, found {found}"
+    )]
     TooShort {
         /// `"q"`, `"k"`, `"v"` or `"out"`.
         matrix: &'static str,
@@ -203,7 +209,9 @@ pub enum AttentionError {
         found: usize,
     },
     /// The workspace is too small.
-    #[error("attention: workspace holds {found} f32 words, needs {expected} (Attention::workspace_len)")]
+    #[error(
+        "attention: workspace holds {found} f32 words, needs {expected} (Attention::workspace_len)"
+    )]
     Workspace {
         /// Words needed.
         expected: usize,
@@ -338,7 +346,11 @@ impl Attention {
                     found: stride,
                 });
             }
-            let expected = if rows == 0 { 0 } else { (rows - 1) * stride + width };
+            let expected = if rows == 0 {
+                0
+            } else {
+                (rows - 1) * stride + width
+            };
             if len < expected {
                 return Err(AttentionError::TooShort {
                     matrix,

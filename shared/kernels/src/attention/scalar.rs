@@ -27,7 +27,8 @@ impl Kernel for Scalar {
                     // SAFETY: `w < q_row` within row `r < rows`; the panel of key `j < n` holds
                     // `q_row * 16` words (trait contract).
                     unsafe {
-                        acc = (*q.add(r * q_row + w)).mul_add(*k.add((panel * q_row + w) * 16 + lane), acc);
+                        acc = (*q.add(r * q_row + w))
+                            .mul_add(*k.add((panel * q_row + w) * 16 + lane), acc);
                     }
                 }
                 // SAFETY: `j < n <= KEY_BLOCK`, `r < rows <= MR` (trait contract).

@@ -25,7 +25,10 @@ fn exp2(x: __m256) -> __m256 {
     for &c in EXP2_F32[..5].iter().rev() {
         p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(c));
     }
-    let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)));
+    let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(
+        _mm256_cvtps_epi32(n),
+        _mm256_set1_epi32(127),
+    ));
     _mm256_andnot_ps(tiny, _mm256_mul_ps(p, _mm256_castsi256_ps(bits)))
 }
 
@@ -57,7 +60,10 @@ unsafe fn scores_panel<const R: usize>(
     for w in 0..q_row {
         // SAFETY: one panel of `q_row * 16` words and `R` query rows (contract).
         unsafe {
-            let kv = [_mm256_loadu_ps(k.add(w * 16)), _mm256_loadu_ps(k.add(w * 16 + 8))];
+            let kv = [
+                _mm256_loadu_ps(k.add(w * 16)),
+                _mm256_loadu_ps(k.add(w * 16 + 8)),
+            ];
             for (r, row) in acc.iter_mut().enumerate() {
                 let b = _mm256_set1_ps(*q.add(r * q_row + w));
                 for (a, kt) in row.iter_mut().zip(kv) {
@@ -108,7 +114,10 @@ unsafe fn pv_chunk<const R: usize>(
     for j in 0..n {
         // SAFETY: V row `j < n` holds `dh16 >= 16` words from the chunk, P rows `n` values.
         unsafe {
-            let vv = [_mm256_loadu_ps(v.add(j * dh16)), _mm256_loadu_ps(v.add(j * dh16 + 8))];
+            let vv = [
+                _mm256_loadu_ps(v.add(j * dh16)),
+                _mm256_loadu_ps(v.add(j * dh16 + 8)),
+            ];
             for (r, row) in acc.iter_mut().enumerate() {
                 let b = _mm256_set1_ps(*p.add(r * KEY_BLOCK + j));
                 for (a, x) in row.iter_mut().zip(vv) {

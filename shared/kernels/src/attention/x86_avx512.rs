@@ -152,7 +152,8 @@ unsafe fn scores_group<const R: usize>(
     for w in 0..q_row {
         // SAFETY: four panels of `q_row * 16` words and `R` query rows (contract).
         unsafe {
-            let kv: [__m512; 4] = std::array::from_fn(|t| _mm512_loadu_ps(k.add(t * panel + w * 16)));
+            let kv: [__m512; 4] =
+                std::array::from_fn(|t| _mm512_loadu_ps(k.add(t * panel + w * 16)));
             for (r, row) in acc.iter_mut().enumerate() {
                 let b = _mm512_set1_ps(*q.add(r * q_row + w));
                 for (a, kt) in row.iter_mut().zip(kv) {
@@ -194,7 +195,8 @@ unsafe fn pv_chunk<const R: usize, const NV: usize>(
     for j in 0..n {
         // SAFETY: V row `j < n` holds `dh16` words, P rows hold `n` values (contract).
         unsafe {
-            let vv: [__m512; NV] = std::array::from_fn(|c| _mm512_loadu_ps(v.add(j * dh16 + c * 16)));
+            let vv: [__m512; NV] =
+                std::array::from_fn(|c| _mm512_loadu_ps(v.add(j * dh16 + c * 16)));
             for (r, row) in acc.iter_mut().enumerate() {
                 let b = _mm512_set1_ps(*p.add(r * KEY_BLOCK + j));
                 for (a, x) in row.iter_mut().zip(vv) {

@@ -124,11 +124,20 @@ fn exp_row_bf16(s: &mut [f32], base: f32) -> f32 {
         // SAFETY: values `32 i .. 32 i + 32` are in `s`; words `16 i .. 16 i + 16` precede them
         // or were already read.
         unsafe {
-            let lo = exp2(_mm512_sub_ps(_mm512_loadu_ps(ptr.add(32 * i)), b), &EXP2_BF16);
-            let hi = exp2(_mm512_sub_ps(_mm512_loadu_ps(ptr.add(32 * i + 16)), b), &EXP2_BF16);
+            let lo = exp2(
+                _mm512_sub_ps(_mm512_loadu_ps(ptr.add(32 * i)), b),
+                &EXP2_BF16,
+            );
+            let hi = exp2(
+                _mm512_sub_ps(_mm512_loadu_ps(ptr.add(32 * i + 16)), b),
+                &EXP2_BF16,
+            );
             total = _mm512_add_ps(total, _mm512_add_ps(lo, hi));
             let pairs = _mm512_cvtne2ps_pbh(hi, lo);
-            _mm512_storeu_ps(ptr.add(16 * i), std::mem::transmute::<__m512bh, __m512>(pairs));
+            _mm512_storeu_ps(
+                ptr.add(16 * i),
+                std::mem::transmute::<__m512bh, __m512>(pairs),
+            );
         }
     }
     _mm512_reduce_add_ps(total)
