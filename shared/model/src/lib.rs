@@ -1,1 +1,24 @@
-//! placeholder
+//! FlowSSC models: configs, weight files, deterministic noise and cost estimates.
+//!
+//! The networks (VecSet VAE, coarse predictor, triplane DiT, Shortcut sampler) are specified in
+//! `docs/model-spec.md` and implemented in PyTorch in `reference/flowssc_ref/`; weight names are
+//! that reference's state-dict keys, so checkpoints load unchanged.
+//!
+//! - [`config`]: [`ModelConfig`] and the presets `tiny`, `edge`, `paper` (`config/models/`).
+//! - [`weights`]: the expected tensor list, memory-mapped validated loading, writing.
+//! - [`init`]: deterministic random weights (`flowssc init-weights`).
+//! - [`noise`]: the seeded Gaussian generator shared bit-exactly with the reference.
+//! - [`flops`]: parameters, FLOPs and activation memory per stage (`flowssc model-info`).
+
+pub mod config;
+pub mod error;
+pub mod flops;
+pub mod init;
+pub mod noise;
+mod validate;
+pub mod weights;
+
+pub use config::ModelConfig;
+pub use error::{ConfigError, TensorProblem, WeightsError};
+pub use noise::NoiseStream;
+pub use weights::{StoredDtype, TensorRef, WeightFile};

@@ -1,10 +1,96 @@
-//! `flowssc model_info` (under construction: its owner replaces this file).
+//! `flowssc model-info`: parameters, FLOPs per stage and activation memory of a model config.
 
-/// Arguments of `flowssc model_info`.
+use anyhow::Context;
+use flowssc_model::ModelConfig;
+use flowssc_model::flops::{ModelCost, model_cost};
+use flowssc_model::weights::expected_tensors;
+
+/// Arguments of `flowssc model-info`.
 #[derive(clap::Args)]
-pub struct ModelInfoArgs {}
+pub struct ModelInfoArgs {
+    /// Preset name (tiny, edge, paper) or path to a model TOML file.
+    #[arg(long)]
+    pub config: String,
+    /// Print one JSON object (`params`, `gflops`, `activation_mib`, each keyed by stage).
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// Runs the subcommand.
-pub fn run(_args: ModelInfoArgs) -> anyhow::Result<()> {
-    anyhow::bail!("this subcommand is not built yet")
+pub fn run(args: ModelInfoArgs) -> anyhow::Result<()> {
+    let cfg = ModelConfig::load(&args.config)
+        .with_context(|| format!("loading model config `{}`", args.config))?;
+    let cost = model_cost(&cfg);
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json_report(&cfg, &cost))?
+        );
+    } else {
+        print!("{}", text_report(&cfg, &cost));
+    }
+    Ok(())
+}
+
+/// The `--json` object: `params`, `gflops`, `activation_mib` keyed by stage, plus totals.
+pub fn json_report(cfg: &ModelConfig, cost: &ModelCost) -> serde_json::Value {
+    let mut params = serde_json::Map::new();
+    let mut gflops = serde_json::Map::new();
+    let mut act = serde_json::Map::new();
+    for (stage, c) in cost.stages() {
+        params.insert(stage.into(), c.params.into());
+        gflops.insert(stage.into(), (c.flops / 1e9).into());
+        act.insert(
+            stage.into(),
+            (c.activation_bytes as f64 / (1024.0 * 1024.0)).into(),
+        );
+    }
+    let steps = cfg.sampler.default_steps;
+    serde_json::json!({
+        "config": cfg.name,
+        "params": params,
+        "gflops": gflops,
+        "activation_mib": act,
+        "total_params": total_params(cfg),
+        "frame_gflops": cost.frame_flops(steps) / 1e9,
+        "default_steps": steps,
+    })
+}
+
+/// Parameters of the whole file (the latent statistics are shared by encoder and decoder).
+fn total_params(cfg: &ModelConfig) -> usize {
+    expected_tensors(cfg).iter().map(|t| t.numel()).sum()
+}
+
+fn text_report(cfg: &ModelConfig, cost: &ModelCost) -> String {
+    let mut out = format!(
+        "model config `{}`: grid {:?}, triplane {:?} x {}, DiT {} tokens x {} wide, {} blocks\n",
+        cfg.name,
+        cfg.grid.size,
+        cfg.triplane.size,
+        cfg.triplane.channels,
+        cfg.token_grid()[0] * cfg.token_grid()[1],
+        cfg.dit.dim,
+        cfg.dit.depth
+    );
+    out.push_str(&format!(
+        "{:<12} {:>14} {:>12} {:>16}\n",
+        "stage", "params", "GFLOP", "activations MiB"
+    ));
+    for (stage, c) in cost.stages() {
+        out.push_str(&format!(
+            "{stage:<12} {:>14} {:>12.3} {:>16.1}\n",
+            c.params,
+            c.flops / 1e9,
+            c.activation_bytes as f64 / (1024.0 * 1024.0)
+        ));
+    }
+    out.push_str(&format!("total params {}\n", total_params(cfg)));
+    let steps = cfg.sampler.default_steps;
+    out.push_str(&format!(
+        "frame ({steps} step(s), encoder at {} tokens): {:.3} GFLOP\n",
+        cfg.vae.encoder.expected_tokens,
+        cost.frame_flops(steps) / 1e9
+    ));
+    out
 }

@@ -1,0 +1,299 @@
+//! Model configuration: the TOML files under `config/models/` (presets `tiny`, `edge`, `paper`).
+//!
+//! Every field is described in `docs/model-spec.md`. Parsing is strict (`deny_unknown_fields`,
+//! kebab-case keys); [`ModelConfig::validate`] checks every cross-field rule and reports all
+//! violations at once.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ConfigError;
+
+/// Names of the presets shipped in `config/models/`, embedded in the binary.
+pub const PRESETS: [&str; 3] = ["tiny", "edge", "paper"];
+
+const TINY_TOML: &str = include_str!("../../../config/models/tiny.toml");
+const EDGE_TOML: &str = include_str!("../../../config/models/edge.toml");
+const PAPER_TOML: &str = include_str!("../../../config/models/paper.toml");
+
+/// A complete FlowSSC model configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Name of the config (the preset name for shipped configs).
+    pub name: String,
+    /// Runtime choices that do not change the weights.
+    pub runtime: RuntimeConfig,
+    /// Output label grid.
+    pub grid: GridConfig,
+    /// Triplane latent.
+    pub triplane: TriplaneConfig,
+    /// VecSet VAE.
+    pub vae: VaeConfig,
+    /// Built-in coarse predictor.
+    pub coarse: CoarseConfig,
+    /// Triplane DiT refiner.
+    pub dit: DitConfig,
+    /// Shortcut sampler.
+    pub sampler: SamplerConfig,
+    /// Random-initialisation knobs (`flowssc init-weights`).
+    pub init: InitConfig,
+}
+
+/// Element type used for weights and activations at run time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RuntimeDtype {
+    /// 32-bit float.
+    F32,
+    /// bfloat16 weights (f32 accumulation).
+    Bf16,
+}
+
+/// Runtime choices.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// Runtime element type; the weight file may store any of f32, bf16, f16.
+    pub dtype: RuntimeDtype,
+}
+
+/// The output voxel grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct GridConfig {
+    /// Voxels along x, y, z (SemanticKITTI: 256, 256, 32).
+    pub size: [usize; 3],
+    /// Number of semantic classes including empty (20).
+    pub classes: usize,
+    /// Lower corner of the scene in metres (LiDAR frame).
+    pub extent_min: [f64; 3],
+    /// Upper corner of the scene in metres (LiDAR frame).
+    pub extent_max: [f64; 3],
+}
+
+/// The triplane latent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct TriplaneConfig {
+    /// Resolution H, W, D along x, y, z.
+    pub size: [usize; 3],
+    /// Latent channels C.
+    pub channels: usize,
+}
+
+/// The VecSet VAE.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct VaeConfig {
+    /// Cross-attention encoder.
+    pub encoder: EncoderConfig,
+    /// Triplane decoder.
+    pub decoder: DecoderConfig,
+}
+
+/// Which voxel tokens a triplane query attends to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AttentionMode {
+    /// Every query sees every token (the paper).
+    Global,
+    /// Each query sees the tokens of its projected column or band.
+    Local,
+}
+
+/// VAE encoder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct EncoderConfig {
+    /// Token / query width E.
+    pub dim: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// PointEmbed frequencies per axis.
+    pub point_freqs: usize,
+    /// 2D Fourier frequencies per axis of the triplane queries.
+    pub plane_freqs: usize,
+    /// GEGLU hidden width as a multiple of `dim`.
+    pub ff_mult: usize,
+    /// Global or local-window attention.
+    pub attention: AttentionMode,
+    /// Local window radius in triplane cells (0 = own cell only).
+    pub local_radius: usize,
+    /// Non-empty voxels assumed for FLOP estimates.
+    pub expected_tokens: usize,
+}
+
+/// VAE decoder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct DecoderConfig {
+    /// Grid at which the triplane is sampled (before upsampling).
+    pub sample_size: [usize; 3],
+    /// Hidden widths of the point MLP.
+    pub mlp: Vec<usize>,
+    /// Output channels of the 3x3x3 convs at sample resolution.
+    pub convs: Vec<usize>,
+    /// Output channels of the 2x transposed-conv upsamplers (log2(grid/sample) of them).
+    pub ups: Vec<usize>,
+}
+
+/// How voxel centres are projected into the image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Projection {
+    /// Full `P2 * Tr` projection.
+    Exact,
+    /// MonoScene's `vox2pix` (intrinsics only, P2's translation ignored).
+    Monoscene,
+}
+
+/// Coarse predictor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct CoarseConfig {
+    /// Network input size [height, width] after box-downsampling.
+    pub image: [usize; 2],
+    /// Box-downsampling factor applied to the cropped camera frame.
+    pub downsample: usize,
+    /// Channels of the backbone levels (strides 2, 4, 8, ...).
+    pub backbone: Vec<usize>,
+    /// Residual blocks per level.
+    pub blocks: usize,
+    /// Channels of the lifted 3D features.
+    pub lift_dim: usize,
+    /// FLoSP lift grid along x, y, z.
+    pub lift_grid: [usize; 3],
+    /// 3D encoder-decoder channels [full, half resolution].
+    pub unet: [usize; 2],
+    /// Projection model.
+    pub projection: Projection,
+}
+
+/// Triplane DiT.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct DitConfig {
+    /// Hidden width Dm.
+    pub dim: usize,
+    /// Number of adaLN-Zero blocks.
+    pub depth: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// Patch size p.
+    pub patch: usize,
+    /// MLP hidden width as a multiple of `dim`.
+    pub mlp_ratio: usize,
+    /// Width of the sinusoidal frequency embedding of t and d.
+    pub freq_dim: usize,
+}
+
+/// Shortcut sampler.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct SamplerConfig {
+    /// log2 of the finest step count M (7: M = 128).
+    pub max_log2_steps: u32,
+    /// Steps used when the caller does not choose.
+    pub default_steps: u32,
+}
+
+/// Random-initialisation knobs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct InitConfig {
+    /// Added to the class-0 bias of both label heads so random models predict mostly empty.
+    pub empty_bias: f32,
+}
+
+impl ModelConfig {
+    /// Parses TOML text; `origin` names the source in error messages.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let config: ModelConfig = toml::from_str(text).map_err(|err| ConfigError::Parse {
+            origin: origin.to_owned(),
+            message: err.to_string(),
+        })?;
+        config.validate().map_err(|problems| ConfigError::Invalid {
+            origin: origin.to_owned(),
+            problems,
+        })?;
+        Ok(config)
+    }
+
+    /// One of the shipped presets (`tiny`, `edge`, `paper`).
+    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        let text = match name {
+            "tiny" => TINY_TOML,
+            "edge" => EDGE_TOML,
+            "paper" => PAPER_TOML,
+            other => {
+                return Err(ConfigError::UnknownPreset {
+                    name: other.to_owned(),
+                });
+            }
+        };
+        Self::from_toml_str(text, &format!("preset `{name}`"))
+    }
+
+    /// A preset name or a path to a TOML file.
+    pub fn load(name_or_path: &str) -> Result<Self, ConfigError> {
+        if PRESETS.contains(&name_or_path) {
+            return Self::preset(name_or_path);
+        }
+        let path = Path::new(name_or_path);
+        if !path.exists() && !name_or_path.contains(['/', '.']) {
+            return Err(ConfigError::UnknownPreset {
+                name: name_or_path.to_owned(),
+            });
+        }
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Every violated rule, or `Ok(())`.
+    pub fn validate(&self) -> Result<(), Vec<String>> {
+        crate::validate::validate(self)
+    }
+
+    /// Grid-to-triplane upsampling factor r (same on every axis; valid configs only).
+    pub fn triplane_factor(&self) -> usize {
+        self.grid.size[0] / self.triplane.size[0]
+    }
+
+    /// Grid-to-decoder-sample upsampling factor (valid configs only).
+    pub fn decoder_factor(&self) -> usize {
+        self.grid.size[0] / self.vae.decoder.sample_size[0]
+    }
+
+    /// Grid-to-lift-grid upsampling factor of the coarse head (valid configs only).
+    pub fn coarse_factor(&self) -> usize {
+        self.grid.size[0] / self.coarse.lift_grid[0]
+    }
+
+    /// Number of triplane queries `HW + HD + WD`.
+    pub fn num_queries(&self) -> usize {
+        let [h, w, d] = self.triplane.size;
+        h * w + h * d + w * d
+    }
+
+    /// Roll-out canvas size `[H + D, W + D]`.
+    pub fn canvas(&self) -> [usize; 2] {
+        let [h, w, d] = self.triplane.size;
+        [h + d, w + d]
+    }
+
+    /// DiT token grid `[(H + D)/p, (W + D)/p]`.
+    pub fn token_grid(&self) -> [usize; 2] {
+        let [sh, sw] = self.canvas();
+        [sh / self.dit.patch, sw / self.dit.patch]
+    }
+
+    /// Voxels in the output grid.
+    pub fn num_voxels(&self) -> usize {
+        self.grid.size.iter().product()
+    }
+}
