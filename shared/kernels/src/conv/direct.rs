@@ -5,15 +5,18 @@ use rayon::prelude::*;
 use super::bf16::ConvWorkspace;
 use super::epilogue::{Activation, Residual};
 use super::error::{ConvError, check_len};
-use super::micro::{MAX_MR, Micro, bf16_kernel, f32_kernel};
+use super::micro::{ACC_COLS, MAX_MR, Micro, bf16_kernel, f32_kernel};
 use super::pack::{PanelData, Panels, WeightDtype, bias_or_zeros};
 use super::spec::ConvSpec;
-use super::tile::{TileGemm, with_tables};
+use super::tile::{Tables, TileGemm, with_tables};
 use crate::Isa;
 
 /// Rayon tasks a call aims for; chunk sizes depend on this and the problem only, never on the
 /// thread count, which keeps results bit-identical across thread counts.
 pub(crate) const TARGET_TASKS: usize = 64;
+
+/// Tiles computed together tap by tap, so each tap's weights are reused from L1 by all of them.
+const BLOCK_TILES: usize = 4;
 
 /// A convolution with packed weights, folded bias and a fused epilogue.
 #[derive(Clone, Debug)]
@@ -183,7 +186,9 @@ impl Job<'_> {
             });
     }
 
-    /// The tiles of output positions `first ..` covered by `out_chunk`.
+    /// The tiles of output positions `first ..` covered by `out_chunk`, in blocks of
+    /// [`BLOCK_TILES`] tiles: for each panel group, tap by tap, every tile of the block
+    /// accumulates that tap, so the tap's weights stay in L1 across the block.
     fn run_chunk<E>(
         &self,
         gemm: &TileGemm<'_, E>,
@@ -193,70 +198,129 @@ impl Job<'_> {
         first: usize,
         out_chunk: &mut [f32],
     ) {
-        let spec = self.spec;
-        let cout = spec.out_channels;
+        let cout = self.spec.out_channels;
         let mr = gemm.kernel.mr;
-        let taps = spec.taps();
-        let [k0, k1, k2] = spec.kernel;
-        let [o1, o2] = [self.out_dims[1], self.out_dims[2]];
+        let taps = self.spec.taps();
         let end = first + out_chunk.len() / cout;
         let out_base = out_chunk.as_mut_ptr();
-        with_tables(taps, mr, |tables| {
-            for tile_start in (first..end).step_by(mr) {
-                let m_valid = mr.min(end - tile_start);
-                let mut origin = [[0_isize; 3]; MAX_MR];
-                for (m, origin) in origin.iter_mut().enumerate().take(m_valid) {
-                    let p = tile_start + m;
-                    let o = [p / (o1 * o2), (p / o2) % o1, p % o2];
-                    *origin = std::array::from_fn(|a| {
-                        (o[a] * spec.stride[a]) as isize - spec.padding[a] as isize
-                    });
+        let tile_acc = mr * ACC_COLS;
+        let mut acc = [0.0_f32; BLOCK_TILES * MAX_MR * ACC_COLS];
+        with_tables(taps * BLOCK_TILES, mr, |tables| {
+            for block in (first..end).step_by(mr * BLOCK_TILES) {
+                let block_end = end.min(block + mr * BLOCK_TILES);
+                let tiles = (block_end - block).div_ceil(mr);
+                for b in 0..tiles {
+                    let start = block + b * mr;
+                    let m_valid = mr.min(block_end - start);
+                    self.fill_tile(tables, b * taps, mr, start, m_valid, input, row_len, zero);
                 }
-                let mut ntaps = 0;
-                for tap in 0..taps {
-                    let kk = [tap / (k1 * k2), (tap / k2) % k1, tap % k2];
-                    debug_assert!(kk[0] < k0);
+                for group in gemm.panel_groups() {
+                    let mut started = [false; BLOCK_TILES];
+                    for tap in 0..taps {
+                        let tap_index = tap as u32;
+                        for (b, started) in started.iter_mut().enumerate().take(tiles) {
+                            let entry = b * taps + tap;
+                            if tables.taps[entry] == 0 {
+                                continue;
+                            }
+                            // SAFETY: entry `entry` holds `mr` row pointers of `row_len`
+                            // elements (input rows or the zero row); tile `b`'s accumulator
+                            // slice holds `mr` rows of ACC_COLS.
+                            unsafe {
+                                let rows = tables.rows.as_ptr().add(entry * mr);
+                                let acc = acc.as_mut_ptr().add(b * tile_acc);
+                                gemm.accumulate(rows, &tap_index, 1, group, acc, *started);
+                            }
+                            *started = true;
+                        }
+                    }
+                    for (b, &started) in started.iter().enumerate().take(tiles) {
+                        let tile = &mut acc[b * tile_acc..(b + 1) * tile_acc];
+                        if !started {
+                            tile.fill(0.0);
+                        }
+                        let start = block + b * mr;
+                        let m_valid = mr.min(block_end - start);
+                        let mut out_rows = [std::ptr::null_mut(); MAX_MR];
+                        for (m, row) in out_rows.iter_mut().enumerate().take(m_valid) {
+                            // SAFETY: position `start + m` lies inside this chunk.
+                            *row = unsafe { out_base.add((start - first + m) * cout) };
+                        }
+                        let residual = self.residual.map(|residual| {
+                            let mut rows = [std::ptr::null(); MAX_MR];
+                            for (m, row) in rows.iter_mut().enumerate().take(m_valid) {
+                                *row = residual.data[(start + m) * cout..].as_ptr();
+                            }
+                            (rows, residual.at)
+                        });
+                        // SAFETY: the output rows are disjoint rows of this task's chunk, the
+                        // residual rows rows of the residual, `tile` has `m_valid` rows.
+                        unsafe { gemm.store(tile.as_ptr(), group, out_rows, residual, m_valid) };
+                    }
+                }
+            }
+        });
+    }
+
+    /// Fills the table entries `entry0 .. entry0 + taps` with the input rows of output
+    /// positions `start .. start + m_valid` (the zero row for padding and unused rows), and
+    /// flags in `tables.taps` which entries have any real row.
+    #[allow(clippy::too_many_arguments)]
+    fn fill_tile<E>(
+        &self,
+        tables: &mut Tables,
+        entry0: usize,
+        mr: usize,
+        start: usize,
+        m_valid: usize,
+        input: &[E],
+        row_len: usize,
+        zero: *const E,
+    ) {
+        let spec = self.spec;
+        let [o1, o2] = [self.out_dims[1], self.out_dims[2]];
+        let mut origin = [[0_isize; 3]; MAX_MR];
+        let mut o = [start / (o1 * o2), (start / o2) % o1, start % o2];
+        for origin in origin.iter_mut().take(m_valid) {
+            *origin = std::array::from_fn(|a| {
+                (o[a] * spec.stride[a]) as isize - spec.padding[a] as isize
+            });
+            o[2] += 1;
+            if o[2] == o2 {
+                o[2] = 0;
+                o[1] += 1;
+                if o[1] == o1 {
+                    o[1] = 0;
+                    o[0] += 1;
+                }
+            }
+        }
+        let [d0, d1, d2] = self.in_dims.map(|d| d as isize);
+        let [k0, k1, k2] = spec.kernel;
+        let mut entry = entry0;
+        for kx in 0..k0 as isize {
+            for ky in 0..k1 as isize {
+                for kz in 0..k2 as isize {
+                    let rows = &mut tables.rows[entry * mr..(entry + 1) * mr];
                     let mut any = false;
-                    let entry = &mut tables.rows[ntaps * mr..(ntaps + 1) * mr];
-                    for (m, (slot, origin)) in entry.iter_mut().zip(&origin).enumerate() {
+                    for (m, slot) in rows.iter_mut().enumerate() {
                         let mut row = zero;
                         if m < m_valid {
-                            let i: [isize; 3] = std::array::from_fn(|a| origin[a] + kk[a] as isize);
-                            let inside =
-                                (0..3).all(|a| i[a] >= 0 && (i[a] as usize) < self.in_dims[a]);
-                            if inside {
-                                let index = ((i[0] as usize * self.in_dims[1] + i[1] as usize)
-                                    * self.in_dims[2])
-                                    + i[2] as usize;
+                            let [x, y, z] =
+                                [origin[m][0] + kx, origin[m][1] + ky, origin[m][2] + kz];
+                            if (0..d0).contains(&x) && (0..d1).contains(&y) && (0..d2).contains(&z)
+                            {
+                                let index = ((x * d1 + y) * d2 + z) as usize;
                                 row = input[index * row_len..].as_ptr();
                                 any = true;
                             }
                         }
                         *slot = row as usize;
                     }
-                    if any {
-                        tables.taps[ntaps] = tap as u32;
-                        ntaps += 1;
-                    }
+                    tables.taps[entry] = u32::from(any);
+                    entry += 1;
                 }
-                let local = tile_start - first;
-                let mut out_rows = [std::ptr::null_mut(); MAX_MR];
-                for (m, row) in out_rows.iter_mut().enumerate().take(m_valid) {
-                    // SAFETY: position `local + m` lies inside this chunk.
-                    *row = unsafe { out_base.add((local + m) * cout) };
-                }
-                let residual = self.residual.map(|residual| {
-                    let mut rows = [std::ptr::null(); MAX_MR];
-                    for (m, row) in rows.iter_mut().enumerate().take(m_valid) {
-                        *row = residual.data[(tile_start + m) * cout..].as_ptr();
-                    }
-                    (rows, residual.at)
-                });
-                // SAFETY: the table holds `ntaps` entries of `mr` rows, each a row of
-                // `row_len` = k elements of `input` or the zero row; the output rows are
-                // disjoint rows of this task's chunk, the residual rows rows of the residual.
-                unsafe { gemm.tile(tables, ntaps, out_rows, residual, m_valid) };
             }
-        });
+        }
     }
 }

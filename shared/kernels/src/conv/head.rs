@@ -192,6 +192,7 @@ impl ArgmaxHead {
                         panels: kernel.max_panels.min(self.panels.count - panel),
                         acc: acc[panel * PANEL..].as_mut_ptr(),
                         acc_stride: stride,
+                        accumulate: false,
                     };
                     // SAFETY: one tap entry of `mr` rows of `row_len` elements; `acc` has
                     // `mr` rows of `stride >= count * PANEL` floats.

@@ -30,6 +30,8 @@ pub(crate) struct MicroArgs<E> {
     /// Accumulator tile `[mr][acc_stride]`; the kernel overwrites `panels * PANEL` columns of
     /// every row.
     pub acc: *mut f32,
+    /// Start from the values in `acc` (`true`) or from zero (`false`).
+    pub accumulate: bool,
     /// Row stride of `acc` in floats.
     pub acc_stride: usize,
 }
@@ -113,6 +115,12 @@ unsafe fn f32_scalar(a: &MicroArgs<f32>) {
     // SAFETY: the caller guarantees the pointers cover `ntaps` entries of `MR` rows of `k`
     // elements and the panel of every listed tap.
     unsafe {
+        if a.accumulate {
+            for (m, acc_row) in acc.iter_mut().enumerate() {
+                let row = a.acc.add(m * a.acc_stride);
+                std::ptr::copy_nonoverlapping(row, acc_row.as_mut_ptr(), PANEL);
+            }
+        }
         for i in 0..a.ntaps {
             let tap = *a.taps.add(i) as usize;
             let b = a.b.add(tap * a.k * PANEL);
@@ -150,6 +158,12 @@ unsafe fn bf16_scalar(a: &MicroArgs<u32>) {
     let mut acc = [[0.0_f32; PANEL]; MR];
     // SAFETY: as for `f32_scalar`, with `k` pair words per row.
     unsafe {
+        if a.accumulate {
+            for (m, acc_row) in acc.iter_mut().enumerate() {
+                let row = a.acc.add(m * a.acc_stride);
+                std::ptr::copy_nonoverlapping(row, acc_row.as_mut_ptr(), PANEL);
+            }
+        }
         for i in 0..a.ntaps {
             let tap = *a.taps.add(i) as usize;
             let b = a.b.add(tap * a.k * PANEL);
@@ -202,6 +216,13 @@ mod x86 {
         // SAFETY: the caller guarantees every row pointer covers `k` floats and every listed
         // tap's panels exist; stores stay inside the `MR x acc_stride` accumulator tile.
         unsafe {
+            if a.accumulate {
+                for (m, acc_row) in acc.iter_mut().enumerate() {
+                    for (p, v) in acc_row.iter_mut().enumerate() {
+                        *v = _mm512_loadu_ps(a.acc.add(m * a.acc_stride + p * PANEL));
+                    }
+                }
+            }
             for i in 0..a.ntaps {
                 let mut rows = [std::ptr::null::<f32>(); MR];
                 for (m, row) in rows.iter_mut().enumerate() {
@@ -239,6 +260,12 @@ mod x86 {
         let mut acc = [[_mm256_setzero_ps(); 2]; MR];
         // SAFETY: as for `f32_avx512`, one panel.
         unsafe {
+            if a.accumulate {
+                for (m, acc_row) in acc.iter_mut().enumerate() {
+                    acc_row[0] = _mm256_loadu_ps(a.acc.add(m * a.acc_stride));
+                    acc_row[1] = _mm256_loadu_ps(a.acc.add(m * a.acc_stride + 8));
+                }
+            }
             for i in 0..a.ntaps {
                 let mut rows = [std::ptr::null::<f32>(); MR];
                 for (m, row) in rows.iter_mut().enumerate() {
@@ -289,6 +316,13 @@ mod x86 {
         // SAFETY: as for `f32_avx512`, with `k` pair words per row; the casts reinterpret
         // 16 x u32 as 32 x bf16, which is the documented pair layout.
         unsafe {
+            if a.accumulate {
+                for (m, acc_row) in acc.iter_mut().enumerate() {
+                    for (p, v) in acc_row.iter_mut().enumerate() {
+                        *v = _mm512_loadu_ps(a.acc.add(m * a.acc_stride + p * PANEL));
+                    }
+                }
+            }
             for i in 0..a.ntaps {
                 let mut rows = [std::ptr::null::<u32>(); MR];
                 for (m, row) in rows.iter_mut().enumerate() {

@@ -71,6 +71,76 @@ impl<'a, E> TileGemm<'a, E> {
         }
     }
 
+    /// The panel groups one microkernel call covers: `(first panel, panels)`.
+    pub fn panel_groups(&self) -> impl Iterator<Item = (usize, usize)> + use<E> {
+        let (count, step) = (self.panels.count, self.kernel.max_panels);
+        (0..count)
+            .step_by(step)
+            .map(move |first| (first, step.min(count - first)))
+    }
+
+    /// Accumulates `ntaps` tap entries (row pointers at `rows`, `[ntaps][mr]`, tap indices at
+    /// `taps`) for the panel group `(first, panels)` into `acc` (`[mr][ACC_COLS]`), starting
+    /// from zero or, when `accumulate`, from what `acc` holds.
+    ///
+    /// # Safety
+    /// `rows` must hold `ntaps * kernel.mr` pointers each valid for `k` elements, `taps`
+    /// `ntaps` tap indices below `panels.taps`, and `acc` `kernel.mr` rows of `ACC_COLS`.
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn accumulate(
+        &self,
+        rows: *const usize,
+        taps: *const u32,
+        ntaps: usize,
+        (first, panels): (usize, usize),
+        acc: *mut f32,
+        accumulate: bool,
+    ) {
+        let args = MicroArgs {
+            rows: rows.cast::<*const E>(),
+            taps,
+            ntaps,
+            k: self.k,
+            // SAFETY: `first < count`, so the offset is inside the panel data.
+            b: unsafe { self.b.as_ptr().add(first * self.panel_len) },
+            panel_len: self.panel_len,
+            panels,
+            acc,
+            acc_stride: ACC_COLS,
+            accumulate,
+        };
+        // SAFETY: the caller's contract.
+        unsafe { self.kernel.run(&args) };
+    }
+
+    /// Stores rows `0 .. m_valid` of the accumulator tile of panel group `(first, panels)`
+    /// through the epilogue into `out_rows` / `residual`.
+    ///
+    /// # Safety
+    /// `acc` must hold `m_valid` rows of `ACC_COLS`; the output / residual row pointers must be
+    /// valid for all `panels.cols` columns, and output rows must not overlap.
+    pub unsafe fn store(
+        &self,
+        acc: *const f32,
+        (first, panels): (usize, usize),
+        out_rows: [*mut f32; MAX_MR],
+        residual: Option<([*const f32; MAX_MR], ResidualAt)>,
+        m_valid: usize,
+    ) {
+        let col0 = first * PANEL;
+        let out = TileOut {
+            rows: out_rows,
+            residual,
+            m_valid,
+            col0,
+            ncols: self.panels.cols.min(col0 + panels * PANEL) - col0,
+            bias: self.bias,
+            act: self.act,
+        };
+        // SAFETY: the caller's contract.
+        unsafe { store_tile(self.isa, acc, ACC_COLS, &out) };
+    }
+
     /// Computes one tile over the first `ntaps` tap entries in `tables` for every panel and
     /// stores rows `0 .. m_valid` through the epilogue into `out_rows` / `residual`.
     ///
@@ -87,35 +157,13 @@ impl<'a, E> TileGemm<'a, E> {
         m_valid: usize,
     ) {
         let mut acc = [0.0_f32; MAX_MR * ACC_COLS];
-        let step = self.kernel.max_panels;
-        for first in (0..self.panels.count).step_by(step) {
-            let panels = step.min(self.panels.count - first);
-            let args = MicroArgs {
-                rows: tables.rows.as_ptr().cast::<*const E>(),
-                taps: tables.taps.as_ptr(),
-                ntaps,
-                k: self.k,
-                // SAFETY: `first < count`, so the offset is inside the panel data.
-                b: unsafe { self.b.as_ptr().add(first * self.panel_len) },
-                panel_len: self.panel_len,
-                panels,
-                acc: acc.as_mut_ptr(),
-                acc_stride: ACC_COLS,
-            };
+        for group in self.panel_groups() {
             // SAFETY: the caller's contract covers the rows; `acc` holds MAX_MR x ACC_COLS.
-            unsafe { self.kernel.run(&args) };
-            let col0 = first * PANEL;
-            let out = TileOut {
-                rows: out_rows,
-                residual,
-                m_valid,
-                col0,
-                ncols: self.panels.cols.min(col0 + panels * PANEL) - col0,
-                bias: self.bias,
-                act: self.act,
-            };
-            // SAFETY: the caller guarantees the output rows; `acc` has `m_valid` rows.
-            unsafe { store_tile(self.isa, acc.as_ptr(), ACC_COLS, &out) };
+            unsafe {
+                let (rows, taps) = (tables.rows.as_ptr(), tables.taps.as_ptr());
+                self.accumulate(rows, taps, ntaps, group, acc.as_mut_ptr(), false);
+                self.store(acc.as_ptr(), group, out_rows, residual, m_valid);
+            }
         }
     }
 }
