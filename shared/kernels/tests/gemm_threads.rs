@@ -25,7 +25,7 @@ fn one_and_two_threads_give_identical_bits() {
         shift: false,
         residual: ResidualKind::InPlace,
     };
-    // Several row blocks (MC = 96), column blocks (NC = 384) and K blocks (KC = 256).
+    // Several row blocks (MC = 72), column blocks (NC = 768) and K blocks (KC = 256).
     let p = Problem::new(7, (200, 530, 800), (3, 1), spec);
     for dtype in DTYPES {
         let w = p.pack(dtype);

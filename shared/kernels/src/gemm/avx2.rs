@@ -76,7 +76,7 @@ unsafe fn half_tile<const W: u8>(t: &Tile, half: usize) {
                 _ => unreachable!("unknown weight selector {W}"),
             };
             for (r, row) in acc.iter_mut().enumerate() {
-                let av = _mm256_set1_ps(*a.add(r * t.kb + kk));
+                let av = _mm256_set1_ps(*a.add(kk * MR + r));
                 row[0] = _mm256_fmadd_ps(av, b0, row[0]);
                 row[1] = _mm256_fmadd_ps(av, b1, row[1]);
             }

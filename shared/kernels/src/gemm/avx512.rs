@@ -19,7 +19,6 @@ type Acc = [[__m512; 2]; MR];
 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,f16c,fma")]
 pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
     let mut acc: Acc = [[_mm512_setzero_ps(); 2]; MR];
-    let a = t.a as *const f32;
     let hi_mask = _mm512_set1_epi32(0xFFFF_0000_u32 as i32);
     // SAFETY: the driver hands a scratch tile of MR x NR f32, an A panel of MR x kb f32 and a
     // weight slice of kb rows (Tile's contract); every load below stays inside them.
@@ -27,48 +26,17 @@ pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
         if t.load_acc {
             load_acc(&mut acc, t.acc);
         }
+        let mut a = t.a as *const f32;
         let mut b = t.b;
-        for kk in (0..t.kb).step_by(2) {
-            let [b0e, b1e, b0o, b1o] = match W {
-                W_F32 => {
-                    let p = b as *const f32;
-                    [
-                        _mm512_loadu_ps(p),
-                        _mm512_loadu_ps(p.add(16)),
-                        _mm512_loadu_ps(p.add(32)),
-                        _mm512_loadu_ps(p.add(48)),
-                    ]
+        for _ in 0..t.kb / 2 {
+            for parity in 0..2 {
+                let [b0, b1] = load_b::<W>(b, parity, hi_mask);
+                for (r, row) in acc.iter_mut().enumerate() {
+                    let av = _mm512_set1_ps(*a.add(r));
+                    row[0] = _mm512_fmadd_ps(av, b0, row[0]);
+                    row[1] = _mm512_fmadd_ps(av, b1, row[1]);
                 }
-                W_F16 => {
-                    let p = b as *const __m256i;
-                    [
-                        _mm512_cvtph_ps(_mm256_loadu_si256(p)),
-                        _mm512_cvtph_ps(_mm256_loadu_si256(p.add(1))),
-                        _mm512_cvtph_ps(_mm256_loadu_si256(p.add(2))),
-                        _mm512_cvtph_ps(_mm256_loadu_si256(p.add(3))),
-                    ]
-                }
-                W_BF16 => {
-                    let p = b as *const __m512i;
-                    let (v0, v1) = (_mm512_loadu_si512(p), _mm512_loadu_si512(p.add(1)));
-                    [
-                        _mm512_castsi512_ps(_mm512_slli_epi32::<16>(v0)),
-                        _mm512_castsi512_ps(_mm512_slli_epi32::<16>(v1)),
-                        _mm512_castsi512_ps(_mm512_and_si512(v0, hi_mask)),
-                        _mm512_castsi512_ps(_mm512_and_si512(v1, hi_mask)),
-                    ]
-                }
-                _ => unreachable!("unknown weight selector {W}"),
-            };
-            for (r, row) in acc.iter_mut().enumerate() {
-                let av = _mm512_set1_ps(*a.add(r * t.kb + kk));
-                row[0] = _mm512_fmadd_ps(av, b0e, row[0]);
-                row[1] = _mm512_fmadd_ps(av, b1e, row[1]);
-            }
-            for (r, row) in acc.iter_mut().enumerate() {
-                let av = _mm512_set1_ps(*a.add(r * t.kb + kk + 1));
-                row[0] = _mm512_fmadd_ps(av, b0o, row[0]);
-                row[1] = _mm512_fmadd_ps(av, b1o, row[1]);
+                a = a.add(MR);
             }
             b = b.add(2 * NR * if W == W_F32 { 4 } else { 2 });
         }
@@ -76,7 +44,48 @@ pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
     }
 }
 
-/// The bf16 x bf16 microkernel (`vdpbf16ps`): A packed as bf16, rows of `kb` elements.
+/// The 32 weights of row `2 * pair + parity` of a panel, as two f32 vectors.
+///
+/// # Safety
+/// `b` must point at a K pair of a weight panel stored as `W`.
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,f16c,fma")]
+#[inline]
+unsafe fn load_b<const W: u8>(b: *const u8, parity: usize, hi_mask: __m512i) -> [__m512; 2] {
+    // SAFETY: the pair holds 2 x 32 weights (Tile's contract).
+    unsafe {
+        match W {
+            W_F32 => {
+                let p = (b as *const f32).add(parity * NR);
+                [_mm512_loadu_ps(p), _mm512_loadu_ps(p.add(16))]
+            }
+            W_F16 => {
+                let p = (b as *const __m256i).add(parity * 2);
+                [
+                    _mm512_cvtph_ps(_mm256_loadu_si256(p)),
+                    _mm512_cvtph_ps(_mm256_loadu_si256(p.add(1))),
+                ]
+            }
+            W_BF16 => {
+                let p = b as *const __m512i;
+                let (v0, v1) = (_mm512_loadu_si512(p), _mm512_loadu_si512(p.add(1)));
+                if parity == 0 {
+                    [
+                        _mm512_castsi512_ps(_mm512_slli_epi32::<16>(v0)),
+                        _mm512_castsi512_ps(_mm512_slli_epi32::<16>(v1)),
+                    ]
+                } else {
+                    [
+                        _mm512_castsi512_ps(_mm512_and_si512(v0, hi_mask)),
+                        _mm512_castsi512_ps(_mm512_and_si512(v1, hi_mask)),
+                    ]
+                }
+            }
+            _ => unreachable!("unknown weight selector {W}"),
+        }
+    }
+}
+
+/// The bf16 x bf16 microkernel (`vdpbf16ps`): A packed as bf16 pairs.
 ///
 /// # Safety
 /// See [`super::tile::Microkernel`]; the CPU must support AVX-512 F/BW and `avx512_bf16`.
@@ -95,7 +104,7 @@ pub(crate) unsafe fn kernel_dpbf16(t: &Tile) {
             let b0: __m512bh = std::mem::transmute(_mm512_loadu_si512(b));
             let b1: __m512bh = std::mem::transmute(_mm512_loadu_si512(b.add(1)));
             for (r, row) in acc.iter_mut().enumerate() {
-                let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(*a.add(r * pairs + kp)));
+                let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(*a.add(kp * MR + r)));
                 row[0] = _mm512_dpbf16_ps(row[0], av, b0);
                 row[1] = _mm512_dpbf16_ps(row[1], av, b1);
             }

@@ -20,9 +20,9 @@ use crate::Isa;
 /// K block: the depth of one microkernel call (even).
 pub(crate) const KC: usize = 256;
 /// Rows of C per task (a multiple of every path's MR).
-pub(crate) const MC: usize = 96;
+pub(crate) const MC: usize = 72;
 /// Columns of C per task (a multiple of NR).
-pub(crate) const NC: usize = 384;
+pub(crate) const NC: usize = 768;
 
 /// How A is stored once packed.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -253,8 +253,9 @@ unsafe fn run_block<T: ActivationElem>(
     }
 }
 
-/// Packs rows `i0..i0 + rows`, columns `k0..k0 + valid` of A into `dst` as panels of MR rows
-/// of `kb` elements each; padding rows and columns are zero.
+/// Packs rows `i0..i0 + rows`, columns `k0..k0 + valid` of A into `dst` as panels of MR rows,
+/// K-major: 4-byte unit `u` (an f32, or a bf16 pair) of row `r` at `(u * mr + r) * 4` within its
+/// panel of `mr * kb` elements. Padding rows and columns are zero.
 #[allow(clippy::too_many_arguments)]
 fn pack_a<T: ActivationElem>(
     isa: Isa,
@@ -267,20 +268,39 @@ fn pack_a<T: ActivationElem>(
     kb: usize,
     dst: &mut [u8],
 ) {
+    let mr = choice.mr;
     let esize = choice.packed_a.size();
-    let row_bytes = kb * esize;
-    let padded_rows = rows.div_ceil(choice.mr) * choice.mr;
-    for r in 0..padded_rows {
-        let out = &mut dst[r * row_bytes..(r + 1) * row_bytes];
-        if r < rows {
-            let start = (i0 + r) * p.lda + k0;
-            T::pack_row(&p.a[start..start + valid], choice.packed_a, isa, out);
-            out[valid * esize..].fill(0);
-        } else {
-            out.fill(0);
+    let units = kb * esize / 4;
+    if units == 0 {
+        return;
+    }
+    let dst: &mut [u32] = bytemuck::cast_slice_mut(dst);
+    // The panel's rows converted (or copied) side by side, then interleaved K-major with
+    // contiguous writes.
+    let mut rows_buf = [[0u32; KC]; MAX_MR];
+    for (panel_index, panel) in dst.chunks_exact_mut(mr * units).enumerate() {
+        let first = panel_index * mr;
+        for (r, row) in rows_buf.iter_mut().enumerate().take(mr) {
+            let row = &mut row[..units];
+            if first + r < rows {
+                let start = (i0 + first + r) * p.lda + k0;
+                let bytes: &mut [u8] = bytemuck::cast_slice_mut(row);
+                T::pack_row(&p.a[start..start + valid], choice.packed_a, isa, bytes);
+                bytes[valid * esize..].fill(0);
+            } else {
+                row.fill(0);
+            }
+        }
+        for (u, unit) in panel.chunks_exact_mut(mr).enumerate() {
+            for (r, v) in unit.iter_mut().enumerate() {
+                *v = rows_buf[r][u];
+            }
         }
     }
 }
+
+/// The largest rows per tile of any path.
+const MAX_MR: usize = 12;
 
 /// The epilogue of the tile at `(r0, n0)`, as raw pointers.
 ///

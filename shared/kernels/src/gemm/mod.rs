@@ -21,7 +21,7 @@
 //!   are accumulated in f32 (`vdpbf16ps` on [`Isa::Avx512Bf16`], widened f32 FMAs elsewhere).
 //!
 //! # Blocking, threads and memory
-//! Goto/BLIS style: rayon tasks own MC x NC = 96 x 384 blocks of C, K runs in blocks of KC = 256,
+//! Goto/BLIS style: rayon tasks own MC x NC = 72 x 768 blocks of C, K runs in blocks of KC = 256,
 //! the AVX-512 microkernel computes 12 x 32 tiles (24 zmm accumulators), AVX2 6 x 16. Rows of A
 //! are packed per block into a **thread-local buffer that grows once per thread** (no allocation
 //! on later calls of the same or smaller size); accumulators between K blocks are parked in a

@@ -51,7 +51,7 @@ pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
                 *v = weight::<W>(t.b, kk, j);
             }
             for (r, row) in acc.iter_mut().enumerate() {
-                let av = *a.add(r * t.kb + kk);
+                let av = *a.add(kk * MR + r);
                 for (v, bv) in row.iter_mut().zip(b) {
                     *v += av * bv;
                 }

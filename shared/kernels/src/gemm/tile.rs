@@ -35,8 +35,9 @@ pub(crate) struct TileEpilogue {
 pub(crate) struct Tile {
     /// K steps in this block (even).
     pub kb: usize,
-    /// Packed A panel: `mr` rows of `kb` elements (f32, or bf16 for the `vdpbf16ps` kernel),
-    /// row `r` at element `r * kb`; rows past `rows` and columns past K are zero.
+    /// Packed A panel, K-major: f32 element `(r, k)` at `k * mr + r`; for the `vdpbf16ps`
+    /// kernel bf16 pairs, pair `(r, k / 2)` (4 bytes) at `(k / 2) * mr + r`. Rows past `rows` and
+    /// columns past K are zero.
     pub a: *const u8,
     /// The weight panel at this block's first K row (see `PackedWeights`).
     pub b: *const u8,
