@@ -124,6 +124,8 @@ enum MaskKind {
     NoneValid,
     Random(u64),
     Length(usize),
+    /// Only the keys from this index on are valid (whole masked key blocks before them).
+    From(usize),
 }
 
 /// One randomised comparison against the reference.
@@ -161,6 +163,7 @@ fn check_case(check: Check) {
         MaskKind::NoneValid => vec![false; keys],
         MaskKind::Random(s) => random(keys, s, 1.0).iter().map(|x| *x > -0.3).collect(),
         MaskKind::Length(n) => (0..keys).map(|j| j < n.min(keys)).collect(),
+        MaskKind::From(n) => (0..keys).map(|j| j >= n).collect(),
     };
     let mask = match mask_kind {
         MaskKind::All => KeyMask::All,
@@ -224,6 +227,7 @@ fn mask_kinds() -> impl Strategy<Value = MaskKind> {
         Just(MaskKind::NoneValid),
         any::<u64>().prop_map(MaskKind::Random),
         (0usize..600).prop_map(MaskKind::Length),
+        (0usize..600).prop_map(MaskKind::From),
     ]
 }
 
@@ -486,4 +490,20 @@ fn bad_inputs_are_rejected_with_the_offending_field() {
         call(&attn.with_scale(f32::NAN), &q, 8, KeyMask::All, &mut ws).map_err(|e| e.to_string()),
         Err("attention: scale must be finite, found NaN".to_string())
     );
+}
+
+#[test]
+fn leading_fully_masked_key_blocks_are_skipped_correctly() {
+    for precision in [Precision::F32, Precision::Bf16] {
+        check_case(Check {
+            heads: 2,
+            head_dim: 64,
+            queries: 13,
+            keys: 3 * KEY_BLOCK + 40,
+            mask_kind: MaskKind::From(2 * KEY_BLOCK + 3),
+            bf16_inputs: false,
+            precision,
+            seed: 21,
+        });
+    }
 }

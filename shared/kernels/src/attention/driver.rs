@@ -103,6 +103,10 @@ unsafe fn task<K: Kernel>(
     }
     for kb in (0..l.keys_pad).step_by(KEY_BLOCK) {
         let n = KEY_BLOCK.min(l.keys_pad - kb);
+        if bias[kb..kb + n].iter().all(|&b| b == f32::NEG_INFINITY) {
+            // Every key of the block is masked: it would add exactly nothing.
+            continue;
+        }
         let k_block = &k[kb * l.q_row..][..n * l.q_row];
         let v_block = &v[kb / K::V_KEYS_PER_ROW * l.dh16..][..n / K::V_KEYS_PER_ROW * l.dh16];
         for r0 in (0..rows).step_by(MR) {

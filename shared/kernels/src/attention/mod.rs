@@ -34,6 +34,7 @@
 //! only the first `n` keys (padded batches; the padding is never read). Masked keys contribute
 //! nothing: their K and V are never read, so garbage (even NaN) in masked rows does not leak. A
 //! query whose every key is masked, and every query when there are no keys, outputs zeros.
+//! Key blocks whose every key is masked are skipped, so long masked runs cost (almost) nothing.
 //!
 //! # Threading and determinism
 //! Work is split into (head, block of [`QUERY_BLOCK`] queries) tasks on the current rayon pool.
