@@ -18,7 +18,7 @@ fn affine_of<'a>(kind: u8, a: &'a [f32], b: &'a [f32]) -> LnAffine<'a> {
 
 fn reference(x: &[f32], dim: usize, eps: f32, kind: u8, a: &[f32], b: &[f32]) -> Vec<f64> {
     let mut out = Vec::with_capacity(x.len());
-    for row in x.chunks(dim) {
+    for row in x.chunks(dim.max(1)) {
         let n = dim as f64;
         let mean = row.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
         let var = row
