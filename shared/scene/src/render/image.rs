@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use crate::error::{Result, SceneError, write_file};
+use crate::error::{Result, SceneError, read_file, write_file};
 
 /// An 8-bit RGB image, rows top to bottom, 3 bytes per pixel.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -141,6 +141,55 @@ impl RgbImage {
             writer.finish().map_err(fail)?;
         }
         Ok(bytes)
+    }
+
+    /// Decodes a PNG (grey, grey+alpha, RGB or RGBA; 8 or 16 bits; palettes expanded) into
+    /// 8-bit RGB, dropping alpha; errors name `origin`.
+    pub fn decode_png(bytes: &[u8], origin: &Path) -> Result<RgbImage> {
+        let fail = |e: png::DecodingError| {
+            SceneError::format(origin, "PNG data", "a decodable PNG image", e.to_string())
+        };
+        let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+        decoder.set_transformations(png::Transformations::normalize_to_color8());
+        let mut reader = decoder.read_info().map_err(fail)?;
+        let size = reader.output_buffer_size().ok_or_else(|| {
+            SceneError::format(
+                origin,
+                "PNG header",
+                "an image that fits in memory",
+                "an oversized image",
+            )
+        })?;
+        let mut buf = vec![0u8; size];
+        let info = reader.next_frame(&mut buf).map_err(fail)?;
+        let (w, h) = (info.width as usize, info.height as usize);
+        let channels = match info.color_type {
+            png::ColorType::Grayscale => 1,
+            png::ColorType::GrayscaleAlpha => 2,
+            png::ColorType::Rgb => 3,
+            png::ColorType::Rgba => 4,
+            other => {
+                return Err(SceneError::format(
+                    origin,
+                    "PNG colour type",
+                    "grey, RGB or RGBA",
+                    format!("{other:?}"),
+                ));
+            }
+        };
+        let mut data = Vec::with_capacity(w * h * 3);
+        for px in buf[..info.buffer_size()].chunks_exact(channels) {
+            match channels {
+                1 | 2 => data.extend_from_slice(&[px[0]; 3]),
+                _ => data.extend_from_slice(&px[..3]),
+            }
+        }
+        Ok(RgbImage::from_vec(w, h, data).expect("sized"))
+    }
+
+    /// Reads a PNG file (see [`RgbImage::decode_png`]).
+    pub fn read_png(path: &Path) -> Result<RgbImage> {
+        Self::decode_png(&read_file(path)?, path)
     }
 
     /// Writes as an 8-bit RGB PNG, creating parent directories.

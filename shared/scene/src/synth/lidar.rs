@@ -10,9 +10,18 @@
 //!   unobserved voxels. Everything behind walls, inside solid objects and below the ground is
 //!   invalid; the sweeps see the current frame's world (moving objects do not move during the
 //!   accumulation).
+//! - Foliage is porous: a ray entering a vegetation voxel goes on through it with probability
+//!   [`FOLIAGE_PASS`] (decided by hashing the ray and the voxel), as real LiDAR returns come from
+//!   inside tree crowns and hedges; the voxels it crosses are observed.
 
 use crate::grid::{self, GridDims, LabelGrid, VoxelMask};
 use crate::render::raycast::Volume;
+
+use super::rng::{hash, mix64};
+
+fn unit(h: u64) -> f64 {
+    (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
 
 /// Distance between accumulated sweep poses, metres.
 pub const POSE_SPACING: f64 = 2.5;
@@ -25,6 +34,9 @@ const BOTTOM_DEG: f64 = -24.8;
 const AZIMUTHS_SCAN: usize = 2048;
 const AZIMUTHS_SWEEP: usize = 720;
 const MAX_RANGE: f64 = 120.0;
+/// Probability that a ray passes through one vegetation voxel.
+pub const FOLIAGE_PASS: f64 = 0.6;
+const VEGETATION: u8 = 15;
 
 /// The voxel masks derived from simulated LiDAR.
 #[derive(Clone, Debug)]
@@ -45,7 +57,7 @@ pub fn scan(labels: &LabelGrid) -> LidarMasks {
         voxel: grid::VOXEL_SIZE,
     };
     let mut hit = vec![false; dims.len()];
-    sweep(&volume, [0.0; 3], AZIMUTHS_SCAN, |index, solid| {
+    sweep(&volume, [0.0; 3], AZIMUTHS_SCAN, 0, |index, solid| {
         if solid {
             hit[index] = true;
         }
@@ -54,7 +66,7 @@ pub fn scan(labels: &LabelGrid) -> LidarMasks {
     let poses = (POSE_REACH / POSE_SPACING) as usize;
     for n in 0..=poses {
         let origin = [n as f64 * POSE_SPACING, 0.0, 0.0];
-        sweep(&volume, origin, AZIMUTHS_SWEEP, |index, _| {
+        sweep(&volume, origin, AZIMUTHS_SWEEP, n as u64 + 1, |index, _| {
             observed[index] = true
         });
     }
@@ -67,9 +79,15 @@ pub fn scan(labels: &LabelGrid) -> LidarMasks {
     }
 }
 
-/// One 360 deg sweep from `origin`; `visit(index, solid)` for every voxel each ray reaches, up
-/// to and including the voxel it hits.
-fn sweep(volume: &Volume, origin: [f64; 3], azimuths: usize, mut visit: impl FnMut(usize, bool)) {
+/// One 360 deg sweep from `origin`; `visit(index, stopped)` for every voxel each ray reaches,
+/// up to and including the voxel that stops it (`stopped` = true there).
+fn sweep(
+    volume: &Volume,
+    origin: [f64; 3],
+    azimuths: usize,
+    salt: u64,
+    mut visit: impl FnMut(usize, bool),
+) {
     for beam in 0..BEAMS {
         let elev =
             (TOP_DEG + (BOTTOM_DEG - TOP_DEG) * beam as f64 / (BEAMS - 1) as f64).to_radians();
@@ -78,9 +96,12 @@ fn sweep(volume: &Volume, origin: [f64; 3], azimuths: usize, mut visit: impl FnM
             let az = std::f64::consts::TAU * (a as f64 + 0.5) / azimuths as f64;
             let (sa, ca) = az.sin_cos();
             let dir = [ce * ca, ce * sa, se];
+            let ray = hash(&[salt, beam as u64, a as u64]);
             volume.march(origin, dir, MAX_RANGE, |index, value| {
-                visit(index, value != 0);
-                value != 0
+                let stops = value != 0
+                    && (value != VEGETATION || unit(mix64(ray ^ index as u64)) >= FOLIAGE_PASS);
+                visit(index, stops);
+                stops
             });
         }
     }

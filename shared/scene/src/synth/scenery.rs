@@ -189,9 +189,9 @@ fn sidewalk(w: &mut World, g: &SideGeometry, rng: &mut Rng) {
         objects::sign(w, g.x(x), g.y(kerb), SIDEWALK_TOP, rng);
     }
     let p_trees = match s.zone {
-        Zone::Urban => 0.35,
-        Zone::Park => 0.7,
-        Zone::Suburban => 0.35,
+        Zone::Urban => 0.5,
+        Zone::Park => 0.8,
+        Zone::Suburban => 0.5,
         Zone::Rural => 0.0,
     };
     if s.sidewalk >= 2.4 && rng.chance(p_trees) {
@@ -252,7 +252,7 @@ fn plot(w: &mut World, g: &SideGeometry, rng: &mut Rng) {
         Zone::Suburban => {
             let garden = rng.range(3.0, 8.0);
             let drive = rng.range(x0 + 2.0, x1 - 5.0);
-            let boundary = rng.weighted(&[0.45, 0.45, 0.1]);
+            let boundary = rng.weighted(&[0.35, 0.55, 0.1]);
             for (a, b) in [(x0, drive), (drive + 3.0, x1)] {
                 if b - a < 0.5 {
                     continue;
@@ -303,7 +303,7 @@ fn plot(w: &mut World, g: &SideGeometry, rng: &mut Rng) {
                         rng,
                     );
                 }
-                for _ in 0..rng.below(4) {
+                for _ in 0..1 + rng.below(5) {
                     objects::bush(
                         w,
                         g.x(rng.range(x, x + len)),

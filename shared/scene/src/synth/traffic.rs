@@ -85,8 +85,8 @@ fn vehicle(
     };
     let x =
         cell as f64 * CELL + rng.range(0.5, CELL - size.length - 0.5) + size.length / 2.0 + shift;
-    // The ego's own place in its lane stays free.
-    if lane == 0 && x - size.length / 2.0 < 7.0 && x + size.length / 2.0 > -6.0 {
+    // The ego's own place in its lane stays free; a lead vehicle keeps at least 12 m.
+    if lane == 0 && x - size.length / 2.0 < 12.0 && x + size.length / 2.0 > -6.0 {
         return;
     }
     let y = street.lane_centre(lane) + rng.range(-0.3, 0.3);
