@@ -1,6 +1,6 @@
 //! GEMM against an f64 reference: every path, every weight dtype, every epilogue, odd shapes
 //! and strides, sizes around the SIMD width (16 / 8), the tile (12 / 6 / 4 rows, 32 columns)
-//! and the blocks (MC = 72, NC = 768, KC = 256) +-1.
+//! and the blocks (MC = 144, NC = 384, KC = 256) +-1.
 
 mod gemm_support;
 
@@ -9,9 +9,9 @@ use gemm_support::{EpiSpec, Problem, ResidualKind, check_all_paths, epi_strategy
 use proptest::prelude::*;
 
 /// Sizes of M around tile heights and the MC block.
-const EDGE_M: [usize; 12] = [0, 1, 3, 4, 5, 6, 7, 11, 12, 13, 71, 73];
+const EDGE_M: [usize; 12] = [0, 1, 3, 4, 5, 6, 7, 11, 12, 13, 143, 145];
 /// Sizes of N around the SIMD widths, the panel width and the NC block.
-const EDGE_N: [usize; 13] = [0, 1, 7, 8, 9, 15, 16, 17, 31, 32, 33, 64, 769];
+const EDGE_N: [usize; 13] = [0, 1, 7, 8, 9, 15, 16, 17, 31, 32, 33, 383, 385];
 /// Sizes of K around pairs and the KC block.
 const EDGE_K: [usize; 10] = [0, 1, 2, 3, 16, 17, 255, 256, 257, 513];
 
@@ -54,7 +54,7 @@ fn edge_sizes_of_each_dimension() {
         run((14, k, 33));
     }
     // Several MC x NC blocks and K blocks at once.
-    run((73, 257, 769));
+    run((145, 257, 385));
 }
 
 #[test]

@@ -25,8 +25,8 @@ fn one_and_two_threads_give_identical_bits() {
         shift: false,
         residual: ResidualKind::InPlace,
     };
-    // Several row blocks (MC = 72), column blocks (NC = 768) and K blocks (KC = 256).
-    let p = Problem::new(7, (200, 530, 800), (3, 1), spec);
+    // Several row blocks (MC = 144), column blocks (NC = 384) and K blocks (KC = 256).
+    let p = Problem::new(7, (300, 530, 800), (3, 1), spec);
     for dtype in DTYPES {
         let w = p.pack(dtype);
         for isa in Isa::available() {

@@ -5,14 +5,14 @@ use std::arch::x86_64::*;
 
 use super::NR;
 use super::epilogue::{Activation, GELU_2C, GELU_A};
-use super::tile::{Tile, W_BF16, W_F16, W_F32};
+use super::tile::{Tile, W_BF16, W_F32};
 
 /// Rows per tile.
 pub(crate) const MR: usize = 6;
 
 type Acc = [[__m256; 2]; MR];
 
-/// The microkernel for weights stored as `W` (f32, f16, or bf16 widened in registers).
+/// The microkernel for weights stored as `W` (f32, or bf16 widened in registers).
 ///
 /// # Safety
 /// See [`super::tile::Microkernel`]; the CPU must support AVX2, FMA and F16C.
@@ -53,13 +53,6 @@ unsafe fn half_tile<const W: u8>(t: &Tile, half: usize) {
                 W_F32 => {
                     let p = (t.b as *const f32).add(kk * NR + col);
                     [_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))]
-                }
-                W_F16 => {
-                    let p = (t.b as *const u16).add(kk * NR + col) as *const __m128i;
-                    [
-                        _mm256_cvtph_ps(_mm_loadu_si128(p)),
-                        _mm256_cvtph_ps(_mm_loadu_si128(p.add(1))),
-                    ]
                 }
                 W_BF16 => {
                     let p = (t.b as *const u16).add((kk / 2) * 2 * NR + col * 2) as *const __m256i;

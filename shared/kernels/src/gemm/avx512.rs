@@ -1,18 +1,18 @@
-//! AVX-512 microkernels: 12 rows x 32 columns (24 zmm accumulators), f32 / f16 / bf16 weights,
+//! AVX-512 microkernels: 12 rows x 32 columns (24 zmm accumulators), f32 / bf16 weights,
 //! and the `vdpbf16ps` kernel for bf16 x bf16.
 
 use std::arch::x86_64::*;
 
 use super::NR;
 use super::epilogue::{Activation, GELU_2C, GELU_A};
-use super::tile::{Tile, W_BF16, W_F16, W_F32};
+use super::tile::{Tile, W_BF16, W_F32};
 
 /// Rows per tile.
 pub(crate) const MR: usize = 12;
 
 type Acc = [[__m512; 2]; MR];
 
-/// The f32-compute microkernel for weights stored as `W` (f32, f16 or bf16 widened in registers).
+/// The f32-compute microkernel for weights stored as `W` (f32, or bf16 widened in registers).
 ///
 /// # Safety
 /// See [`super::tile::Microkernel`]; the CPU must support AVX-512 F/BW/DQ/VL, F16C and FMA.
@@ -28,7 +28,9 @@ pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
         }
         let mut a = t.a as *const f32;
         let mut b = t.b;
+        let pair_bytes = 2 * NR * if W == W_F32 { 4 } else { 2 };
         for _ in 0..t.kb / 2 {
+            prefetch_b(b, pair_bytes);
             for parity in 0..2 {
                 let [b0, b1] = load_b::<W>(b, parity, hi_mask);
                 for (r, row) in acc.iter_mut().enumerate() {
@@ -38,7 +40,7 @@ pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
                 }
                 a = a.add(MR);
             }
-            b = b.add(2 * NR * if W == W_F32 { 4 } else { 2 });
+            b = b.add(pair_bytes);
         }
         finish(t, &acc);
     }
@@ -57,13 +59,6 @@ unsafe fn load_b<const W: u8>(b: *const u8, parity: usize, hi_mask: __m512i) -> 
             W_F32 => {
                 let p = (b as *const f32).add(parity * NR);
                 [_mm512_loadu_ps(p), _mm512_loadu_ps(p.add(16))]
-            }
-            W_F16 => {
-                let p = (b as *const __m256i).add(parity * 2);
-                [
-                    _mm512_cvtph_ps(_mm256_loadu_si256(p)),
-                    _mm512_cvtph_ps(_mm256_loadu_si256(p.add(1))),
-                ]
             }
             W_BF16 => {
                 let p = b as *const __m512i;
@@ -101,6 +96,7 @@ pub(crate) unsafe fn kernel_dpbf16(t: &Tile) {
         }
         let mut b = t.b as *const __m512i;
         for kp in 0..pairs {
+            prefetch_b(b as *const u8, 128);
             let b0: __m512bh = std::mem::transmute(_mm512_loadu_si512(b));
             let b1: __m512bh = std::mem::transmute(_mm512_loadu_si512(b.add(1)));
             for (r, row) in acc.iter_mut().enumerate() {
@@ -111,6 +107,21 @@ pub(crate) unsafe fn kernel_dpbf16(t: &Tile) {
             b = b.add(2);
         }
         finish(t, &acc);
+    }
+}
+
+/// How far ahead of the K pair being multiplied the weights are prefetched.
+const PREFETCH_PAIRS: usize = 6;
+
+/// Prefetches the weights `PREFETCH_PAIRS` K pairs ahead (past the slice end this only touches
+/// later rows of the same panel, which stay inside the packed buffer or are never dereferenced:
+/// prefetches do not fault).
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn prefetch_b(b: *const u8, pair_bytes: usize) {
+    let ahead = b.wrapping_add(PREFETCH_PAIRS * pair_bytes) as *const i8;
+    for line in (0..pair_bytes).step_by(64) {
+        _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(line));
     }
 }
 

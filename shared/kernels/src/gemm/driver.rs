@@ -13,16 +13,16 @@ use half::bf16;
 use rayon::prelude::*;
 
 use super::packed::{Line, PackedWeights, WeightDtype, zeroed_lines};
-use super::tile::{Microkernel, Tile, TileEpilogue, W_BF16, W_F16, W_F32};
+use super::tile::{Microkernel, Tile, TileEpilogue, W_BF16, W_F32};
 use super::{Epilogue, NR, Residual, scalar};
 use crate::Isa;
 
 /// K block: the depth of one microkernel call (even).
 pub(crate) const KC: usize = 256;
 /// Rows of C per task (a multiple of every path's MR).
-pub(crate) const MC: usize = 72;
+pub(crate) const MC: usize = 144;
 /// Columns of C per task (a multiple of NR).
-pub(crate) const NC: usize = 768;
+pub(crate) const NC: usize = 384;
 
 /// How A is stored once packed.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -107,8 +107,7 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
         use super::{avx2, avx512};
         let avx512 = |dtype| -> Microkernel {
             match dtype {
-                WeightDtype::F32 => avx512::kernel::<W_F32>,
-                WeightDtype::F16 => avx512::kernel::<W_F16>,
+                WeightDtype::F32 | WeightDtype::F16 => avx512::kernel::<W_F32>,
                 WeightDtype::Bf16 => avx512::kernel::<W_BF16>,
             }
         };
@@ -123,8 +122,7 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
             (Isa::Avx512 | Isa::Avx512Bf16, _) => return f32a(avx512::MR, avx512(dtype)),
             (Isa::Avx2, _) => {
                 let kernel: Microkernel = match dtype {
-                    WeightDtype::F32 => avx2::kernel::<W_F32>,
-                    WeightDtype::F16 => avx2::kernel::<W_F16>,
+                    WeightDtype::F32 | WeightDtype::F16 => avx2::kernel::<W_F32>,
                     WeightDtype::Bf16 => avx2::kernel::<W_BF16>,
                 };
                 return f32a(avx2::MR, kernel);
@@ -133,8 +131,7 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
         }
     }
     let kernel: Microkernel = match dtype {
-        WeightDtype::F32 => scalar::kernel::<W_F32>,
-        WeightDtype::F16 => scalar::kernel::<W_F16>,
+        WeightDtype::F32 | WeightDtype::F16 => scalar::kernel::<W_F32>,
         WeightDtype::Bf16 => scalar::kernel::<W_BF16>,
     };
     f32a(scalar::MR, kernel)
@@ -145,6 +142,8 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
 struct Workspace {
     a: Vec<Line>,
     acc: Vec<Line>,
+    /// One f16 weight slice widened to f32, shared by the tiles of a column panel.
+    wide: Vec<Line>,
 }
 
 thread_local! {
@@ -229,13 +228,17 @@ unsafe fn run_block<T: ActivationElem>(
         pack_a(isa, choice, p, i0, rows, k0, kb.min(k - k0), kb, abuf);
         for jp in 0..col_panels {
             let n0 = j0 + jp * NR;
+            let mut b = p.w.panel_ptr(n0 / NR, k0);
+            if p.w.dtype() == WeightDtype::F16 {
+                b = widen_f16(b, kb, &mut ws.wide);
+            }
             for ip in 0..row_panels {
                 let r0 = i0 + ip * choice.mr;
                 let tile_index = jp * row_panels + ip;
                 let tile = Tile {
                     kb,
                     a: abuf[ip * choice.mr * kb * esize..].as_ptr(),
-                    b: p.w.panel_ptr(n0 / NR, k0),
+                    b,
                     rows: choice.mr.min(p.m - r0),
                     cols: NR.min(n - n0),
                     // SAFETY: inside the scratch block grown above for all its tiles.
@@ -251,6 +254,19 @@ unsafe fn run_block<T: ActivationElem>(
             }
         }
     }
+}
+
+/// Widens the f16 weight slice at `b` (`kb` rows of a panel) into `buf` as f32, same layout,
+/// and returns the f32 slice: the conversion is paid once per slice, not once per tile.
+fn widen_f16(b: *const u8, kb: usize, buf: &mut Vec<Line>) -> *const u8 {
+    use half::slice::HalfFloatSliceExt;
+    let len = kb * NR;
+    // SAFETY: a panel holds at least `kb` rows of NR f16 from `b` on (PackedWeights' layout),
+    // and packed buffers are 64-byte aligned, so `b` is 2-byte aligned.
+    let src = unsafe { std::slice::from_raw_parts(b as *const half::f16, len) };
+    let dst: &mut [f32] = bytemuck::cast_slice_mut(grow(buf, len * 4));
+    src.convert_to_f32_slice(dst);
+    dst.as_ptr() as *const u8
 }
 
 /// Packs rows `i0..i0 + rows`, columns `k0..k0 + valid` of A into `dst` as panels of MR rows,

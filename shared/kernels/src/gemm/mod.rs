@@ -12,8 +12,9 @@
 //! W is cut into panels of [`NR`] = 32 columns (the last one zero-padded), each holding all K
 //! rows (K rounded up to even). f32 and f16 panels are row-major (`k * 32 + j`); bf16 panels
 //! interleave K in pairs (`(k / 2) * 64 + 2 * j + k % 2`), the operand layout of `vdpbf16ps`. The
-//! format is the same for every [`Isa`]. f16 weights stay f16 in memory (half the bytes) and are
-//! widened in the microkernel with `vcvtph2ps`.
+//! format is the same for every [`Isa`]. f16 weights stay f16 in memory (half the bytes); each
+//! K block of a panel is widened to f32 (`vcvtph2ps`, via `half`) into a thread-local slice once
+//! and then shared by all the row tiles of the block, so the conversion costs about 1%.
 //!
 //! # Numerics
 //! - f32 and f16 weights: f32 multiply-accumulate.
@@ -21,7 +22,7 @@
 //!   are accumulated in f32 (`vdpbf16ps` on [`Isa::Avx512Bf16`], widened f32 FMAs elsewhere).
 //!
 //! # Blocking, threads and memory
-//! Goto/BLIS style: rayon tasks own MC x NC = 72 x 768 blocks of C, K runs in blocks of KC = 256,
+//! Goto/BLIS style: rayon tasks own MC x NC = 144 x 384 blocks of C, K runs in blocks of KC = 256,
 //! the AVX-512 microkernel computes 12 x 32 tiles (24 zmm accumulators), AVX2 6 x 16. Rows of A
 //! are packed per block into a **thread-local buffer that grows once per thread** (no allocation
 //! on later calls of the same or smaller size); accumulators between K blocks are parked in a

@@ -1,10 +1,8 @@
 //! Portable scalar microkernel: the reference path and the fallback on any CPU.
 
-use half::f16;
-
 use super::NR;
 use super::epilogue::activate;
-use super::tile::{Tile, W_BF16, W_F16, W_F32};
+use super::tile::{Tile, W_BF16, W_F32};
 
 /// Rows per tile.
 pub(crate) const MR: usize = 4;
@@ -18,7 +16,6 @@ unsafe fn weight<const W: u8>(b: *const u8, kk: usize, j: usize) -> f32 {
     unsafe {
         match W {
             W_F32 => *(b as *const f32).add(kk * NR + j),
-            W_F16 => f16::from_bits(*(b as *const u16).add(kk * NR + j)).to_f32(),
             W_BF16 => {
                 let bits = *(b as *const u16).add((kk / 2) * 2 * NR + j * 2 + kk % 2);
                 f32::from_bits(u32::from(bits) << 16)

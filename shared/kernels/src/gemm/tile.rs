@@ -4,8 +4,6 @@ use super::epilogue::Activation;
 
 /// Weight storage selector of a microkernel (const generic): f32.
 pub(crate) const W_F32: u8 = 0;
-/// Weight storage selector of a microkernel (const generic): f16, converted in the kernel.
-pub(crate) const W_F16: u8 = 1;
 /// Weight storage selector of a microkernel (const generic): bf16 pairs, widened to f32 in the
 /// kernel (paths without `vdpbf16ps`).
 pub(crate) const W_BF16: u8 = 2;
@@ -39,7 +37,8 @@ pub(crate) struct Tile {
     /// kernel bf16 pairs, pair `(r, k / 2)` (4 bytes) at `(k / 2) * mr + r`. Rows past `rows` and
     /// columns past K are zero.
     pub a: *const u8,
-    /// The weight panel at this block's first K row (see `PackedWeights`).
+    /// The weight panel at this block's first K row (see `PackedWeights`); f16 panels arrive
+    /// here already widened to f32 (same layout).
     pub b: *const u8,
     /// Valid rows of the tile (`1..=mr`).
     pub rows: usize,
