@@ -86,6 +86,9 @@ use pack::Layout;
 pub trait Element: Copy + Send + Sync + 'static {
     /// The value as f32 (exact for both types).
     fn to_f32(self) -> f32;
+
+    /// The bits of the value rounded to bf16 (round to nearest even; exact for bf16).
+    fn to_bf16_bits(self) -> u16;
 }
 
 impl Element for f32 {
@@ -93,12 +96,22 @@ impl Element for f32 {
     fn to_f32(self) -> f32 {
         self
     }
+
+    #[inline(always)]
+    fn to_bf16_bits(self) -> u16 {
+        bf16::from_f32(self).to_bits()
+    }
 }
 
 impl Element for bf16 {
     #[inline(always)]
     fn to_f32(self) -> f32 {
         bf16::to_f32(self)
+    }
+
+    #[inline(always)]
+    fn to_bf16_bits(self) -> u16 {
+        self.to_bits()
     }
 }
 

@@ -102,11 +102,11 @@ impl Layout {
     }
 }
 
-/// Two values as one bf16-pair word (`lo` in the low half).
+/// Up to two values as one bf16-pair word (the first in the low half; a missing second is 0).
 #[inline(always)]
-fn pair(lo: f32, hi: f32) -> f32 {
-    let lo = half::bf16::from_f32(lo).to_bits() as u32;
-    let hi = half::bf16::from_f32(hi).to_bits() as u32;
+fn pair<T: Element>(values: &[T]) -> f32 {
+    let lo = values[0].to_bf16_bits() as u32;
+    let hi = values.get(1).map_or(0, |x| x.to_bf16_bits()) as u32;
     f32::from_bits(lo | (hi << 16))
 }
 
@@ -132,70 +132,59 @@ pub(super) fn pack<T: Element>(
         *b = if valid(j) { 0.0 } else { f32::NEG_INFINITY };
     }
 
-    if l.q_row > 0 && attn.queries > 0 {
+    if attn.queries > 0 {
         qw.par_chunks_mut(l.q_row).enumerate().for_each(|(i, dst)| {
             let (h, row) = (i / attn.queries, i % attn.queries);
             let src = &q.data[row * q.row_stride + h * dh..][..dh];
             match l.format {
-                Format::F32 => {
-                    for (d, s) in dst.iter_mut().zip(src) {
-                        *d = l.value(*s);
-                    }
-                }
-                Format::Bf16Pairs => {
-                    for (p, d) in dst.iter_mut().enumerate() {
-                        let hi = src.get(2 * p + 1).map_or(0.0, |x| x.to_f32());
-                        *d = pair(src[2 * p].to_f32(), hi);
-                    }
-                }
+                Format::F32 => dst.iter_mut().zip(src).for_each(|(d, s)| *d = l.value(*s)),
+                Format::Bf16Pairs => dst
+                    .iter_mut()
+                    .zip(src.chunks(2))
+                    .for_each(|(d, s)| *d = pair(s)),
             }
         });
     }
 
     let panels = l.keys_pad / 16;
-    if panels > 0 {
-        kw.par_chunks_mut(l.q_row * 16)
-            .enumerate()
-            .for_each(|(t, dst)| {
-                let (h, panel) = (t / panels, t % panels);
-                for lane in 0..16 {
-                    let j = panel * 16 + lane;
-                    let src = valid(j).then(|| &k.data[j * k.row_stride + h * dh..][..dh]);
-                    for w in 0..l.q_row {
-                        dst[w * 16 + lane] = match (src, l.format) {
-                            (None, _) => 0.0,
-                            (Some(src), Format::F32) => l.value(src[w]),
-                            (Some(src), Format::Bf16Pairs) => {
-                                let hi = src.get(2 * w + 1).map_or(0.0, |x| x.to_f32());
-                                pair(src[2 * w].to_f32(), hi)
-                            }
-                        };
-                    }
-                }
-            });
-
-        let rows_per_head = l.v_head / l.dh16;
-        vw.par_chunks_mut(l.dh16).enumerate().for_each(|(i, dst)| {
-            let (h, row) = (i / rows_per_head, i % rows_per_head);
-            let key_row = |j: usize| valid(j).then(|| &v.data[j * v.row_stride + h * dh..][..dh]);
+    if panels == 0 {
+        return;
+    }
+    kw.par_chunks_mut(l.q_row * 16)
+        .enumerate()
+        .for_each(|(t, dst)| {
+            let (h, panel) = (t / panels, t % panels);
             dst.fill(0.0);
-            match l.format {
-                Format::F32 => {
-                    if let Some(src) = key_row(row) {
-                        for (d, s) in dst.iter_mut().zip(src) {
-                            *d = l.value(*s);
-                        }
-                    }
-                }
-                Format::Bf16Pairs => {
-                    let (lo, hi) = (key_row(2 * row), key_row(2 * row + 1));
-                    for (d, w) in dst[..dh].iter_mut().enumerate() {
-                        let lo = lo.map_or(0.0, |s| s[d].to_f32());
-                        let hi = hi.map_or(0.0, |s| s[d].to_f32());
-                        *w = pair(lo, hi);
-                    }
+            for lane in (0..16).filter(|&lane| valid(panel * 16 + lane)) {
+                let j = panel * 16 + lane;
+                let src = &k.data[j * k.row_stride + h * dh..][..dh];
+                let column = dst[lane..].iter_mut().step_by(16);
+                match l.format {
+                    Format::F32 => column.zip(src).for_each(|(d, s)| *d = l.value(*s)),
+                    Format::Bf16Pairs => column.zip(src.chunks(2)).for_each(|(d, s)| *d = pair(s)),
                 }
             }
         });
-    }
+
+    let rows_per_head = l.v_head / l.dh16;
+    vw.par_chunks_mut(l.dh16).enumerate().for_each(|(i, dst)| {
+        let (h, row) = (i / rows_per_head, i % rows_per_head);
+        let key_row = |j: usize| valid(j).then(|| &v.data[j * v.row_stride + h * dh..][..dh]);
+        dst.fill(0.0);
+        match l.format {
+            Format::F32 => {
+                if let Some(src) = key_row(row) {
+                    dst.iter_mut().zip(src).for_each(|(d, s)| *d = l.value(*s));
+                }
+            }
+            Format::Bf16Pairs => {
+                let (lo, hi) = (key_row(2 * row), key_row(2 * row + 1));
+                for (d, w) in dst[..dh].iter_mut().enumerate() {
+                    let lo = lo.map_or(0, |s| s[d].to_bf16_bits()) as u32;
+                    let hi = hi.map_or(0, |s| s[d].to_bf16_bits()) as u32;
+                    *w = f32::from_bits(lo | (hi << 16));
+                }
+            }
+        }
+    });
 }
