@@ -27,21 +27,11 @@ from safetensors.numpy import save_file
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from flowssc_ref import Config, FlowSSC, NoiseStream  # noqa: E402
 from flowssc_ref.coarse import preprocess  # noqa: E402
+from flowssc_ref.calib import P2, TR  # noqa: E402
 from flowssc_ref.noise import mix64  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "shared" / "model" / "tests" / "data"
-
-# KITTI odometry sequence 08 (semantickitti notes).
-P2 = np.array([[707.0912, 0, 601.8873, 46.88783], [0, 707.0912, 183.1104, 0.1178601], [0, 0, 1, 0.006203223]])
-TR = np.array(
-    [
-        [-1.857739385241e-03, -9.999659513510e-01, -8.039975204516e-03, -4.784029760483e-03],
-        [-6.481465826011e-03, 8.051860151134e-03, -9.999466081774e-01, -7.337429464231e-02],
-        [9.999773098287e-01, -1.805528627661e-03, -6.496203536139e-03, -3.339968064433e-01],
-    ]
-)
-
 
 def synthetic_frame(h: int = 376, w: int = 1241) -> np.ndarray:
     """A smooth deterministic RGB frame (sky, road, stripes) as u8 [h, w, 3]."""
