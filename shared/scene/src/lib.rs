@@ -7,14 +7,17 @@
 
 pub mod calib;
 pub mod camera;
+pub mod coarse;
 pub mod downsample;
 pub mod error;
 pub mod grid;
+pub mod image_io;
 pub mod kitti;
 pub mod labels;
 pub mod metrics;
 pub mod npy;
 pub mod render;
+pub mod submission;
 pub mod synth;
 pub mod voxel_io;
 
