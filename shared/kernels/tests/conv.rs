@@ -210,7 +210,8 @@ proptest! {
 
     #[test]
     fn transposed_conv_matches_scatter_definition(
-        in_dims in [1_usize..=6, 1_usize..=6, 1_usize..=6],
+        // Y up to 13 so that rayon tasks span several input rows.
+        in_dims in [1_usize..=6, 1_usize..=13, 1_usize..=6],
         cin in proptest::sample::select(&CHANNELS[..]),
         cout in proptest::sample::select(&CHANNELS[..]),
         factor in prop_oneof![Just([2_usize, 2, 2]), Just([1, 2, 2]), Just([2, 1, 2])],

@@ -127,7 +127,6 @@ impl ArgmaxHead {
         labels: &mut [u8],
         logits: Option<&mut [f32]>,
     ) {
-        let _ = isa;
         let mr = kernel.mr;
         let classes = self.classes();
         let chunk = labels.len().div_ceil(mr).div_ceil(TARGET_TASKS) * mr;
@@ -138,7 +137,7 @@ impl ArgmaxHead {
                 row_len,
                 zero: zero.get(),
             };
-            self.run_chunk(kernel, b, rows, index * chunk, labels, logits);
+            self.run_chunk(isa, kernel, b, rows, index * chunk, labels, logits);
         };
         match logits {
             Some(logits) => labels
@@ -154,8 +153,10 @@ impl ArgmaxHead {
     }
 
     /// Labels voxels `first .. first + labels.len()`.
+    #[allow(clippy::too_many_arguments)]
     fn run_chunk<E>(
         &self,
+        isa: Isa,
         kernel: Micro<E>,
         b: &[E],
         rows: Rows<'_, E>,
@@ -203,7 +204,7 @@ impl ArgmaxHead {
                     for (value, &bias) in row.iter_mut().zip(&self.bias) {
                         *value += bias;
                     }
-                    labels[tile + m] = first_argmax(row) as u8;
+                    labels[tile + m] = argmax_row(isa, row) as u8;
                     if let Some(logits) = logits.as_deref_mut() {
                         logits[(tile + m) * classes..(tile + m + 1) * classes].copy_from_slice(row);
                     }
@@ -218,6 +219,52 @@ struct Rows<'a, E> {
     input: &'a [E],
     row_len: usize,
     zero: *const E,
+}
+
+/// [`first_argmax`] on the fastest path for `isa`.
+fn argmax_row(isa: Isa, values: &[f32]) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if values.len() <= 2 * PANEL && isa >= Isa::Avx512 {
+        // SAFETY: the ISA is supported; at most 32 values are read, under masks.
+        return unsafe { x86::first_argmax_32(values) };
+    }
+    let _ = isa;
+    first_argmax(values)
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    /// [`super::first_argmax`] of at most 32 values with AVX-512 masks, branch-free but for
+    /// the NaN case.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F; `1 <= values.len() <= 32`.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn first_argmax_32(values: &[f32]) -> usize {
+        let n = values.len();
+        debug_assert!((1..=32).contains(&n));
+        let lo_mask = ((1_u32 << n.min(16)) - 1) as u16;
+        let hi_mask = ((1_u32 << n.saturating_sub(16)) - 1) as u16;
+        let neg = _mm512_set1_ps(f32::NEG_INFINITY);
+        // SAFETY: the masks only enable lanes below `n`.
+        let (lo, hi) = unsafe {
+            (
+                _mm512_mask_loadu_ps(neg, lo_mask, values.as_ptr()),
+                _mm512_mask_loadu_ps(neg, hi_mask, values.as_ptr().wrapping_add(16)),
+            )
+        };
+        let nan = u32::from(_mm512_mask_cmp_ps_mask::<_CMP_UNORD_Q>(lo_mask, lo, lo))
+            | (u32::from(_mm512_mask_cmp_ps_mask::<_CMP_UNORD_Q>(hi_mask, hi, hi)) << 16);
+        if nan != 0 {
+            return nan.trailing_zeros() as usize;
+        }
+        let max = _mm512_set1_ps(_mm512_reduce_max_ps(_mm512_max_ps(lo, hi)));
+        let equal = u32::from(_mm512_mask_cmp_ps_mask::<_CMP_EQ_OQ>(lo_mask, lo, max))
+            | (u32::from(_mm512_mask_cmp_ps_mask::<_CMP_EQ_OQ>(hi_mask, hi, max)) << 16);
+        equal.trailing_zeros() as usize
+    }
 }
 
 /// Index of the first maximum; a NaN counts as the maximum (its first occurrence).
@@ -235,7 +282,34 @@ pub(crate) fn first_argmax(values: &[f32]) -> usize {
 
 #[cfg(test)]
 mod tests {
-    use super::first_argmax;
+    use super::{argmax_row, first_argmax};
+    use crate::Isa;
+
+    #[test]
+    fn simd_argmax_equals_scalar_argmax() {
+        let mut state = 7_u32;
+        for n in 1..=40 {
+            for case in 0..200 {
+                let values: Vec<f32> = (0..n)
+                    .map(|_| {
+                        state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                        match (state >> 24) % 16 {
+                            0 if case % 5 == 0 => f32::NAN,
+                            1 => f32::NEG_INFINITY,
+                            _ => ((state >> 28) as f32) - 8.0, // many ties
+                        }
+                    })
+                    .collect();
+                for isa in Isa::available() {
+                    assert_eq!(
+                        argmax_row(isa, &values),
+                        first_argmax(&values),
+                        "{isa} {values:?}"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn argmax_takes_the_first_maximum_and_nan_wins() {

@@ -8,12 +8,24 @@ use rayon::prelude::*;
 
 use super::bf16::ConvWorkspace;
 use super::direct::{SharedPtr, TARGET_TASKS};
-use super::epilogue::{Activation, Residual};
+use super::epilogue::{Activation, Residual, ResidualAt};
 use super::error::{ConvError, check_len};
 use super::micro::{MAX_MR, bf16_kernel, f32_kernel};
 use super::pack::{PanelData, Panels, WeightDtype, bias_or_zeros};
 use super::tile::{TileGemm, with_tables};
 use crate::Isa;
+
+/// One rayon task of [`ConvTranspose::run`].
+struct Task {
+    /// Output slab `x'`.
+    slab: usize,
+    /// First input `y` row.
+    y0: usize,
+    /// Input `y` rows.
+    rows: usize,
+    /// Offset of the task's first output element.
+    offset: usize,
+}
 
 /// A transposed convolution whose kernel equals its stride (no overlap, no padding), with
 /// packed weights and a fused epilogue. Output dims are `input dims * factor`.
@@ -164,7 +176,8 @@ impl ConvTranspose {
         Ok(())
     }
 
-    /// Splits the output into chunks of whole output `(x, y)` rows and computes each.
+    /// Splits the output into slabs `x'` and each slab into chunks of whole input `y` rows
+    /// (chunk sizes depend on the shape only), and computes each chunk.
     #[allow(clippy::too_many_arguments)]
     fn run<E: Sync>(
         &self,
@@ -178,56 +191,97 @@ impl ConvTranspose {
     ) {
         let cout = self.out_channels;
         let [f0, f1, f2] = self.factor;
-        let out_row_len = in_dims[2] * f2 * cout;
-        let out_rows = output.len() / out_row_len;
-        let rows_per_task = out_rows.div_ceil(TARGET_TASKS);
-        let mr = gemm.kernel.mr;
+        let out_z = in_dims[2] * f2;
+        let slab_len = in_dims[1] * f1 * out_z * cout;
+        let slabs = in_dims[0] * f0;
+        let groups = TARGET_TASKS.div_ceil(slabs);
+        let rows_per_task = in_dims[1].div_ceil(groups);
+        let chunk_len = rows_per_task * f1 * out_z * cout;
         let zero = SharedPtr(zero);
         output
-            .par_chunks_mut(rows_per_task * out_row_len)
+            .par_chunks_mut(slab_len)
             .enumerate()
-            .for_each(|(task, chunk)| {
-                let zero = zero.get();
-                with_tables(1, mr, |tables| {
-                    for (r, out_row) in chunk.chunks_exact_mut(out_row_len).enumerate() {
-                        let row = task * rows_per_task + r;
-                        let (xo, yo) = (row / (in_dims[1] * f1), row % (in_dims[1] * f1));
-                        let (x, a, y, b) = (xo / f0, xo % f0, yo / f1, yo % f1);
-                        let in_row = (x * in_dims[1] + y) * in_dims[2];
-                        let out_base = out_row.as_mut_ptr();
-                        let res_base =
-                            residual.map(|res| (res.data[row * out_row_len..].as_ptr(), res.at));
-                        for z0 in (0..in_dims[2]).step_by(mr) {
-                            let m_valid = mr.min(in_dims[2] - z0);
-                            for m in 0..mr {
-                                tables.rows[m] = if m < m_valid {
-                                    input[(in_row + z0 + m) * row_len..].as_ptr() as usize
-                                } else {
-                                    zero as usize
-                                };
-                            }
-                            for c in 0..f2 {
-                                tables.taps[0] = ((a * f1 + b) * f2 + c) as u32;
-                                let mut rows = [std::ptr::null_mut(); MAX_MR];
-                                let mut res_rows = [std::ptr::null(); MAX_MR];
-                                for m in 0..m_valid {
-                                    let offset = ((z0 + m) * f2 + c) * cout;
-                                    // SAFETY: output z `(z0 + m) * f2 + c` is inside this row.
-                                    rows[m] = unsafe { out_base.add(offset) };
-                                    if let Some((res, _)) = res_base {
-                                        // SAFETY: the residual has the output's layout.
-                                        res_rows[m] = unsafe { res.add(offset) };
-                                    }
-                                }
-                                let res = res_base.map(|(_, at)| (res_rows, at));
-                                // SAFETY: one tap entry of `mr` input rows (or the zero row) of
-                                // `row_len` elements; output rows are distinct voxels of this
-                                // task's chunk.
-                                unsafe { gemm.tile(tables, 1, rows, res, m_valid) };
+            .for_each(|(slab, slab_out)| {
+                slab_out
+                    .par_chunks_mut(chunk_len)
+                    .enumerate()
+                    .for_each(|(group, chunk)| {
+                        let task = Task {
+                            slab,
+                            y0: group * rows_per_task,
+                            rows: chunk.len() / (f1 * out_z * cout),
+                            offset: slab * slab_len + group * chunk_len,
+                        };
+                        let residual = residual.map(|r| (&r.data[task.offset..], r.at));
+                        self.run_task(
+                            gemm,
+                            input,
+                            row_len,
+                            zero.get(),
+                            in_dims,
+                            &task,
+                            residual,
+                            chunk,
+                        );
+                    });
+            });
+    }
+
+    /// One task: input rows `y0 .. y0 + rows` of input slab `slab / fX`, children of slab
+    /// offset `slab % fX`, written to `chunk` (and read from `residual`, both starting at the
+    /// chunk's first element).
+    #[allow(clippy::too_many_arguments)]
+    fn run_task<E>(
+        &self,
+        gemm: &TileGemm<'_, E>,
+        input: &[E],
+        row_len: usize,
+        zero: *const E,
+        in_dims: [usize; 3],
+        task: &Task,
+        residual: Option<(&[f32], ResidualAt)>,
+        chunk: &mut [f32],
+    ) {
+        let cout = self.out_channels;
+        let [f0, f1, f2] = self.factor;
+        let mr = gemm.kernel.mr;
+        let (x, a) = (task.slab / f0, task.slab % f0);
+        let z_len = in_dims[2];
+        let out_z = z_len * f2;
+        let first = (x * in_dims[1] + task.y0) * z_len;
+        let positions = task.rows * z_len;
+        let out_base = chunk.as_mut_ptr();
+        with_tables(1, mr, |tables| {
+            for t0 in (0..positions).step_by(mr) {
+                let m_valid = mr.min(positions - t0);
+                for (m, slot) in tables.rows.iter_mut().take(mr).enumerate() {
+                    *slot = if m < m_valid {
+                        input[(first + t0 + m) * row_len..].as_ptr() as usize
+                    } else {
+                        zero as usize
+                    };
+                }
+                for b in 0..f1 {
+                    for c in 0..f2 {
+                        tables.taps[0] = ((a * f1 + b) * f2 + c) as u32;
+                        let mut rows = [std::ptr::null_mut(); MAX_MR];
+                        let mut res_rows = [std::ptr::null(); MAX_MR];
+                        for m in 0..m_valid {
+                            let (y, z) = ((t0 + m) / z_len, (t0 + m) % z_len);
+                            let offset = ((y * f1 + b) * out_z + z * f2 + c) * cout;
+                            // SAFETY: output `(y f1 + b, z f2 + c)` lies inside this chunk.
+                            rows[m] = unsafe { out_base.add(offset) };
+                            if let Some((res, _)) = residual {
+                                res_rows[m] = res[offset..].as_ptr();
                             }
                         }
+                        let res = residual.map(|(_, at)| (res_rows, at));
+                        // SAFETY: one tap entry of `mr` input rows (or the zero row) of
+                        // `row_len` elements; output rows are distinct voxels of this chunk.
+                        unsafe { gemm.tile(tables, 1, rows, res, m_valid) };
                     }
-                });
-            });
+                }
+            }
+        });
     }
 }
