@@ -176,7 +176,12 @@ unsafe fn finish(t: &Tile, acc: &Acc) {
                     let res = _mm512_maskz_loadu_ps(masks[c], e.res.add(r * e.res_ld + c * 16));
                     v = _mm512_add_ps(res, v);
                 }
-                _mm512_mask_storeu_ps(e.c.add(r * e.ldc + c * 16), masks[c], v);
+                let dst = e.c.add(r * e.ldc + c * 16);
+                if masks[c] == 0xFFFF {
+                    _mm512_storeu_ps(dst, v);
+                } else {
+                    _mm512_mask_storeu_ps(dst, masks[c], v);
+                }
             }
         }
     }
@@ -249,11 +254,18 @@ pub(crate) unsafe fn f32_to_bf16_row(src: &[f32], dst: &mut [u16]) {
     while i < src.len() {
         let n = (src.len() - i).min(16);
         let mask = col_mask(n);
-        // SAFETY: the masks keep loads and stores within `src[i..i + n]` and `dst[i..i + n]`.
+        // SAFETY: full chunks stay within `src[i..i + 16]` / `dst[i..i + 16]`, the masks keep
+        // the tail's loads and stores within `src[i..i + n]` and `dst[i..i + n]`.
         unsafe {
-            let v = _mm512_maskz_loadu_ps(mask, src.as_ptr().add(i));
-            let h: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(v));
-            _mm256_mask_storeu_epi16(dst.as_mut_ptr().add(i) as *mut i16, mask, h);
+            let (from, to) = (src.as_ptr().add(i), dst.as_mut_ptr().add(i));
+            if n == 16 {
+                let h: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(_mm512_loadu_ps(from)));
+                _mm256_storeu_si256(to as *mut __m256i, h);
+            } else {
+                let v = _mm512_maskz_loadu_ps(mask, from);
+                let h: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(v));
+                _mm256_mask_storeu_epi16(to as *mut i16, mask, h);
+            }
         }
         i += n;
     }

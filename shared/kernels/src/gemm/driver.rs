@@ -17,8 +17,12 @@ use super::tile::{Microkernel, Tile, TileEpilogue, W_BF16, W_F32};
 use super::{Epilogue, NR, Residual, scalar};
 use crate::Isa;
 
-/// K block: the depth of one microkernel call (even).
+/// K block of the f32-compute kernels: the depth of one microkernel call (even). 128 (a weight
+/// slice that fits L1 next to the A panel) measured no faster than 256 here, and costs more
+/// accumulator parking at K = 3072.
 pub(crate) const KC: usize = 256;
+/// K block of the `vdpbf16ps` kernel.
+pub(crate) const KC_BF16: usize = 256;
 /// Rows of C per task (a multiple of every path's MR).
 pub(crate) const MC: usize = 144;
 /// Columns of C per task (a multiple of NR).
@@ -88,6 +92,7 @@ impl ActivationElem for bf16 {
 /// The microkernel of one (path, weight type): rows per tile, A packing, the function.
 struct Choice {
     mr: usize,
+    kc: usize,
     packed_a: PackedA,
     kernel: Microkernel,
 }
@@ -95,6 +100,7 @@ struct Choice {
 fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
     let f32a = |mr, kernel| Choice {
         mr,
+        kc: KC,
         packed_a: if dtype == WeightDtype::Bf16 {
             PackedA::F32RoundedBf16
         } else {
@@ -115,6 +121,7 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
             (Isa::Avx512Bf16, WeightDtype::Bf16) => {
                 return Choice {
                     mr: avx512::MR,
+                    kc: KC_BF16,
                     packed_a: PackedA::Bf16,
                     kernel: avx512::kernel_dpbf16,
                 };
@@ -218,12 +225,12 @@ unsafe fn run_block<T: ActivationElem>(
     let rows = MC.min(p.m - i0);
     let row_panels = rows.div_ceil(choice.mr);
     let col_panels = NC.min(n - j0).div_ceil(NR);
-    let k_blocks = kp.div_ceil(KC).max(1);
+    let k_blocks = kp.div_ceil(choice.kc).max(1);
     let esize = choice.packed_a.size();
     let acc = grow(&mut ws.acc, row_panels * col_panels * choice.mr * NR * 4).as_mut_ptr();
     for kb_index in 0..k_blocks {
-        let k0 = kb_index * KC;
-        let kb = KC.min(kp - k0);
+        let k0 = kb_index * choice.kc;
+        let kb = choice.kc.min(kp - k0);
         let abuf = grow(&mut ws.a, row_panels * choice.mr * kb * esize);
         pack_a(isa, choice, p, i0, rows, k0, kb.min(k - k0), kb, abuf);
         for jp in 0..col_panels {
@@ -293,7 +300,7 @@ fn pack_a<T: ActivationElem>(
     let dst: &mut [u32] = bytemuck::cast_slice_mut(dst);
     // The panel's rows converted (or copied) side by side, then interleaved K-major with
     // contiguous writes.
-    let mut rows_buf = [[0u32; KC]; MAX_MR];
+    let mut rows_buf = [[0u32; if KC > KC_BF16 { KC } else { KC_BF16 }]; MAX_MR];
     for (panel_index, panel) in dst.chunks_exact_mut(mr * units).enumerate() {
         let first = panel_index * mr;
         for (r, row) in rows_buf.iter_mut().enumerate().take(mr) {
