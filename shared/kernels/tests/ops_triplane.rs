@@ -4,7 +4,10 @@
 mod ops_common;
 
 use flowssc_kernels::Isa;
-use flowssc_kernels::ops::{OpsError, Plane, Triplane, sample_plane_add, sample_triplane};
+use flowssc_kernels::ops::{
+    OpsError, Plane, Triplane, sample_plane_add, sample_triplane, sample_triplane_grid,
+    triplane_grid_scratch_len,
+};
 use ops_common::{Tol, assert_close, in_pool, pseudo_random};
 use proptest::prelude::*;
 
@@ -220,4 +223,94 @@ fn unrolled_channel_counts_match_grid_sample() {
             assert_close(&out, &want, Tol::Close, &format!("triplane {isa} c={c}"));
         }
     }
+}
+
+/// Voxel-centre points of a grid, x-major, z fastest.
+fn grid_points(grid: [usize; 3]) -> Vec<f32> {
+    let centre = |i: usize, g: usize| (2 * i + 1) as f32 / g as f32 - 1.0;
+    let mut pts = Vec::new();
+    for x in 0..grid[0] {
+        for y in 0..grid[1] {
+            for z in 0..grid[2] {
+                pts.extend([centre(x, grid[0]), centre(y, grid[1]), centre(z, grid[2])]);
+            }
+        }
+    }
+    pts
+}
+
+proptest! {
+    #[test]
+    fn grid_sampling_matches_pointwise_reference(
+        px in 1usize..6, py in 1usize..6, pz in 1usize..4,
+        gx in 0usize..7, gy in 0usize..7, gz in 0usize..6,
+        c in prop::sample::select(vec![1usize, 3, 16, 17, 64, 65]),
+        seed in any::<u64>(),
+    ) {
+        let xy = pseudo_random(px * py * c, seed, -1.0, 1.0);
+        let xz = pseudo_random(px * pz * c, seed ^ 1, -1.0, 1.0);
+        let yz = pseudo_random(py * pz * c, seed ^ 2, -1.0, 1.0);
+        let planes = Triplane::new(
+            Plane::new(&xy, px, py, c).unwrap(),
+            Plane::new(&xz, px, pz, c).unwrap(),
+            Plane::new(&yz, py, pz, c).unwrap(),
+        ).unwrap();
+        let grid = [gx, gy, gz];
+        let points = grid_points(grid);
+        let mut want = Vec::new();
+        for p in points.chunks(3) {
+            let a = grid_sample_ref(&xy, px, py, c, p[0], p[1]);
+            let b = grid_sample_ref(&xz, px, pz, c, p[0], p[2]);
+            let d = grid_sample_ref(&yz, py, pz, c, p[1], p[2]);
+            want.extend((0..c).map(|i| a[i] + b[i] + d[i]));
+        }
+        for isa in Isa::available() {
+            let mut scratch = vec![f32::NAN; triplane_grid_scratch_len(grid, c)];
+            let mut out = vec![f32::NAN; gx * gy * gz * c];
+            sample_triplane_grid(isa, &planes, grid, &mut scratch, &mut out).unwrap();
+            assert_close(&out, &want, Tol::Close, &format!("grid {isa} {grid:?} c={c}"));
+        }
+    }
+}
+
+#[test]
+fn grid_sampling_is_thread_count_independent_and_checks_scratch() {
+    let c = 64;
+    let xy = pseudo_random(16 * 16 * c, 1, -1.0, 1.0);
+    let xz = pseudo_random(16 * 4 * c, 2, -1.0, 1.0);
+    let yz = pseudo_random(16 * 4 * c, 3, -1.0, 1.0);
+    let planes = Triplane::new(
+        Plane::new(&xy, 16, 16, c).unwrap(),
+        Plane::new(&xz, 16, 4, c).unwrap(),
+        Plane::new(&yz, 16, 4, c).unwrap(),
+    )
+    .unwrap();
+    let grid = [32, 32, 8];
+    let n = 32 * 32 * 8 * c;
+    for isa in Isa::available() {
+        let run = |threads| {
+            in_pool(threads, || {
+                let mut scratch = vec![0.0f32; triplane_grid_scratch_len(grid, c)];
+                let mut out = vec![0.0f32; n];
+                sample_triplane_grid(isa, &planes, grid, &mut scratch, &mut out).unwrap();
+                out
+            })
+        };
+        let (a, b) = (run(1), run(2));
+        assert!(
+            a.iter().zip(&b).all(|(p, q)| p.to_bits() == q.to_bits()),
+            "{isa}"
+        );
+    }
+    let mut short = vec![0.0f32; 10];
+    let mut out = vec![0.0f32; n];
+    let err = sample_triplane_grid(Isa::Scalar, &planes, grid, &mut short, &mut out).unwrap_err();
+    assert!(matches!(
+        err,
+        OpsError::Length {
+            buffer: "scratch",
+            found: 10,
+            ..
+        }
+    ));
 }

@@ -8,6 +8,7 @@ use super::{Case, PeakKind};
 use crate::Isa;
 use crate::ops::{
     LnAffine, Plane, Triplane, argmax_rows, gelu_tanh_in_place, layer_norm, sample_triplane,
+    sample_triplane_grid, triplane_grid_scratch_len,
 };
 
 /// Bytes per f32.
@@ -31,6 +32,7 @@ pub fn cases() -> Vec<Case> {
         layernorm_case(),
         gelu_case(),
         triplane_case(),
+        triplane_grid_case(),
         argmax_case(),
     ]
 }
@@ -112,19 +114,65 @@ fn triplane_case() -> Case {
         shape,
         work,
         PeakKind::Bandwidth,
-        move || {
-            let planes = [
-                ramp(px * py * c, 5),
-                ramp(px * pz * c, 6),
-                ramp(py * pz * c, 7),
-            ];
-            (planes, voxel_centres(), vec![0.0f32; points * c])
+        move || (make_planes(), voxel_centres(), vec![0.0f32; points * c]),
+        move |(planes, pts, out)| {
+            let result =
+                view_planes(planes).and_then(|p| sample_triplane(Isa::active(), &p, pts, out));
+            debug_assert!(result.is_ok());
         },
-        move |([xy, xz, yz], pts, out)| {
-            let planes = Plane::new(xy, px, py, c).and_then(|xy| {
-                Triplane::new(xy, Plane::new(xz, px, pz, c)?, Plane::new(yz, py, pz, c)?)
-            });
-            let result = planes.and_then(|p| sample_triplane(Isa::active(), &p, pts, out));
+    )
+}
+
+/// The three planes with deterministic contents.
+fn make_planes() -> [Vec<f32>; 3] {
+    let [px, py, pz] = PLANES;
+    let c = CHANNELS;
+    [
+        ramp(px * py * c, 5),
+        ramp(px * pz * c, 6),
+        ramp(py * pz * c, 7),
+    ]
+}
+
+/// Views the planes made by [`make_planes`].
+fn view_planes([xy, xz, yz]: &[Vec<f32>; 3]) -> Result<Triplane<'_>, crate::ops::OpsError> {
+    let [px, py, pz] = PLANES;
+    let c = CHANNELS;
+    Triplane::new(
+        Plane::new(xy, px, py, c)?,
+        Plane::new(xz, px, pz, c)?,
+        Plane::new(yz, py, pz, c)?,
+    )
+}
+
+fn triplane_grid_case() -> Case {
+    let [px, py, pz] = PLANES;
+    let c = CHANNELS;
+    let points = GRID.iter().product::<usize>();
+    let scratch = triplane_grid_scratch_len(GRID, c);
+    // Output written once; planes and the per-plane sample scratch read (and written) once.
+    let plane_elems = (px * py + px * pz + py * pz) * c;
+    let work = F32 * (points * c + plane_elems + 2 * scratch) as f64;
+    let shape = format!(
+        "XY {px}x{py} XZ {px}x{pz} YZ {py}x{pz} C={c}, {}x{}x{} voxel grid (separable)",
+        GRID[0], GRID[1], GRID[2]
+    );
+    Case::lazy(
+        "triplane-grid",
+        "f32",
+        shape,
+        work,
+        PeakKind::Bandwidth,
+        move || {
+            (
+                make_planes(),
+                vec![0.0f32; scratch],
+                vec![0.0f32; points * c],
+            )
+        },
+        move |(planes, scratch, out)| {
+            let result = view_planes(planes)
+                .and_then(|p| sample_triplane_grid(Isa::active(), &p, GRID, scratch, out));
             debug_assert!(result.is_ok());
         },
     )
@@ -157,7 +205,10 @@ mod tests {
         // Building the list must be cheap: the inputs (over 600 MB) are made on first call.
         let cases = cases();
         let kernels: Vec<&str> = cases.iter().map(|c| c.kernel).collect();
-        assert_eq!(kernels, ["layernorm", "gelu", "triplane", "argmax"]);
+        assert_eq!(
+            kernels,
+            ["layernorm", "gelu", "triplane", "triplane-grid", "argmax"]
+        );
         assert!(
             cases
                 .iter()

@@ -18,6 +18,7 @@ mod embedding;
 mod layernorm;
 mod softmax;
 mod triplane;
+mod triplane_grid;
 mod vmath;
 
 pub use activation::{gelu_tanh_in_place, silu_in_place};
@@ -26,6 +27,7 @@ pub use embedding::{fourier_embed, fourier_embed_dim, timestep_embedding};
 pub use layernorm::{LnAffine, layer_norm};
 pub use softmax::softmax_rows;
 pub use triplane::{Plane, Triplane, sample_plane_add, sample_triplane};
+pub use triplane_grid::{sample_triplane_grid, triplane_grid_scratch_len};
 
 use crate::Isa;
 

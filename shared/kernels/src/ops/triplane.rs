@@ -79,7 +79,7 @@ impl<'a> Plane<'a> {
 
     /// The four bilinear taps (element offsets of each cell's first channel, and weights) of the
     /// point `(row_coord, col_coord)`, in the order (r0,c0), (r0,c1), (r1,c0), (r1,c1).
-    fn taps(&self, row_coord: f32, col_coord: f32) -> [(usize, f32); 4] {
+    pub(super) fn taps(&self, row_coord: f32, col_coord: f32) -> [(usize, f32); 4] {
         let (r0, r1, fr) = axis(row_coord, self.rows);
         let (c0, c1, fc) = axis(col_coord, self.cols);
         let off = |r: usize, c: usize| (r * self.cols + c) * self.channels;
@@ -252,6 +252,13 @@ pub fn sample_triplane<'a>(
             }
         });
     Ok(())
+}
+
+/// Overwrites `out` (`channels` elements) with the sample whose 4 taps are `taps`.
+pub(super) fn blend_taps(isa: Isa, plane: &Plane<'_>, taps: &[(usize, f32); 4], out: &mut [f32]) {
+    let c = plane.channels;
+    let cells = taps.map(|(off, w)| (&plane.data[off..off + c], w));
+    blend(isa, &cells, out, false);
 }
 
 /// `out[ch] (+)= sum_t w_t * cell_t[ch]`, taps summed in order. Every `cell_t` has `out.len()`
