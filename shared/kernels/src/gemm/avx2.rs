@@ -129,7 +129,7 @@ unsafe fn finish(t: &Tile, acc: &Acc, half: usize) {
 /// The activation on 8 lanes.
 #[target_feature(enable = "avx2,fma")]
 #[inline]
-fn activate(act: Activation, x: __m256) -> __m256 {
+pub(super) fn activate(act: Activation, x: __m256) -> __m256 {
     match act {
         Activation::None => x,
         Activation::Relu => _mm256_max_ps(x, _mm256_setzero_ps()),
@@ -153,14 +153,14 @@ fn sigmoid(x: __m256) -> __m256 {
     )
 }
 
-/// `exp(x)` on 8 lanes (relative error about 2 ulp; inputs clamped to [-87, 88]).
+/// `exp(x)` on 8 lanes (relative error about 2 ulp); +inf above 88, 0 below -87.
 #[target_feature(enable = "avx2,fma")]
 #[inline]
 fn exp(x: __m256) -> __m256 {
-    let x = _mm256_min_ps(
-        _mm256_max_ps(x, _mm256_set1_ps(-87.0)),
-        _mm256_set1_ps(88.0),
-    );
+    let (lo, hi) = (_mm256_set1_ps(-87.0), _mm256_set1_ps(88.0));
+    let overflow = _mm256_cmp_ps::<_CMP_GT_OQ>(x, hi);
+    let underflow = _mm256_cmp_ps::<_CMP_LT_OQ>(x, lo);
+    let x = _mm256_min_ps(_mm256_max_ps(x, lo), hi);
     let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_ps(
         x,
         _mm256_set1_ps(std::f32::consts::LOG2_E),
@@ -175,5 +175,7 @@ fn exp(x: __m256) -> __m256 {
         _mm256_cvtps_epi32(n),
         _mm256_set1_epi32(127),
     ));
-    _mm256_mul_ps(p, _mm256_castsi256_ps(pow2))
+    let e = _mm256_mul_ps(p, _mm256_castsi256_ps(pow2));
+    let e = _mm256_blendv_ps(e, _mm256_set1_ps(f32::INFINITY), overflow);
+    _mm256_andnot_ps(underflow, e)
 }

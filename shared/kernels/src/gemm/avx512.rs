@@ -199,7 +199,7 @@ fn col_mask(cols: usize) -> __mmask16 {
 /// The activation on 16 lanes.
 #[target_feature(enable = "avx512f,avx512dq,fma")]
 #[inline]
-fn activate(act: Activation, x: __m512) -> __m512 {
+pub(super) fn activate(act: Activation, x: __m512) -> __m512 {
     match act {
         Activation::None => x,
         Activation::Relu => _mm512_max_ps(x, _mm512_setzero_ps()),
@@ -223,13 +223,14 @@ fn sigmoid(x: __m512) -> __m512 {
     )
 }
 
-/// `exp(x)` on 16 lanes (relative error about 2 ulp; inputs clamped to [-87, 88]).
+/// `exp(x)` on 16 lanes (relative error about 2 ulp); overflows to +inf above ~88.7 and
+/// underflows to 0 below ~-103 (inputs are clamped to [-110, 110] so the reduction stays exact).
 #[target_feature(enable = "avx512f,avx512dq,fma")]
 #[inline]
 fn exp(x: __m512) -> __m512 {
     let x = _mm512_min_ps(
-        _mm512_max_ps(x, _mm512_set1_ps(-87.0)),
-        _mm512_set1_ps(88.0),
+        _mm512_max_ps(x, _mm512_set1_ps(-110.0)),
+        _mm512_set1_ps(110.0),
     );
     let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
         _mm512_mul_ps(x, _mm512_set1_ps(std::f32::consts::LOG2_E)),

@@ -48,6 +48,8 @@
 //! assert_eq!(c, [0.5, 0.5, 4.5, 4.5, 8.5, 8.5]);
 //! ```
 
+#[cfg(test)]
+mod activation_tests;
 #[cfg(target_arch = "x86_64")]
 mod avx2;
 #[cfg(target_arch = "x86_64")]
