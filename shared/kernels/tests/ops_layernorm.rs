@@ -3,7 +3,10 @@
 mod ops_common;
 
 use flowssc_kernels::Isa;
-use flowssc_kernels::ops::{LnAffine, OpsError, layer_norm};
+use flowssc_kernels::ops::{
+    LAYER_NORM_BF16_MAX_DIM, LnAffine, OpsError, f32_to_bf16, layer_norm, layer_norm_bf16,
+};
+use half::bf16;
 use ops_common::{EDGE_LENS, Tol, assert_close, in_pool, pseudo_random};
 use proptest::prelude::*;
 
@@ -154,4 +157,53 @@ fn one_and_two_threads_are_bit_identical() {
             "{isa}"
         );
     }
+}
+
+proptest! {
+    #[test]
+    fn bf16_output_is_the_rounded_f32_output(
+        rows in 0usize..4,
+        dim in 1usize..200,
+        seed in any::<u64>(),
+        kind in 0u8..3,
+    ) {
+        let x = pseudo_random(rows * dim, seed, -3.0, 3.0);
+        let a = pseudo_random(dim, seed ^ 1, -1.5, 1.5);
+        let b = pseudo_random(dim, seed ^ 2, -1.5, 1.5);
+        for isa in Isa::available() {
+            let mut y = vec![0.0f32; rows * dim];
+            layer_norm(isa, &x, &mut y, rows, dim, 1e-6, affine_of(kind, &a, &b)).unwrap();
+            let mut h = vec![bf16::ZERO; rows * dim];
+            layer_norm_bf16(isa, &x, &mut h, rows, dim, 1e-6, affine_of(kind, &a, &b)).unwrap();
+            let want: Vec<bf16> = y.iter().map(|&v| bf16::from_f32(v)).collect();
+            prop_assert_eq!(&h, &want, "{} rows={} dim={}", isa, rows, dim);
+        }
+    }
+
+    #[test]
+    fn f32_to_bf16_rounds_to_nearest_even_on_every_path(
+        bits in prop::collection::vec(any::<u32>(), 0..70),
+    ) {
+        // Normal and zero values only (vcvtneps2bf16 treats denormals as zero).
+        let src: Vec<f32> = bits
+            .iter()
+            .map(|&b| f32::from_bits(b))
+            .map(|v| if v.is_finite() && (v == 0.0 || v.is_normal()) { v } else { 1.5 })
+            .collect();
+        let want: Vec<bf16> = src.iter().map(|&v| bf16::from_f32(v)).collect();
+        for isa in Isa::available() {
+            let mut got = vec![bf16::ZERO; src.len()];
+            f32_to_bf16(isa, &src, &mut got).unwrap();
+            prop_assert_eq!(&got, &want, "{}", isa);
+        }
+    }
+}
+
+#[test]
+fn bf16_rejects_rows_wider_than_its_staging_buffer() {
+    let dim = LAYER_NORM_BF16_MAX_DIM + 1;
+    let x = vec![0.0f32; dim];
+    let mut h = vec![bf16::ZERO; dim];
+    let err = layer_norm_bf16(Isa::Scalar, &x, &mut h, 1, dim, 1e-6, LnAffine::None).unwrap_err();
+    assert!(matches!(err, OpsError::Dimension { dim: "dim", .. }));
 }

@@ -7,8 +7,8 @@
 use super::{Case, PeakKind};
 use crate::Isa;
 use crate::ops::{
-    LnAffine, Plane, Triplane, argmax_rows, gelu_tanh_in_place, layer_norm, sample_triplane,
-    sample_triplane_grid, triplane_grid_scratch_len,
+    LnAffine, Plane, Triplane, argmax_rows, gelu_tanh_in_place, layer_norm, layer_norm_bf16,
+    sample_triplane, sample_triplane_grid, triplane_grid_scratch_len,
 };
 
 /// Bytes per f32.
@@ -30,6 +30,7 @@ const CLASSES: usize = 20;
 pub fn cases() -> Vec<Case> {
     vec![
         layernorm_case(),
+        layernorm_bf16_case(),
         gelu_case(),
         triplane_case(),
         triplane_grid_case(),
@@ -59,6 +60,34 @@ fn layernorm_case() -> Case {
         move |(x, out, scale, shift)| {
             let affine = LnAffine::Modulate { scale, shift };
             let result = layer_norm(Isa::active(), x, out, rows, dim, 1e-6, affine);
+            debug_assert!(result.is_ok());
+        },
+    )
+}
+
+fn layernorm_bf16_case() -> Case {
+    let (rows, dim) = (TOKENS, WIDTH);
+    let n = rows * dim;
+    // f32 in, bf16 out.
+    let work = F32 * (n + 2 * dim) as f64 + 2.0 * n as f64;
+    let shape = format!("rows={rows} dim={dim} adaln-modulate -> bf16");
+    Case::lazy(
+        "layernorm",
+        "bf16",
+        shape,
+        work,
+        PeakKind::Bandwidth,
+        move || {
+            (
+                ramp(n, 1),
+                vec![half::bf16::ZERO; n],
+                ramp(dim, 2),
+                ramp(dim, 3),
+            )
+        },
+        move |(x, out, scale, shift)| {
+            let affine = LnAffine::Modulate { scale, shift };
+            let result = layer_norm_bf16(Isa::active(), x, out, rows, dim, 1e-6, affine);
             debug_assert!(result.is_ok());
         },
     )
@@ -207,7 +236,14 @@ mod tests {
         let kernels: Vec<&str> = cases.iter().map(|c| c.kernel).collect();
         assert_eq!(
             kernels,
-            ["layernorm", "gelu", "triplane", "triplane-grid", "argmax"]
+            [
+                "layernorm",
+                "layernorm",
+                "gelu",
+                "triplane",
+                "triplane-grid",
+                "argmax"
+            ]
         );
         assert!(
             cases

@@ -12,6 +12,9 @@
 
 use rayon::prelude::*;
 
+use half::bf16;
+
+use super::convert::convert;
 use super::{OpsError, check_isa, check_len, checked_elems, rows_per_task};
 use crate::Isa;
 
@@ -57,24 +60,10 @@ pub fn layer_norm(
     let n = checked_elems(OP, rows, dim)?;
     check_len(OP, "x", n, x.len())?;
     check_len(OP, "out", n, out.len())?;
-    // (mul, add) vectors: y * mul + add, with `mul_one` adding 1 to `mul` (modulate).
-    let (mul, add, mul_one) = match affine {
-        LnAffine::None => (None, None, false),
-        LnAffine::Affine { gamma, beta } => {
-            check_len(OP, "gamma", dim, gamma.len())?;
-            check_len(OP, "beta", dim, beta.len())?;
-            (Some(gamma), Some(beta), false)
-        }
-        LnAffine::Modulate { scale, shift } => {
-            check_len(OP, "scale", dim, scale.len())?;
-            check_len(OP, "shift", dim, shift.len())?;
-            (Some(scale), Some(shift), true)
-        }
-    };
+    let post = Post::checked(OP, affine, dim)?;
     if n == 0 {
         return Ok(());
     }
-    let post = Post { mul, add, mul_one };
     let block = rows_per_task(dim, 1 << 14) * dim;
     out.par_chunks_mut(block)
         .zip(x.par_chunks(block))
@@ -89,12 +78,93 @@ pub fn layer_norm(
     Ok(())
 }
 
+/// Widest row [`layer_norm_bf16`] accepts (its f32 row staging buffer lives on the stack).
+pub const LAYER_NORM_BF16_MAX_DIM: usize = 8192;
+
+/// [`layer_norm`] with bf16 output (round to nearest even), e.g. to feed a bf16 GEMM. Each row is
+/// normalised in f32 exactly as [`layer_norm`] does and then rounded, so the result is
+/// `f32_to_bf16(layer_norm(x))` bit for bit. `dim` must be at most [`LAYER_NORM_BF16_MAX_DIM`].
+pub fn layer_norm_bf16(
+    isa: Isa,
+    x: &[f32],
+    out: &mut [bf16],
+    rows: usize,
+    dim: usize,
+    eps: f32,
+    affine: LnAffine<'_>,
+) -> Result<(), OpsError> {
+    const OP: &str = "layer_norm_bf16";
+    check_isa(OP, isa)?;
+    if dim > LAYER_NORM_BF16_MAX_DIM {
+        return Err(OpsError::Dimension {
+            op: OP,
+            dim: "dim",
+            expected: "at most LAYER_NORM_BF16_MAX_DIM (8192)",
+            found: dim,
+        });
+    }
+    let n = checked_elems(OP, rows, dim)?;
+    check_len(OP, "x", n, x.len())?;
+    check_len(OP, "out", n, out.len())?;
+    let post = Post::checked(OP, affine, dim)?;
+    if n == 0 {
+        return Ok(());
+    }
+    let block = rows_per_task(dim, 1 << 14) * dim;
+    out.par_chunks_mut(block)
+        .zip(x.par_chunks(block))
+        .for_each(|(out_block, x_block)| {
+            let mut staged = [0.0f32; LAYER_NORM_BF16_MAX_DIM];
+            let staged = &mut staged[..dim];
+            for (y, xr) in out_block
+                .chunks_exact_mut(dim)
+                .zip(x_block.chunks_exact(dim))
+            {
+                row(isa, xr, staged, eps, post);
+                convert(isa, staged, y);
+            }
+        });
+    Ok(())
+}
+
 /// The post-normalisation step: `y * (mul (+ 1)) + add`.
 #[derive(Clone, Copy)]
 struct Post<'a> {
     mul: Option<&'a [f32]>,
     add: Option<&'a [f32]>,
     mul_one: bool,
+}
+
+impl<'a> Post<'a> {
+    /// The step for `affine`, after checking its vectors have `dim` elements.
+    fn checked(op: &'static str, affine: LnAffine<'a>, dim: usize) -> Result<Self, OpsError> {
+        // y * mul + add, with `mul_one` adding 1 to `mul` (modulate).
+        Ok(match affine {
+            LnAffine::None => Post {
+                mul: None,
+                add: None,
+                mul_one: false,
+            },
+            LnAffine::Affine { gamma, beta } => {
+                check_len(op, "gamma", dim, gamma.len())?;
+                check_len(op, "beta", dim, beta.len())?;
+                Post {
+                    mul: Some(gamma),
+                    add: Some(beta),
+                    mul_one: false,
+                }
+            }
+            LnAffine::Modulate { scale, shift } => {
+                check_len(op, "scale", dim, scale.len())?;
+                check_len(op, "shift", dim, shift.len())?;
+                Post {
+                    mul: Some(scale),
+                    add: Some(shift),
+                    mul_one: true,
+                }
+            }
+        })
+    }
 }
 
 /// `(mean, rstd)` from the first mean `m` and the sums of deviations from it and their squares.

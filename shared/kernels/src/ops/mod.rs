@@ -14,6 +14,7 @@
 mod activation;
 mod argmax;
 mod blend;
+mod convert;
 mod embedding;
 mod layernorm;
 mod softmax;
@@ -23,8 +24,9 @@ mod vmath;
 
 pub use activation::{gelu_tanh_in_place, silu_in_place};
 pub use argmax::{ClassLabel, argmax_rows};
+pub use convert::f32_to_bf16;
 pub use embedding::{fourier_embed, fourier_embed_dim, timestep_embedding};
-pub use layernorm::{LnAffine, layer_norm};
+pub use layernorm::{LAYER_NORM_BF16_MAX_DIM, LnAffine, layer_norm, layer_norm_bf16};
 pub use softmax::softmax_rows;
 pub use triplane::{Plane, Triplane, sample_plane_add, sample_triplane};
 pub use triplane_grid::{sample_triplane_grid, triplane_grid_scratch_len};
