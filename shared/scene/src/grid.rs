@@ -63,7 +63,11 @@ impl GridDims {
 
     /// The grid divided by `factor` along each axis, `None` unless `factor` divides every axis.
     pub fn downsampled(&self, factor: usize) -> Option<GridDims> {
-        if factor == 0 || self.nx % factor != 0 || self.ny % factor != 0 || self.nz % factor != 0 {
+        if factor == 0
+            || !self.nx.is_multiple_of(factor)
+            || !self.ny.is_multiple_of(factor)
+            || !self.nz.is_multiple_of(factor)
+        {
             return None;
         }
         Some(GridDims {

@@ -112,10 +112,10 @@ impl KittiRoot {
         let dir = self.sequences_dir();
         let mut names = Vec::new();
         for entry in read_dir(&dir)? {
-            if entry.path().is_dir() {
-                if let Some(name) = entry.file_name().to_str() {
-                    names.push(name.to_string());
-                }
+            if entry.path().is_dir()
+                && let Some(name) = entry.file_name().to_str()
+            {
+                names.push(name.to_string());
             }
         }
         names.sort();
@@ -128,10 +128,11 @@ pub fn list_frames(dir: &Path, ext: &str) -> Result<Vec<String>> {
     let mut frames = Vec::new();
     for entry in read_dir(dir)? {
         let path = entry.path();
-        if path.is_file() && path.extension().and_then(|e| e.to_str()) == Some(ext) {
-            if let Some(stem) = path.file_stem().and_then(|s| s.to_str()) {
-                frames.push(stem.to_string());
-            }
+        if path.is_file()
+            && path.extension().and_then(|e| e.to_str()) == Some(ext)
+            && let Some(stem) = path.file_stem().and_then(|s| s.to_str())
+        {
+            frames.push(stem.to_string());
         }
     }
     frames.sort();
