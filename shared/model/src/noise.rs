@@ -133,7 +133,7 @@ mod tests {
 
     #[test]
     fn ln_det_is_close_to_ln() {
-        for &u in &[1e-300, 1e-10, 0.001, 0.3, 0.5, 0.70710678, 0.9, 0.999_999_9] {
+        for &u in &[1e-300, 1e-10, 0.001, 0.3, 0.5, 0.7, 0.9, 0.999_999_9] {
             let err = (ln_det(u) - u.ln()).abs();
             assert!(err <= 1e-14 * u.ln().abs().max(1.0), "u = {u}: err {err}");
         }

@@ -33,12 +33,15 @@ pub(crate) fn validate(cfg: &ModelConfig) -> Result<(), Vec<String>> {
     uniform_factor(&mut p, "triplane.size", g, t);
 
     let e = &cfg.vae.encoder;
-    p.check(e.dim > 0 && e.heads > 0 && e.dim.is_multiple_of(e.heads), || {
-        format!(
-            "vae.encoder.dim ({}) must be a positive multiple of vae.encoder.heads ({})",
-            e.dim, e.heads
-        )
-    });
+    p.check(
+        e.dim > 0 && e.heads > 0 && e.dim.is_multiple_of(e.heads),
+        || {
+            format!(
+                "vae.encoder.dim ({}) must be a positive multiple of vae.encoder.heads ({})",
+                e.dim, e.heads
+            )
+        },
+    );
     p.check(e.point_freqs > 0 && e.point_freqs <= 32, || {
         format!(
             "vae.encoder.point-freqs must be in 1..=32, found {}",
@@ -98,21 +101,27 @@ pub(crate) fn validate(cfg: &ModelConfig) -> Result<(), Vec<String>> {
     p.check(c.lift_dim > 0 && c.unet.iter().all(|&n| n > 0), || {
         "coarse.lift-dim and coarse.unet must be positive".into()
     });
-    p.check(c.lift_grid.iter().all(|&n| n > 0 && n.is_multiple_of(2)), || {
-        format!(
-            "coarse.lift-grid must be positive and even, found {:?}",
-            c.lift_grid
-        )
-    });
+    p.check(
+        c.lift_grid.iter().all(|&n| n > 0 && n.is_multiple_of(2)),
+        || {
+            format!(
+                "coarse.lift-grid must be positive and even, found {:?}",
+                c.lift_grid
+            )
+        },
+    );
     uniform_factor(&mut p, "coarse.lift-grid", g, c.lift_grid);
 
     let m = &cfg.dit;
-    p.check(m.dim > 0 && m.heads > 0 && m.dim.is_multiple_of(m.heads), || {
-        format!(
-            "dit.dim ({}) must be a positive multiple of dit.heads ({})",
-            m.dim, m.heads
-        )
-    });
+    p.check(
+        m.dim > 0 && m.heads > 0 && m.dim.is_multiple_of(m.heads),
+        || {
+            format!(
+                "dit.dim ({}) must be a positive multiple of dit.heads ({})",
+                m.dim, m.heads
+            )
+        },
+    );
     p.check(m.dim.is_multiple_of(4), || {
         format!(
             "dit.dim must be a multiple of 4 (2D sin-cos embedding), found {}",
