@@ -22,14 +22,21 @@
 //!   are accumulated in f32 (`vdpbf16ps` on [`Isa::Avx512Bf16`], widened f32 FMAs elsewhere).
 //!
 //! # Blocking, threads and memory
-//! Goto/BLIS style: rayon tasks own MC x NC = 144 x 384 blocks of C, K runs in blocks of KC = 256,
-//! the AVX-512 microkernel computes 12 x 32 tiles (24 zmm accumulators), AVX2 6 x 16. Rows of A
-//! are packed per block into a **thread-local buffer that grows once per thread** (no allocation
-//! on later calls of the same or smaller size); accumulators between K blocks are parked in a
-//! second thread-local buffer, so C is written once and `C += ...` works in place. The kernels run
-//! in the current rayon pool (install a pool of the size you want); each output element's K
-//! reduction order is fixed, so results are bit-identical for any number of threads. Results may
-//! differ in the last bits between [`Isa`] paths.
+//! Goto/BLIS style: rayon tasks own MC x NC = 144 x 384 blocks of C; inside a task K runs in
+//! blocks of KC = 256, and for each K block the task packs its rows of A (K-major panels of MR
+//! rows: `A[r][k]` at `k * MR + r`, bf16 pairs for `vdpbf16ps`), then walks the weight panels,
+//! each reused by all row tiles of the block. The AVX-512 microkernels compute 12 x 32 tiles (24
+//! zmm accumulators) and prefetch the weights ahead; AVX2 computes 6 x 16 twice per panel; the
+//! scalar path 4 x 32.
+//!
+//! The packed A block, the accumulators parked between K blocks and the widened f16 slice live in
+//! **thread-local buffers that grow once per thread** (at most about 144 KiB + 216 KiB + 32 KiB)
+//! and are reused by every later call: the hot path does not allocate. Because accumulators are
+//! parked there, C is written once, by the epilogue of the last K block, which is what makes
+//! [`Residual::InPlace`] (`C += ...`) possible. The kernels run in the current rayon pool
+//! (install a pool of the size you want); each output element's K reduction order is fixed, so
+//! results are bit-identical for any number of threads. Results may differ in the last bits
+//! between [`Isa`] paths.
 //!
 //! # Example
 //! ```
