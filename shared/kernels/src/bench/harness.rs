@@ -3,7 +3,9 @@
 //! For each thread count: build a rayon pool of that size, measure the peaks inside it
 //! ([`peaks::measure`]), then run every selected [`Case`] inside the same pool: one untimed
 //! warm-up call, then timed calls until the case's time budget is spent (at least
-//! `min_calls`). The value is `work / median call time`, the ratio is value / the case's peak.
+//! `min_calls`). The value is `work / fastest call time`, the same best-of statistic the peaks
+//! use (on a shared host the fastest call is the least disturbed one); the median call time is
+//! recorded alongside. The ratio is value / the case's peak.
 
 use std::time::{Duration, Instant};
 
@@ -123,8 +125,8 @@ pub fn run(
             .iter_mut()
             .filter(|c| config.filter.as_deref().is_none_or(|f| c.matches(f)));
         for case in selected {
-            let (seconds, calls) = pool.install(|| time_case(case, config));
-            let value = case.work / seconds / 1e9;
+            let (best, seconds, calls) = pool.install(|| time_case(case, config));
+            let value = case.work / best / 1e9;
             let peak = peaks.get(case.peak);
             let record = Record {
                 kernel: case.kernel.to_string(),
@@ -146,8 +148,8 @@ pub fn run(
     Ok(records)
 }
 
-/// Median seconds per call and the number of timed calls.
-fn time_case(case: &mut Case, config: &HarnessConfig) -> (f64, usize) {
+/// Fastest and median seconds per call, and the number of timed calls.
+fn time_case(case: &mut Case, config: &HarnessConfig) -> (f64, f64, usize) {
     (case.run)();
     let mut times = Vec::new();
     let start = Instant::now();
@@ -163,7 +165,7 @@ fn time_case(case: &mut Case, config: &HarnessConfig) -> (f64, usize) {
     } else {
         (times[n / 2 - 1] + times[n / 2]) / 2.0
     };
-    (median.max(1e-12), n)
+    (times[0].max(1e-12), median.max(1e-12), n)
 }
 
 /// The peaks as records (value = peak, ratio = 1).
