@@ -9,6 +9,7 @@ use std::io::Write;
 
 use anyhow::Context;
 use flowssc_kernels::bench::{all_cases, harness, report};
+use flowssc_kernels::dispatch::{ISA_ENV, Isa};
 
 /// Arguments of `flowssc bench`.
 #[derive(clap::Args)]
@@ -50,6 +51,10 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 }
 
 fn kernels(args: KernelsArgs) -> anyhow::Result<()> {
+    // A bad FLOWSSC_ISA is reported here rather than as a panic inside the first kernel.
+    if let Ok(name) = std::env::var(ISA_ENV) {
+        Isa::parse(&name).with_context(|| format!("checking {ISA_ENV}"))?;
+    }
     let mut config = if args.quick {
         harness::HarnessConfig::quick(args.threads)
     } else {
