@@ -130,6 +130,7 @@ fn prefetch_b(b: *const u8, pair_bytes: usize) {
 /// # Safety
 /// `src` must hold MR x NR f32.
 #[target_feature(enable = "avx512f")]
+#[inline]
 unsafe fn load_acc(acc: &mut Acc, src: *const f32) {
     for (r, row) in acc.iter_mut().enumerate() {
         for (c, v) in row.iter_mut().enumerate() {
