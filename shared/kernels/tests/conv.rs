@@ -272,6 +272,14 @@ proptest! {
                 let mut labels_only = vec![u8::MAX; voxels];
                 head.forward(isa, &features, &mut labels_only, None, &mut workspace).unwrap();
                 prop_assert_eq!(&labels, &labels_only);
+                let run = |threads| with_threads(threads, || {
+                    let mut labels = vec![0_u8; voxels];
+                    let mut logits = vec![0.0_f32; voxels * classes];
+                    head.forward(isa, &features, &mut labels, Some(&mut logits), &mut ConvWorkspace::new())
+                        .unwrap();
+                    (labels, logits.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+                });
+                prop_assert_eq!(run(1), run(2));
                 for v in 0..voxels {
                     let row = &logits[v * classes..(v + 1) * classes];
                     let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);

@@ -36,20 +36,30 @@ pub struct Residual<'a> {
 }
 
 /// `exp(x)` to about 2e-7 relative error for `x` in `[-87, 88]` (clamped outside), written
-/// branch-free so it vectorises: `2^n * p(r)` with `r = x - n ln 2`, `|r| <= ln 2 / 2`.
+/// branch-free so it vectorises: `2^n * p(r)` with `r = x - n ln 2`, `|r| <= ln 2 / 2`, and
+/// `p(r) = 1 + r + r^2 q(r)` with the degree-5 `q` of Cephes' `expf`. Fused multiply-adds
+/// compile to FMA instructions in the SIMD epilogues (the scalar path is the slow reference).
 #[inline(always)]
 fn exp_approx(x: f32) -> f32 {
     const LOG2_E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_145_75;
-    const LN2_LO: f32 = 1.428_606_8e-6;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const Q: [f32; 6] = [
+        1.987_569_1e-4,
+        1.398_2e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        1.666_666_5e-1,
+        5.000_000_1e-1,
+    ];
     let x = x.clamp(-87.0, 88.0);
-    let n = (x * LOG2_E + 0.5).floor();
-    let r = x - n * LN2_HI - n * LN2_LO;
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0
-                    + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r / 5040.0))))));
+    let n = x.mul_add(LOG2_E, 0.5).floor();
+    let r = n.mul_add(-LN2_LO, n.mul_add(-LN2_HI, x));
+    let mut q = Q[0];
+    for &c in &Q[1..] {
+        q = q.mul_add(r, c);
+    }
+    let p = q.mul_add(r * r, r) + 1.0;
     let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
     p * scale
 }

@@ -22,9 +22,11 @@
 //! An output tile is `MR` consecutive output positions (flattened, so tiles may span rows) times
 //! one or two panels. For each kernel tap the tile gathers `MR` input row pointers (a shared zero
 //! row stands in for padding; taps where every row is padding are skipped) and the microkernel
-//! accumulates `taps x Cin` rank-1 updates in registers: 12 x 32 (AVX-512, f32 FMA or bf16
-//! `vdpbf16ps`), 6 x 16 (AVX2 + FMA), 4 x 16 (scalar). No im2col is ever materialised. The
-//! epilogue (bias, optional residual, activation) runs on the tile while it is in L1.
+//! accumulates `Cin` rank-1 updates in registers: 12 x 32 (AVX-512, f32 FMA or bf16
+//! `vdpbf16ps`), 6 x 16 (AVX2 + FMA), 4 x 16 (scalar). Direct convs work on blocks of 4 tiles
+//! tap by tap (accumulators parked in an L1 tile between taps), so each tap's weight slice is
+//! reused from L1 by 48 positions. No im2col is ever materialised. The epilogue (bias, optional
+//! residual, activation) runs on the tile while it is in L1.
 //!
 //! The bf16 path converts the f32 input once per call into a bf16 copy held by the caller's
 //! [`ConvWorkspace`] (grown once, reused), with `Cin` padded to even; the result is f32. bf16
@@ -47,7 +49,7 @@
 //! let weights = vec![0.01_f32; 4 * 2 * 27]; // PyTorch [Cout][Cin][kX][kY][kZ]
 //! let conv = Conv::new(spec, &weights, None, Activation::Relu, WeightDtype::F32).unwrap();
 //! let input = vec![1.0_f32; 3 * 4 * 5 * 2]; // [X][Y][Z][Cin]
-//! let out_dims = conv.output_dims([3, 4, 5]).unwrap();
+//! let out_dims = conv.output_dims([3, 4, 5]);
 //! let mut output = vec![0.0_f32; out_dims.iter().product::<usize>() * 4];
 //! let mut workspace = ConvWorkspace::new();
 //! conv.forward(Isa::active(), &input, [3, 4, 5], None, &mut output, &mut workspace).unwrap();
