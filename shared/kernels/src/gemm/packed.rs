@@ -176,7 +176,11 @@ impl PackedWeights {
         bytes[offset..].as_ptr()
     }
 
-    /// The stored weight `(k, n)` as f32 (exactly what the kernels multiply by).
+    /// The stored weight `(k, n)` as f32 (exactly what the kernels multiply by); for tests and
+    /// diagnostics, not for hot loops.
+    ///
+    /// # Panics
+    /// If `k >= self.k()` or `n >= self.n()`.
     pub fn get(&self, k: usize, n: usize) -> f32 {
         assert!(
             k < self.k && n < self.n,
