@@ -6,7 +6,7 @@
 //!
 //! `... -- cpu [FILTER] [SHAPE]` instead times one thread by its own on-CPU time
 //! (`/proc/thread-self/schedstat`), for the kernel and for register-only FMA / `vdpbf16ps` peak
-//! loops alike, so the ratio survives other processes taking the CPU away.
+//! loops alike (best of 3 each), so the ratio survives other processes taking the CPU away.
 
 use std::hint::black_box;
 
@@ -61,9 +61,11 @@ fn cpu_time_run(cases: &mut [flowssc_kernels::bench::Case]) {
             (case.run)(); // warm-up (builds the inputs)
             let peak = |kind| best_of(3, || peak_rate(kind));
             let before = peak(case.peak);
-            let t = cpu_ns();
-            (case.run)();
-            let rate = case.work / (cpu_ns() - t);
+            let rate = best_of(3, || {
+                let t = cpu_ns();
+                (case.run)();
+                case.work / (cpu_ns() - t)
+            });
             let after = peak(case.peak);
             let peak = before.max(after);
             println!(
@@ -77,7 +79,7 @@ fn cpu_time_run(cases: &mut [flowssc_kernels::bench::Case]) {
     });
 }
 
-fn best_of(n: usize, f: impl Fn() -> f64) -> f64 {
+fn best_of(n: usize, mut f: impl FnMut() -> f64) -> f64 {
     (0..n).map(|_| f()).fold(0.0, f64::max)
 }
 

@@ -102,12 +102,25 @@ impl Layout {
     }
 }
 
-/// Up to two values as one bf16-pair word (the first in the low half; a missing second is 0).
+/// Two values as one bf16-pair word (`lo` in the low half).
 #[inline(always)]
-fn pair<T: Element>(values: &[T]) -> f32 {
-    let lo = values[0].to_bf16_bits() as u32;
-    let hi = values.get(1).map_or(0, |x| x.to_bf16_bits()) as u32;
-    f32::from_bits(lo | (hi << 16))
+fn pair<T: Element>(lo: T, hi: T) -> f32 {
+    f32::from_bits(lo.to_bf16_bits() as u32 | ((hi.to_bf16_bits() as u32) << 16))
+}
+
+/// Writes `src` as bf16 pairs along its length into every `step`-th word of `dst` (an odd
+/// length's last pair gets a zero high half).
+#[inline(always)]
+fn pairs_into<T: Element>(dst: &mut [f32], step: usize, src: &[T]) {
+    let mut words = dst.iter_mut().step_by(step);
+    let mut chunks = src.chunks_exact(2);
+    // Chunks first: `zip` stops on them without taking a word the remainder needs.
+    for (p, w) in chunks.by_ref().zip(words.by_ref()) {
+        *w = pair(p[0], p[1]);
+    }
+    if let (Some(w), [last]) = (words.next(), chunks.remainder()) {
+        *w = f32::from_bits(last.to_bf16_bits() as u32);
+    }
 }
 
 /// Packs Q, K, V and the mask bias of `attn` into `workspace` as `layout` describes.
@@ -138,10 +151,7 @@ pub(super) fn pack<T: Element>(
             let src = &q.data[row * q.row_stride + h * dh..][..dh];
             match l.format {
                 Format::F32 => dst.iter_mut().zip(src).for_each(|(d, s)| *d = l.value(*s)),
-                Format::Bf16Pairs => dst
-                    .iter_mut()
-                    .zip(src.chunks(2))
-                    .for_each(|(d, s)| *d = pair(s)),
+                Format::Bf16Pairs => pairs_into(dst, 1, src),
             }
         });
     }
@@ -158,10 +168,12 @@ pub(super) fn pack<T: Element>(
             for lane in (0..16).filter(|&lane| valid(panel * 16 + lane)) {
                 let j = panel * 16 + lane;
                 let src = &k.data[j * k.row_stride + h * dh..][..dh];
-                let column = dst[lane..].iter_mut().step_by(16);
                 match l.format {
-                    Format::F32 => column.zip(src).for_each(|(d, s)| *d = l.value(*s)),
-                    Format::Bf16Pairs => column.zip(src.chunks(2)).for_each(|(d, s)| *d = pair(s)),
+                    Format::F32 => {
+                        let column = dst[lane..].iter_mut().step_by(16);
+                        column.zip(src).for_each(|(d, s)| *d = l.value(*s));
+                    }
+                    Format::Bf16Pairs => pairs_into(&mut dst[lane..], 16, src),
                 }
             }
         });
@@ -171,20 +183,23 @@ pub(super) fn pack<T: Element>(
         let (h, row) = (i / rows_per_head, i % rows_per_head);
         let key_row = |j: usize| valid(j).then(|| &v.data[j * v.row_stride + h * dh..][..dh]);
         dst.fill(0.0);
-        match l.format {
-            Format::F32 => {
-                if let Some(src) = key_row(row) {
-                    dst.iter_mut().zip(src).for_each(|(d, s)| *d = l.value(*s));
+        let dst = dst[..dh].iter_mut();
+        let bits = |x: T| x.to_bf16_bits() as u32;
+        match (l.format, key_row(row)) {
+            (Format::F32, Some(src)) => dst.zip(src).for_each(|(d, s)| *d = l.value(*s)),
+            (Format::F32, None) => {}
+            (Format::Bf16Pairs, _) => match (key_row(2 * row), key_row(2 * row + 1)) {
+                (Some(lo), Some(hi)) => {
+                    let values = dst.zip(lo).zip(hi);
+                    values.for_each(|((w, &lo), &hi)| *w = pair(lo, hi));
                 }
-            }
-            Format::Bf16Pairs => {
-                let (lo, hi) = (key_row(2 * row), key_row(2 * row + 1));
-                for (d, w) in dst[..dh].iter_mut().enumerate() {
-                    let lo = lo.map_or(0, |s| s[d].to_bf16_bits()) as u32;
-                    let hi = hi.map_or(0, |s| s[d].to_bf16_bits()) as u32;
-                    *w = f32::from_bits(lo | (hi << 16));
+                (Some(lo), None) => dst.zip(lo).for_each(|(w, &x)| *w = f32::from_bits(bits(x))),
+                (None, Some(hi)) => {
+                    dst.zip(hi)
+                        .for_each(|(w, &x)| *w = f32::from_bits(bits(x) << 16));
                 }
-            }
+                (None, None) => {}
+            },
         }
     });
 }
