@@ -137,7 +137,11 @@ unsafe fn task<K: Kernel>(
                 // probability (and the old output's weight) is exactly 0, never NaN.
                 let base = if new == f32::NEG_INFINITY { 0.0 } else { new };
                 // The maximum rarely moves after the first blocks: skip the call (2^0 = 1).
-                *a = if old == base { 1.0 } else { (old - base).exp2() };
+                *a = if old == base {
+                    1.0
+                } else {
+                    (old - base).exp2()
+                };
                 // SAFETY: as above.
                 let block_sum = unsafe { K::exp_row(s, n, base) };
                 sum[r0 + r] = sum[r0 + r] * *a + block_sum;
