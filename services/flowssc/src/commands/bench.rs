@@ -101,3 +101,56 @@ fn kernels(args: KernelsArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    /// `flowssc bench ...` as a stand-alone parser.
+    #[derive(Parser)]
+    struct Cli {
+        #[command(subcommand)]
+        command: Top,
+    }
+
+    #[derive(clap::Subcommand)]
+    enum Top {
+        Bench(BenchArgs),
+    }
+
+    fn parse(args: &[&str]) -> KernelsArgs {
+        let cli = Cli::try_parse_from(args).expect("parses");
+        let Top::Bench(BenchArgs {
+            command: BenchCommand::Kernels(k),
+        }) = cli.command;
+        k
+    }
+
+    #[test]
+    fn kernels_defaults_and_flags_parse() {
+        let k = parse(&["flowssc", "bench", "kernels"]);
+        assert_eq!(k.threads, [1, 2]);
+        assert!(!k.json && !k.quick && k.filter.is_none());
+        let k = parse(&[
+            "flowssc",
+            "bench",
+            "kernels",
+            "--json",
+            "--quick",
+            "--threads",
+            "2,1,4",
+            "--filter",
+            "gemm",
+        ]);
+        assert_eq!(k.threads, [2, 1, 4]);
+        assert!(k.json && k.quick);
+        assert_eq!(k.filter.as_deref(), Some("gemm"));
+    }
+
+    #[test]
+    fn bad_thread_lists_and_missing_subcommands_are_rejected() {
+        assert!(Cli::try_parse_from(["flowssc", "bench", "kernels", "--threads", "1,x"]).is_err());
+        assert!(Cli::try_parse_from(["flowssc", "bench"]).is_err());
+    }
+}
