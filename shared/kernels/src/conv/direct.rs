@@ -6,7 +6,7 @@ use super::bf16::ConvWorkspace;
 use super::epilogue::{Activation, Residual};
 use super::error::{ConvError, check_len};
 use super::micro::{ACC_COLS, MAX_MR, Micro, bf16_kernel, f32_kernel};
-use super::pack::{PanelData, Panels, WeightDtype, bias_or_zeros};
+use super::pack::{PANEL, PanelData, Panels, WeightDtype, bias_or_zeros};
 use super::spec::ConvSpec;
 use super::tile::{Tables, TileGemm, with_tables};
 use crate::Isa;
@@ -17,6 +17,18 @@ pub(crate) const TARGET_TASKS: usize = 64;
 
 /// Tiles computed together tap by tap, so each tap's weights are reused from L1 by all of them.
 const BLOCK_TILES: usize = 4;
+
+/// Up to this many bytes of weights per tile (all taps, one panel group), a tile runs all its
+/// taps in one microkernel call instead: the weights stay in L1 anyway, and the accumulators
+/// stay in registers (what small `Cin`, e.g. an RGB stem conv, needs).
+const ONE_PASS_WEIGHT_BYTES: usize = 16 << 10;
+
+/// Where a tile's input rows come from.
+struct TileRows<'a, E> {
+    input: &'a [E],
+    row_len: usize,
+    zero: *const E,
+}
 
 /// A convolution with packed weights, folded bias and a fused epilogue.
 #[derive(Clone, Debug)]
@@ -205,18 +217,44 @@ impl Job<'_> {
         let out_base = out_chunk.as_mut_ptr();
         let tile_acc = mr * ACC_COLS;
         let mut acc = [0.0_f32; BLOCK_TILES * MAX_MR * ACC_COLS];
+        let tile_weight_bytes =
+            taps * gemm.k * gemm.kernel.max_panels * PANEL * std::mem::size_of::<E>();
+        let one_pass = tile_weight_bytes <= ONE_PASS_WEIGHT_BYTES;
         with_tables(taps * BLOCK_TILES, mr, |tables| {
             for block in (first..end).step_by(mr * BLOCK_TILES) {
                 let block_end = end.min(block + mr * BLOCK_TILES);
                 let tiles = (block_end - block).div_ceil(mr);
-                for b in 0..tiles {
+                let mut counts = [0; BLOCK_TILES];
+                for (b, count) in counts.iter_mut().enumerate().take(tiles) {
                     let start = block + b * mr;
                     let m_valid = mr.min(block_end - start);
-                    self.fill_tile(tables, b * taps, mr, start, m_valid, input, row_len, zero);
+                    let rows = TileRows {
+                        input,
+                        row_len,
+                        zero,
+                    };
+                    *count = self.fill_tile(tables, b * taps, mr, start, m_valid, rows, one_pass);
                 }
                 for group in gemm.panel_groups() {
                     let mut started = [false; BLOCK_TILES];
-                    for tap in 0..taps {
+                    if one_pass {
+                        for b in 0..tiles {
+                            started[b] = counts[b] > 0;
+                            if !started[b] {
+                                continue;
+                            }
+                            // SAFETY: tile `b`'s `counts[b]` compact entries hold `mr` row
+                            // pointers of `row_len` elements and their tap indices; its
+                            // accumulator slice holds `mr` rows of ACC_COLS.
+                            unsafe {
+                                let rows = tables.rows.as_ptr().add(b * taps * mr);
+                                let tap_list = tables.taps.as_ptr().add(b * taps);
+                                let acc = acc.as_mut_ptr().add(b * tile_acc);
+                                gemm.accumulate(rows, tap_list, counts[b], group, acc, false);
+                            }
+                        }
+                    }
+                    for tap in (0..taps).filter(|_| !one_pass) {
                         let tap_index = tap as u32;
                         for (b, started) in started.iter_mut().enumerate().take(tiles) {
                             let entry = b * taps + tap;
@@ -262,9 +300,11 @@ impl Job<'_> {
         });
     }
 
-    /// Fills the table entries `entry0 .. entry0 + taps` with the input rows of output
-    /// positions `start .. start + m_valid` (the zero row for padding and unused rows), and
-    /// flags in `tables.taps` which entries have any real row.
+    /// Fills table entries from `entry0` on with the input rows of output positions
+    /// `start .. start + m_valid` for every tap (the zero row for padding and unused rows).
+    /// Unless `compact`, entry `entry0 + tap` belongs to `tap` and `tables.taps` flags whether
+    /// it has any real row; when `compact`, only taps with a real row get an entry, with their
+    /// index in `tables.taps`. Returns the number of entries with a real row.
     #[allow(clippy::too_many_arguments)]
     fn fill_tile<E>(
         &self,
@@ -273,10 +313,13 @@ impl Job<'_> {
         mr: usize,
         start: usize,
         m_valid: usize,
-        input: &[E],
-        row_len: usize,
-        zero: *const E,
-    ) {
+        TileRows {
+            input,
+            row_len,
+            zero,
+        }: TileRows<'_, E>,
+        compact: bool,
+    ) -> usize {
         let spec = self.spec;
         let [o1, o2] = [self.out_dims[1], self.out_dims[2]];
         let mut origin = [[0_isize; 3]; MAX_MR];
@@ -298,6 +341,8 @@ impl Job<'_> {
         let [d0, d1, d2] = self.in_dims.map(|d| d as isize);
         let [k0, k1, k2] = spec.kernel;
         let mut entry = entry0;
+        let mut tap = 0;
+        let mut real = 0;
         for kx in 0..k0 as isize {
             for ky in 0..k1 as isize {
                 for kz in 0..k2 as isize {
@@ -317,10 +362,18 @@ impl Job<'_> {
                         }
                         *slot = row as usize;
                     }
-                    tables.taps[entry] = u32::from(any);
-                    entry += 1;
+                    real += usize::from(any);
+                    if compact {
+                        tables.taps[entry] = tap;
+                        entry += usize::from(any);
+                    } else {
+                        tables.taps[entry] = u32::from(any);
+                        entry += 1;
+                    }
+                    tap += 1;
                 }
             }
         }
+        real
     }
 }
