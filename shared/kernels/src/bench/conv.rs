@@ -58,6 +58,17 @@ pub fn cases() -> Vec<Case> {
         let flops = 2.0 * (9 * 64 * 64 * 92 * 305) as f64;
         let shape = "92x305 C=64->64 k=3x3";
         cases.push(conv_case("conv2d", spec, [1, 92, 305], dtype, shape, flops));
+        let spec = ConvSpec::conv2d(3, 32, [7, 7], [2, 2], [3, 3]);
+        let flops = 2.0 * (49 * 3 * 32 * 185 * 610) as f64;
+        let shape = "370x1220 C=3->32 k=7x7 s=2";
+        cases.push(conv_case(
+            "conv2d",
+            spec,
+            [1, 370, 1220],
+            dtype,
+            shape,
+            flops,
+        ));
         cases.push(head_case(dtype));
     }
     cases

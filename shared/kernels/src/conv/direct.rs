@@ -4,7 +4,7 @@ use rayon::prelude::*;
 
 use super::bf16::ConvWorkspace;
 use super::epilogue::{Activation, Residual};
-use super::error::{ConvError, check_len};
+use super::error::{ConvError, check_isa, check_len};
 use super::micro::{ACC_COLS, MAX_MR, Micro, bf16_kernel, f32_kernel};
 use super::pack::{PANEL, PanelData, Panels, WeightDtype, bias_or_zeros};
 use super::spec::ConvSpec;
@@ -99,6 +99,7 @@ impl Conv {
         workspace: &mut ConvWorkspace,
     ) -> Result<(), ConvError> {
         const OP: &str = "conv forward";
+        check_isa(OP, isa)?;
         let (cin, cout) = (self.spec.in_channels, self.spec.out_channels);
         let out_dims = self.output_dims(input_dims);
         let in_len = input_dims.iter().product::<usize>() * cin;

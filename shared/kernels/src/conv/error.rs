@@ -15,6 +15,14 @@ pub enum ConvError {
         /// The element count that was given.
         found: usize,
     },
+    /// The dispatch path asked for is not supported by this CPU.
+    #[error("{op}: dispatch path {isa} is not supported by this CPU")]
+    UnsupportedIsa {
+        /// The operation that was asked to run.
+        op: &'static str,
+        /// The path that was asked for.
+        isa: crate::Isa,
+    },
     /// A convolution parameter is out of its supported range.
     #[error("{op}: {what} is {found}, expected {expected}")]
     Parameter {
@@ -45,5 +53,14 @@ pub(crate) fn check_len(
             expected,
             found,
         })
+    }
+}
+
+/// Checks that this CPU can run `isa` (running SIMD code it lacks would be undefined behaviour).
+pub(crate) fn check_isa(op: &'static str, isa: crate::Isa) -> Result<(), ConvError> {
+    if isa.is_supported() {
+        Ok(())
+    } else {
+        Err(ConvError::UnsupportedIsa { op, isa })
     }
 }

@@ -5,7 +5,7 @@ use rayon::prelude::*;
 
 use super::bf16::ConvWorkspace;
 use super::direct::{SharedPtr, TARGET_TASKS};
-use super::error::{ConvError, check_len};
+use super::error::{ConvError, check_isa, check_len};
 use super::micro::{MAX_MR, Micro, MicroArgs, bf16_kernel, f32_kernel};
 use super::pack::{PANEL, PanelData, Panels, WeightDtype, bias_or_zeros};
 use super::tile::{Tables, with_tables};
@@ -82,6 +82,7 @@ impl ArgmaxHead {
         workspace: &mut ConvWorkspace,
     ) -> Result<(), ConvError> {
         const OP: &str = "argmax head forward";
+        check_isa(OP, isa)?;
         let voxels = labels.len();
         check_len(OP, "features", voxels * self.channels, features.len())?;
         if let Some(logits) = &logits {

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use super::bf16::ConvWorkspace;
 use super::direct::{SharedPtr, TARGET_TASKS};
 use super::epilogue::{Activation, Residual, ResidualAt};
-use super::error::{ConvError, check_len};
+use super::error::{ConvError, check_isa, check_len};
 use super::micro::{MAX_MR, bf16_kernel, f32_kernel};
 use super::pack::{PanelData, Panels, WeightDtype, bias_or_zeros};
 use super::tile::{TileGemm, with_tables};
@@ -113,6 +113,7 @@ impl ConvTranspose {
         workspace: &mut ConvWorkspace,
     ) -> Result<(), ConvError> {
         const OP: &str = "conv transpose forward";
+        check_isa(OP, isa)?;
         let (cin, cout) = (self.in_channels, self.out_channels);
         let out_dims = self.output_dims(input_dims);
         let out_len = out_dims.iter().product::<usize>() * cout;
