@@ -4,10 +4,11 @@
 use std::path::Path;
 
 use flowssc_scene::grid::{GridDims, LabelGrid, VoxelMask};
+use flowssc_scene::image_io;
 use flowssc_scene::labels::CLASS_COLORS_RGB;
 use flowssc_scene::render::iso::IsoView;
 use flowssc_scene::render::palette::scale;
-use flowssc_scene::render::{self, LegendEntry, Palette, PlyStyle, RgbImage, bev};
+use flowssc_scene::render::{self, LegendEntry, Palette, PlyStyle, Raster, RgbImage, bev};
 
 const CAR: u8 = 1;
 const ROAD: u8 = 9;
@@ -21,9 +22,9 @@ fn grid_with(voxels: &[((usize, usize, usize), u8)]) -> LabelGrid {
 }
 
 fn colours(img: &RgbImage) -> std::collections::BTreeSet<[u8; 3]> {
-    (0..img.height())
-        .flat_map(|y| (0..img.width()).map(move |x| (x, y)))
-        .map(|(x, y)| img.get(x, y).unwrap())
+    (0..img.rows())
+        .flat_map(|y| (0..img.cols()).map(move |x| (x, y)))
+        .map(|(x, y)| img.pixel(x, y).unwrap())
         .collect()
 }
 
@@ -31,23 +32,23 @@ fn colours(img: &RgbImage) -> std::collections::BTreeSet<[u8; 3]> {
 fn bird_eye_puts_a_voxel_at_its_column_with_x_up_and_y_left() {
     let g = grid_with(&[((10, 20, 31), CAR), ((200, 250, 0), ROAD)]);
     let img = render::bird_eye(&g, &Palette::semantic_kitti(), 3, None);
-    assert_eq!((img.width(), img.height()), (768, 768));
+    assert_eq!((img.cols(), img.rows()), (768, 768));
     let (x, y) = bev::pixel_of(g.dims(), 10, 20, 3);
     assert_eq!((x, y), ((255 - 20) * 3, (255 - 10) * 3));
     // Top layer: full brightness, the official colour exactly.
     for (dx, dy) in [(0, 0), (2, 2)] {
         assert_eq!(
-            img.get(x + dx, y + dy),
+            img.pixel(x + dx, y + dy),
             Some(CLASS_COLORS_RGB[CAR as usize])
         );
     }
     // Bottom layer: darker by the height shading.
     let (x, y) = bev::pixel_of(g.dims(), 200, 250, 3);
     assert_eq!(
-        img.get(x, y),
+        img.pixel(x, y),
         Some(scale(CLASS_COLORS_RGB[ROAD as usize], 0.55 + 0.45 / 32.0))
     );
-    assert_eq!(img.get(0, 0), Some(bev::BACKGROUND));
+    assert_eq!(img.pixel(0, 0), Some(bev::BACKGROUND));
 }
 
 #[test]
@@ -61,14 +62,14 @@ fn the_topmost_voxel_wins_and_ignored_voxels_are_hidden() {
     let img = render::bird_eye(&g, &Palette::semantic_kitti(), 1, None);
     let (x, y) = bev::pixel_of(g.dims(), 5, 5, 1);
     assert_eq!(
-        img.get(x, y),
+        img.pixel(x, y),
         Some(scale(
             CLASS_COLORS_RGB[CAR as usize],
             0.55 + 0.45 * 21.0 / 32.0
         ))
     );
     let (x, y) = bev::pixel_of(g.dims(), 6, 6, 1);
-    assert_eq!(img.get(x, y), Some(bev::BACKGROUND));
+    assert_eq!(img.pixel(x, y), Some(bev::BACKGROUND));
 }
 
 #[test]
@@ -89,11 +90,11 @@ fn isometric_shows_a_voxel_top_at_its_projection() {
     let g = grid_with(&[((128, 128, 31), CAR)]);
     let img = render::isometric(&g, &Palette::semantic_kitti(), 800, None);
     let view = IsoView::new([256, 256, 32], 800);
-    assert_eq!((img.width(), img.height()), (view.width, view.height));
+    assert_eq!((img.cols(), img.rows()), (view.width, view.height));
     // Centre of the voxel's top face.
     let (u, v) = view.pixel_of([128.5, 128.5, 32.0]);
     assert_eq!(
-        img.get(u.round() as usize, v.round() as usize),
+        img.pixel(u.round() as usize, v.round() as usize),
         Some(CLASS_COLORS_RGB[CAR as usize])
     );
     let inked = colours(&img).len();
@@ -110,7 +111,7 @@ fn voxels_outside_the_field_of_view_are_darkened() {
     let img = render::bird_eye(&g, &Palette::semantic_kitti(), 1, Some(&outside));
     let (x, y) = bev::pixel_of(g.dims(), 10, 20, 1);
     assert_eq!(
-        img.get(x, y),
+        img.pixel(x, y),
         Some(scale(CLASS_COLORS_RGB[CAR as usize], bev::OUTSIDE_FOV))
     );
     // The KITTI camera sees ahead, not far to the side.
@@ -143,7 +144,7 @@ fn panels_have_titles_and_a_legend_of_the_present_classes() {
     let b = RgbImage::filled(50, 100, [200, 10, 10]);
     let out = render::compose(&[("A".into(), a), ("B".into(), b)], &legend, 100);
     // Panels scaled to 100 px high: 200 + 50 wide, plus padding.
-    assert!(out.width() >= 250 && out.width() < 300, "{}", out.width());
+    assert!(out.cols() >= 250 && out.cols() < 300, "{}", out.cols());
     let c = colours(&out);
     for colour in [
         [10, 200, 10],
@@ -159,20 +160,20 @@ fn panels_have_titles_and_a_legend_of_the_present_classes() {
         &[],
         100,
     );
-    assert!(no_legend.height() < out.height());
+    assert!(no_legend.rows() < out.rows());
 }
 
 #[test]
 fn png_round_trips() {
     let mut img = RgbImage::filled(7, 5, [1, 2, 3]);
     img.put(6, 4, [250, 128, 0]);
-    let bytes = img.encode_png(Path::new("mem.png")).unwrap();
+    let bytes = image_io::encode_png(&img, Path::new("mem.png")).unwrap();
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
     assert_eq!(
-        RgbImage::decode_png(&bytes, Path::new("mem.png")).unwrap(),
+        image_io::decode_png(&bytes, Path::new("mem.png")).unwrap(),
         img
     );
-    let err = RgbImage::decode_png(&bytes[..bytes.len() / 2], Path::new("cut.png")).unwrap_err();
+    let err = image_io::decode_png(&bytes[..bytes.len() / 2], Path::new("cut.png")).unwrap_err();
     assert!(err.to_string().contains("cut.png"), "{err}");
 }
 

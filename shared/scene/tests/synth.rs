@@ -5,8 +5,9 @@ use std::path::PathBuf;
 
 use flowssc_scene::calib::Calib;
 use flowssc_scene::grid::{self, GridDims};
+use flowssc_scene::image_io;
 use flowssc_scene::labels::{CLASS_NAMES, NUM_CLASSES};
-use flowssc_scene::render::RgbImage;
+use flowssc_scene::render::Raster;
 use flowssc_scene::synth::{self, Camera, SynthConfig, World, dataset, lidar, materials, photo};
 use flowssc_scene::voxel_io;
 
@@ -70,9 +71,9 @@ fn written_frames_round_trip_through_the_readers() {
         Calib::read(&seq.join("calib.txt")).unwrap(),
         synth::kitti_calib()
     );
-    let image = RgbImage::read_png(&seq.join("image_2").join("000000.png")).unwrap();
+    let image = image_io::read_png(&seq.join("image_2").join("000000.png")).unwrap();
     assert_eq!(
-        (image.width(), image.height()),
+        (image.cols(), image.rows()),
         (synth::IMAGE_WIDTH, synth::IMAGE_HEIGHT)
     );
     assert_eq!(image, frame.image);
@@ -163,15 +164,15 @@ fn a_single_voxel_shows_at_its_projected_pixel() {
     let (col, row) = (u.round() as usize, v.round() as usize);
     let expected = World::index(i + world::GRID_OFFSET[0], j + world::GRID_OFFSET[1], k) as u32;
     assert_eq!(hits[row * camera.width + col], expected);
-    let px = image.get(col, row).unwrap();
+    let px = image.pixel(col, row).unwrap();
     assert!(
         px[0] > px[1] + 40 && px[0] > px[2] + 40,
         "the red sign voxel is not red: {px:?}"
     );
-    assert_eq!(
-        hits.iter().filter(|&&h| h == expected).count() > 20,
-        true,
-        "a 0.2 m voxel at 12 m covers ~12x12 px"
+    let covered = hits.iter().filter(|&&h| h == expected).count();
+    assert!(
+        covered > 20,
+        "a 0.2 m voxel at 12 m covers ~12x12 px, found {covered}"
     );
 }
 

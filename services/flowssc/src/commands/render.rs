@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use flowssc_scene::grid::{GridDims, LabelGrid, VoxelMask};
+use flowssc_scene::image_io;
 use flowssc_scene::npy::{self, LabelEncoding};
 use flowssc_scene::render::{self, Palette, PlyStyle, RgbImage};
 use flowssc_scene::{Calib, voxel_io};
@@ -78,7 +79,7 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
         "--height: expected 16..=4096, found {}",
         args.height
     );
-    let image = args.image.as_deref().map(RgbImage::read_png).transpose()?;
+    let image = args.image.as_deref().map(image_io::read_png).transpose()?;
     let mut grids = Vec::new();
     for path in &args.voxels {
         let (mut grid, palette) = read_grid(path, args.class_indices)?;
@@ -96,7 +97,7 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
             let calib = Calib::read(calib)?;
             let (w, h) = match (&args.image_size, &image) {
                 (Some(wh), _) => (wh[0], wh[1]),
-                (None, Some(img)) => (img.width() as u32, img.height() as u32),
+                (None, Some(img)) => (img.width, img.height),
                 (None, None) => (1226, 370),
             };
             Some(render::fov_mask(&calib, GridDims::FULL, w, h))
@@ -125,8 +126,8 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
         }
     }
     let picture = render::compose(&panels, &legend, args.height);
-    picture.write_png(&args.out)?;
-    tracing::info!(out = %args.out.display(), width = picture.width(), height = picture.height(), "picture written");
+    image_io::write_png(&args.out, &picture)?;
+    tracing::info!(out = %args.out.display(), width = picture.width, height = picture.height, "picture written");
     if let Some(ply) = &args.ply {
         let (_, grid, palette) = &grids[0];
         let style = if args.ply_cubes {

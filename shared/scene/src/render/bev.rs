@@ -4,8 +4,8 @@
 
 use crate::grid::{GridDims, LabelGrid, VoxelMask};
 
-use super::RgbImage;
 use super::palette::{Palette, scale};
+use super::{Raster, RgbImage};
 
 /// Picture background (empty columns).
 pub const BACKGROUND: [u8; 3] = [24, 24, 28];

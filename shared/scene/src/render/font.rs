@@ -1,7 +1,7 @@
 //! A tiny built-in 5x7 bitmap font (capitals, digits, a little punctuation) for titles and
 //! legends. Lower-case letters are drawn as capitals; unknown characters as `?`.
 
-use super::RgbImage;
+use super::{Raster, RgbImage};
 
 /// Glyph width in font pixels.
 pub const GLYPH_W: usize = 5;

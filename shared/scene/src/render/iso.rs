@@ -5,9 +5,9 @@
 
 use crate::grid::{LabelGrid, VoxelMask};
 
-use super::RgbImage;
 use super::palette::{Palette, scale};
 use super::raycast::{Coarse, Volume};
+use super::{Raster, RgbImage};
 
 /// Picture background.
 pub const BACKGROUND: [u8; 3] = [24, 24, 28];

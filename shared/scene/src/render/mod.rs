@@ -14,7 +14,7 @@ pub mod raycast;
 
 pub use bev::bird_eye;
 pub use fov::fov_mask;
-pub use image::RgbImage;
+pub use image::{Raster, RgbImage};
 pub use iso::isometric;
 pub use palette::Palette;
 pub use panels::{LegendEntry, compose};

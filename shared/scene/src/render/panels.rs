@@ -1,7 +1,7 @@
 //! Titled side-by-side panels in one picture, with a legend of the classes shown.
 
-use super::RgbImage;
 use super::font::{self, GLYPH_H};
+use super::{Raster, RgbImage};
 
 /// Picture background.
 pub const BACKGROUND: [u8; 3] = [16, 16, 20];
@@ -29,7 +29,7 @@ pub fn compose(panels: &[(String, RgbImage)], legend: &[LegendEntry], height: us
         .map(|(t, img)| (t.as_str(), img.scaled_to_height(height)))
         .collect();
     let title_h = GLYPH_H * TITLE_SCALE + PAD;
-    let panels_w: usize = scaled.iter().map(|(_, i)| i.width() + PAD).sum::<usize>() + PAD;
+    let panels_w: usize = scaled.iter().map(|(_, i)| i.cols() + PAD).sum::<usize>() + PAD;
     let width = panels_w.max(200);
     let rows = legend_rows(legend, width);
     let row_h = SWATCH.max(GLYPH_H * LEGEND_SCALE) + PAD;
@@ -44,7 +44,7 @@ pub fn compose(panels: &[(String, RgbImage)], legend: &[LegendEntry], height: us
     for (title, img) in &scaled {
         font::draw_text(&mut out, x, PAD, title, TITLE_SCALE, TEXT);
         out.blit(img, x, PAD + title_h);
-        x += img.width() + PAD;
+        x += img.cols() + PAD;
     }
     let mut y = PAD + title_h + height + PAD;
     for row in rows {

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use crate::error::Result;
 use crate::kitti::{KittiRoot, frame_name, sequence_name};
-use crate::voxel_io;
+use crate::{image_io, voxel_io};
 
 use super::SynthFrame;
 
@@ -14,7 +14,7 @@ use super::SynthFrame;
 pub fn write_frame(root: &Path, sequence: u32, frame: u32, data: &SynthFrame) -> Result<()> {
     let root = KittiRoot::new(root);
     let (seq, name) = (sequence_name(sequence), frame_name(frame));
-    data.image.write_png(&root.image_path(&seq, &name))?;
+    image_io::write_png(&root.image_path(&seq, &name), &data.image)?;
     voxel_io::write_label(&root.voxel_path(&seq, &name, "label"), &data.labels)?;
     voxel_io::write_mask(&root.voxel_path(&seq, &name, "invalid"), &data.invalid)?;
     voxel_io::write_mask(&root.voxel_path(&seq, &name, "bin"), &data.occupancy)?;

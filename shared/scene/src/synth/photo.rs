@@ -49,7 +49,14 @@ pub fn photograph(world: &World, camera: &Camera, salt: u64) -> (RgbImage, Pixel
             }
         }
     }
-    (RgbImage::from_vec(w, h, bytes).expect("sized"), hits)
+    (
+        RgbImage {
+            width: w as u32,
+            height: h as u32,
+            pixels: bytes,
+        },
+        hits,
+    )
 }
 
 fn background(dir: [f64; 3]) -> [f64; 3] {
