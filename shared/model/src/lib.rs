@@ -9,12 +9,23 @@
 //! - [`init`]: deterministic random weights (`flowssc init-weights`).
 //! - [`noise`]: the seeded Gaussian generator shared bit-exactly with the reference.
 //! - [`flops`]: parameters, FLOPs and activation memory per stage (`flowssc model-info`).
+//! - The networks, on the `flowssc-kernels` kernels: [`coarse`] (built-in coarse predictor),
+//!   [`vae`] (VecSet encoder and triplane decoder), [`dit`] (triplane DiT), [`sampler`]
+//!   (Shortcut sampler), [`refiner`] (encoder + DiT + sampler: the refinement stage),
+//!   [`canvas`] (roll-out canvas); [`nn`] holds the layer wrappers over the kernels.
 
+pub mod canvas;
+pub mod coarse;
 pub mod config;
+pub mod dit;
 pub mod error;
 pub mod flops;
 pub mod init;
+pub mod nn;
 pub mod noise;
+pub mod refiner;
+pub mod sampler;
+pub mod vae;
 mod validate;
 pub mod weights;
 

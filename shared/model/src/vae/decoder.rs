@@ -1,0 +1,190 @@
+//! VAE decoder: triplane -> summed bilinear samples -> point MLP -> 3D CNN -> transposed-conv
+//! upsampler -> label head with the argmax fused (spec section 3).
+
+use flowssc_kernels::Isa;
+use flowssc_kernels::conv::{Activation as ConvActivation, ConvSpec, ConvWorkspace};
+use flowssc_kernels::gemm::{Activation, Epilogue};
+use flowssc_kernels::ops::{self, Plane, Triplane};
+
+use super::centre;
+use crate::ModelConfig;
+use crate::nn::{Conv, ConvTranspose, ForwardError, Head, Linear, Loader, grow};
+
+/// The triplane decoder with packed weights and grow-once scratch.
+pub struct Decoder {
+    triplane: [usize; 3],
+    channels: usize,
+    sample: [usize; 3],
+    grid: [usize; 3],
+    latent_mean: Vec<f32>,
+    latent_std: Vec<f32>,
+    mlp: Vec<Linear>,
+    convs: Vec<Conv>,
+    ups: Vec<ConvTranspose>,
+    head: Head,
+    /// Normalised sample points `[S, 3]` when the sample grid differs from the triplane.
+    points: Vec<f32>,
+    scratch: Scratch,
+}
+
+#[derive(Default)]
+struct Scratch {
+    latent: Vec<f32>,
+    a: Vec<f32>,
+    b: Vec<f32>,
+    conv: ConvWorkspace,
+}
+
+impl Decoder {
+    /// Builds the decoder from `vae.decoder.*` and `vae.latent_*`.
+    pub fn new(cfg: &ModelConfig, weights: &Loader<'_>) -> Result<Self, ForwardError> {
+        let d = &cfg.vae.decoder;
+        let p = "vae.decoder";
+        let mlp = (0..d.mlp.len())
+            .map(|i| weights.linear(&format!("{p}.mlp.{i}"), true))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut cin = *d.mlp.last().unwrap_or(&cfg.triplane.channels);
+        let mut convs = Vec::new();
+        for (i, &cout) in d.convs.iter().enumerate() {
+            let spec = ConvSpec::conv3d(cin, cout, [3, 3, 3], [1, 1, 1], [1, 1, 1]);
+            convs.push(weights.conv(&format!("{p}.convs.{i}"), spec, ConvActivation::GeluTanh)?);
+            cin = cout;
+        }
+        let ups = (0..d.ups.len())
+            .map(|i| weights.conv_transpose(&format!("{p}.ups.{i}"), 2, ConvActivation::GeluTanh))
+            .collect::<Result<Vec<_>, _>>()?;
+        let sample = d.sample_size;
+        let points = if sample == cfg.triplane.size {
+            Vec::new()
+        } else {
+            let mut pts = Vec::with_capacity(sample.iter().product::<usize>() * 3);
+            for i in 0..sample[0] {
+                for j in 0..sample[1] {
+                    for k in 0..sample[2] {
+                        pts.extend([
+                            centre(i, sample[0]),
+                            centre(j, sample[1]),
+                            centre(k, sample[2]),
+                        ]);
+                    }
+                }
+            }
+            pts
+        };
+        Ok(Decoder {
+            triplane: cfg.triplane.size,
+            channels: cfg.triplane.channels,
+            sample,
+            grid: cfg.grid.size,
+            latent_mean: weights.vec("vae.latent_mean")?,
+            latent_std: weights.vec("vae.latent_std")?,
+            mlp,
+            convs,
+            ups,
+            head: weights.head(&format!("{p}.head"))?,
+            points,
+            scratch: Scratch::default(),
+        })
+    }
+
+    /// Decodes the normalised latent `z` (`[Nq, C]`, query order) into class labels
+    /// (`[Gx][Gy][Gz]`).
+    pub fn forward(&mut self, isa: Isa, z: &[f32], labels: &mut [u8]) -> Result<(), ForwardError> {
+        let [h, w, d] = self.triplane;
+        let c = self.channels;
+        let nq = h * w + h * d + w * d;
+        if z.len() != nq * c || labels.len() != self.grid.iter().product::<usize>() {
+            return Err(ForwardError::Input {
+                what: "decoder latent / labels",
+                expected: format!(
+                    "{} latent values and {} labels",
+                    nq * c,
+                    self.grid.iter().product::<usize>()
+                ),
+                found: format!("{} and {}", z.len(), labels.len()),
+            });
+        }
+        let s = &mut self.scratch;
+        let m = grow(&mut s.latent, nq * c);
+        for (row_out, row_in) in m.chunks_exact_mut(c).zip(z.chunks_exact(c)) {
+            for (((o, &v), &sd), &mu) in row_out
+                .iter_mut()
+                .zip(row_in)
+                .zip(&self.latent_std)
+                .zip(&self.latent_mean)
+            {
+                *o = v * sd + mu;
+            }
+        }
+        let (xy, rest) = m.split_at(h * w * c);
+        let (xz, yz) = rest.split_at(h * d * c);
+        let [sx, sy, sz] = self.sample;
+        let samples = sx * sy * sz;
+        let f = grow(&mut s.a, samples * c);
+        if self.points.is_empty() {
+            // Samples at the cell centres: each bilinear tap is exactly one cell.
+            for x in 0..sx {
+                for y in 0..sy {
+                    let fxy = &xy[(x * w + y) * c..][..c];
+                    for zz in 0..sz {
+                        let fxz = &xz[(x * d + zz) * c..][..c];
+                        let fyz = &yz[(y * d + zz) * c..][..c];
+                        let out = &mut f[((x * sy + y) * sz + zz) * c..][..c];
+                        for ch in 0..c {
+                            out[ch] = (fxy[ch] + fxz[ch]) + fyz[ch];
+                        }
+                    }
+                }
+            }
+        } else {
+            let op = ForwardError::ops;
+            let planes = Triplane::new(
+                Plane::new(xy, h, w, c).map_err(op("decoder planes"))?,
+                Plane::new(xz, h, d, c).map_err(op("decoder planes"))?,
+                Plane::new(yz, w, d, c).map_err(op("decoder planes"))?,
+            )
+            .map_err(op("decoder planes"))?;
+            ops::sample_triplane(isa, &planes, &self.points, f).map_err(op("decoder sampling"))?;
+        }
+        // Point MLP with GELU, ping-ponging between the two buffers.
+        let (mut cur, mut other) = (&mut s.a, &mut s.b);
+        let mut width = c;
+        for lin in &self.mlp {
+            let out_w = lin.out_dim();
+            let out = grow(other, samples * out_w);
+            lin.forward(
+                isa,
+                samples,
+                &cur[..samples * width],
+                width,
+                out,
+                out_w,
+                Epilogue::default().with_activation(Activation::GeluTanh),
+            )?;
+            std::mem::swap(&mut cur, &mut other);
+            width = out_w;
+        }
+        let mut dims = self.sample;
+        for conv in &self.convs {
+            let out_w = conv.out_channels();
+            let out = grow(other, samples * out_w);
+            conv.forward(isa, &cur[..samples * width], dims, None, out, &mut s.conv)?;
+            std::mem::swap(&mut cur, &mut other);
+            width = out_w;
+        }
+        for up in &self.ups {
+            let out_dims = up.output_dims(dims);
+            let n_out: usize = out_dims.iter().product();
+            let in_len = dims.iter().product::<usize>() * width;
+            let out_w = up.out_channels();
+            let out = grow(other, n_out * out_w);
+            up.forward(isa, &cur[..in_len], dims, None, out, &mut s.conv)?;
+            std::mem::swap(&mut cur, &mut other);
+            dims = out_dims;
+            width = out_w;
+        }
+        let voxels: usize = dims.iter().product();
+        self.head
+            .forward(isa, &cur[..voxels * width], labels, &mut s.conv)
+    }
+}

@@ -1,0 +1,327 @@
+//! VAE encoder: non-empty voxels become tokens, triplane queries cross-attend to them
+//! (spec section 2).
+
+use flowssc_kernels::Isa;
+use flowssc_kernels::attention::{Attention, KeyMask, Precision, Tokens, TokensMut};
+use flowssc_kernels::gemm::{Epilogue, Residual};
+use flowssc_kernels::ops;
+
+use super::{centre, local};
+use crate::ModelConfig;
+use crate::config::{AttentionMode, RuntimeDtype};
+use crate::nn::{ForwardError, LayerNorm, Linear, Loader, grow};
+
+const EPS: f32 = 1e-6;
+
+/// The VecSet encoder with its packed weights, the precomputed queries and grow-once scratch.
+pub struct Encoder {
+    grid: [usize; 3],
+    triplane: [usize; 3],
+    dim: usize,
+    heads: usize,
+    point_freqs: usize,
+    classes: usize,
+    channels: usize,
+    mode: AttentionMode,
+    radius: usize,
+    precision: Precision,
+    /// `q0 = query_embed(fourier) + plane_embed` `[Nq, E]` (weights only).
+    q0: Vec<f32>,
+    /// `to_q(norm_q(q0))` `[Nq, E]` (weights only).
+    q: Vec<f32>,
+    class_embed: Vec<f32>,
+    point_embed: Linear,
+    norm_kv: LayerNorm,
+    to_kv: Linear,
+    to_out: Linear,
+    norm_ff: LayerNorm,
+    proj_in: Linear,
+    proj_out: Linear,
+    mean: Linear,
+    latent_mean: Vec<f32>,
+    latent_std: Vec<f32>,
+    scratch: Scratch,
+}
+
+#[derive(Default)]
+struct Scratch {
+    points: Vec<f32>,
+    ijk: Vec<[u32; 3]>,
+    feat: Vec<f32>,
+    tokens: Vec<f32>,
+    normed: Vec<f32>,
+    kv: Vec<f32>,
+    attn: Vec<f32>,
+    workspace: Vec<f32>,
+    h1: Vec<f32>,
+    ff_in: Vec<f32>,
+    hidden: Vec<f32>,
+}
+
+impl Encoder {
+    /// Builds the encoder from `vae.encoder.*` and `vae.latent_*` of a validated weight file.
+    pub fn new(cfg: &ModelConfig, weights: &Loader<'_>) -> Result<Self, ForwardError> {
+        let e = &cfg.vae.encoder;
+        let isa = Isa::active();
+        let p = "vae.encoder";
+        let query_embed = weights.linear(&format!("{p}.query_embed"), true)?;
+        let plane_embed = weights.vec(&format!("{p}.plane_embed.weight"))?;
+        let q0 = initial_queries(cfg, isa, &query_embed, &plane_embed)?;
+        let norm_q = weights.layer_norm(&format!("{p}.norm_q"), EPS)?;
+        let to_q = weights.linear(&format!("{p}.attn.to_q"), false)?;
+        let nq = cfg.num_queries();
+        let mut normed = vec![0.0; q0.len()];
+        norm_q.forward(isa, &q0, &mut normed, nq)?;
+        let mut q = vec![0.0; q0.len()];
+        to_q.forward(isa, nq, &normed, e.dim, &mut q, e.dim, Epilogue::default())?;
+        Ok(Encoder {
+            grid: cfg.grid.size,
+            triplane: cfg.triplane.size,
+            dim: e.dim,
+            heads: e.heads,
+            point_freqs: e.point_freqs,
+            classes: cfg.grid.classes,
+            channels: cfg.triplane.channels,
+            mode: e.attention,
+            radius: e.local_radius,
+            precision: match cfg.runtime.dtype {
+                RuntimeDtype::F32 => Precision::F32,
+                RuntimeDtype::Bf16 => Precision::Bf16,
+            },
+            q0,
+            q,
+            class_embed: weights.vec(&format!("{p}.class_embed.weight"))?,
+            point_embed: weights.linear(&format!("{p}.point_embed"), true)?,
+            norm_kv: weights.layer_norm(&format!("{p}.norm_kv"), EPS)?,
+            to_kv: weights.linear_stacked(
+                &format!("{p}.attn.to_kv"),
+                &[&format!("{p}.attn.to_k"), &format!("{p}.attn.to_v")],
+                false,
+            )?,
+            to_out: weights.linear(&format!("{p}.attn.to_out"), true)?,
+            norm_ff: weights.layer_norm(&format!("{p}.norm_ff"), EPS)?,
+            proj_in: weights.linear(&format!("{p}.ff.proj_in"), true)?,
+            proj_out: weights.linear(&format!("{p}.ff.proj_out"), true)?,
+            mean: weights.linear(&format!("{p}.mean"), true)?,
+            latent_mean: weights.vec("vae.latent_mean")?,
+            latent_std: weights.vec("vae.latent_std")?,
+            scratch: Scratch::default(),
+        })
+    }
+
+    /// Number of triplane queries (rows of the latent).
+    pub fn num_queries(&self) -> usize {
+        self.q0.len() / self.dim
+    }
+
+    /// Encodes a label grid (`[Gx][Gy][Gz]` class indices, 255 = ignore) into the normalised
+    /// latent `z` (`[Nq, C]` in query order). Returns the number of voxel tokens.
+    pub fn forward(
+        &mut self,
+        isa: Isa,
+        labels: &[u8],
+        z: &mut [f32],
+    ) -> Result<usize, ForwardError> {
+        let voxels: usize = self.grid.iter().product();
+        let nq = self.num_queries();
+        check("labels", labels.len(), voxels)?;
+        check("latent", z.len(), nq * self.channels)?;
+        let nt = self.tokens(isa, labels)?;
+        let e = self.dim;
+        let s = &mut self.scratch;
+        // K and V of the normalised tokens, one GEMM: [Nt, 2E] = [k | v].
+        let normed = grow(&mut s.normed, nt * e);
+        self.norm_kv.forward(isa, &s.tokens[..nt * e], normed, nt)?;
+        let kv = grow(&mut s.kv, nt * 2 * e);
+        self.to_kv
+            .forward(isa, nt, normed, e, kv, 2 * e, Epilogue::default())?;
+        let attn = grow(&mut s.attn, nq * e);
+        match self.mode {
+            AttentionMode::Global => {
+                let problem = Attention::new(self.heads, e / self.heads, nq, nt)
+                    .with_precision(self.precision);
+                let workspace = grow(&mut s.workspace, problem.workspace_len(isa));
+                problem
+                    .run(
+                        isa,
+                        Tokens::new(&self.q, e),
+                        Tokens::new(kv, 2 * e),
+                        Tokens::new(&kv[e.min(kv.len())..], 2 * e),
+                        KeyMask::All,
+                        TokensMut::new(attn, e),
+                        workspace,
+                    )
+                    .map_err(ForwardError::attention("vae.encoder.attn"))?;
+            }
+            AttentionMode::Local => {
+                let window =
+                    local::Windows::new(self.grid, self.triplane, self.radius, &s.ijk[..nt]);
+                window.attend(isa, self.heads, e, self.precision, &self.q, kv, attn)?;
+            }
+        }
+        // h1 = q0 + to_out(attn)
+        let h1 = grow(&mut s.h1, nq * e);
+        let residual = Residual::Matrix {
+            data: &self.q0,
+            ld: e,
+        };
+        self.to_out.forward(
+            isa,
+            nq,
+            attn,
+            e,
+            h1,
+            e,
+            Epilogue::default().with_residual(residual),
+        )?;
+        // h2 = h1 + proj_out(a * gelu(g)), [a, g] = proj_in(norm_ff(h1)); written over h1.
+        let hidden_dim = self.proj_out.in_dim();
+        let normed = grow(&mut s.normed, nq * e);
+        self.norm_ff.forward(isa, h1, normed, nq)?;
+        let ff_in = grow(&mut s.ff_in, nq * 2 * hidden_dim);
+        self.proj_in.forward(
+            isa,
+            nq,
+            normed,
+            e,
+            ff_in,
+            2 * hidden_dim,
+            Epilogue::default(),
+        )?;
+        let hidden = grow(&mut s.hidden, nq * hidden_dim);
+        for (row, ag) in hidden
+            .chunks_exact_mut(hidden_dim)
+            .zip(ff_in.chunks_exact(2 * hidden_dim))
+        {
+            row.copy_from_slice(&ag[hidden_dim..]);
+        }
+        ops::gelu_tanh_in_place(isa, hidden).map_err(ForwardError::ops("vae.encoder.ff"))?;
+        for (row, ag) in hidden
+            .chunks_exact_mut(hidden_dim)
+            .zip(ff_in.chunks_exact(2 * hidden_dim))
+        {
+            for (h, &a) in row.iter_mut().zip(&ag[..hidden_dim]) {
+                *h *= a;
+            }
+        }
+        self.proj_out.forward(
+            isa,
+            nq,
+            hidden,
+            hidden_dim,
+            h1,
+            e,
+            Epilogue::default().with_residual(Residual::InPlace),
+        )?;
+        // z = (mean(h2) - latent_mean) / latent_std
+        self.mean
+            .forward(isa, nq, h1, e, z, self.channels, Epilogue::default())?;
+        for row in z.chunks_exact_mut(self.channels) {
+            for ((v, &m), &sd) in row.iter_mut().zip(&self.latent_mean).zip(&self.latent_std) {
+                *v = (*v - m) / sd;
+            }
+        }
+        Ok(nt)
+    }
+
+    /// Fills `scratch.tokens` (`[Nt, E]`) and `scratch.ijk` from the non-empty voxels.
+    fn tokens(&mut self, isa: Isa, labels: &[u8]) -> Result<usize, ForwardError> {
+        let [gx, gy, gz] = self.grid;
+        let s = &mut self.scratch;
+        s.points.clear();
+        s.ijk.clear();
+        let e = self.dim;
+        // Class rows first: the point embedding is then accumulated onto them in place.
+        let mut class_rows: Vec<u8> = Vec::new();
+        for (index, &label) in labels.iter().enumerate() {
+            if label == 0 || label == 255 {
+                continue;
+            }
+            if usize::from(label) >= self.classes {
+                return Err(ForwardError::Input {
+                    what: "labels",
+                    expected: format!("class indices < {} or 255", self.classes),
+                    found: format!("{label} at voxel {index}"),
+                });
+            }
+            let (i, j, k) = (index / (gy * gz), (index / gz) % gy, index % gz);
+            s.points
+                .extend([centre(i, gx), centre(j, gy), centre(k, gz)]);
+            s.ijk.push([i as u32, j as u32, k as u32]);
+            class_rows.push(label);
+        }
+        let nt = class_rows.len();
+        let width = ops::fourier_embed_dim(3, self.point_freqs);
+        let feat = grow(&mut s.feat, nt * width);
+        ops::fourier_embed(&s.points, 3, self.point_freqs, feat)
+            .map_err(ForwardError::ops("vae.encoder.point_embed"))?;
+        let tokens = grow(&mut s.tokens, nt * e);
+        for (row, &label) in tokens.chunks_exact_mut(e).zip(&class_rows) {
+            let c = usize::from(label);
+            row.copy_from_slice(&self.class_embed[c * e..(c + 1) * e]);
+        }
+        self.point_embed.forward(
+            isa,
+            nt,
+            feat,
+            width,
+            tokens,
+            e,
+            Epilogue::default().with_residual(Residual::InPlace),
+        )?;
+        Ok(nt)
+    }
+}
+
+/// `q0 [Nq, E]`: per plane, the 2D Fourier features of the cell centres through `query_embed`,
+/// plus the plane's embedding row.
+fn initial_queries(
+    cfg: &ModelConfig,
+    isa: Isa,
+    query_embed: &Linear,
+    plane_embed: &[f32],
+) -> Result<Vec<f32>, ForwardError> {
+    let [h, w, d] = cfg.triplane.size;
+    let e = cfg.vae.encoder.dim;
+    let freqs = cfg.vae.encoder.plane_freqs;
+    let width = ops::fourier_embed_dim(2, freqs);
+    let nq = cfg.num_queries();
+    let mut coords = Vec::with_capacity(nq * 2);
+    let mut plane_of = Vec::with_capacity(nq);
+    for (pid, (na, nb)) in [(h, w), (h, d), (w, d)].into_iter().enumerate() {
+        for a in 0..na {
+            for b in 0..nb {
+                coords.extend([centre(a, na), centre(b, nb)]);
+                plane_of.push(pid);
+            }
+        }
+    }
+    let mut feat = vec![0.0; nq * width];
+    ops::fourier_embed(&coords, 2, freqs, &mut feat)
+        .map_err(ForwardError::ops("vae.encoder.query_embed"))?;
+    let mut q0 = vec![0.0; nq * e];
+    for (row, &pid) in q0.chunks_exact_mut(e).zip(&plane_of) {
+        row.copy_from_slice(&plane_embed[pid * e..(pid + 1) * e]);
+    }
+    query_embed.forward(
+        isa,
+        nq,
+        &feat,
+        width,
+        &mut q0,
+        e,
+        Epilogue::default().with_residual(Residual::InPlace),
+    )?;
+    Ok(q0)
+}
+
+fn check(what: &'static str, found: usize, expected: usize) -> Result<(), ForwardError> {
+    if found != expected {
+        return Err(ForwardError::Input {
+            what,
+            expected: format!("{expected} elements"),
+            found: format!("{found} elements"),
+        });
+    }
+    Ok(())
+}
