@@ -28,6 +28,11 @@ enum Command {
     ModelInfo(commands::model_info::ModelInfoArgs),
     /// Write deterministic random weights for a model config.
     InitWeights(commands::init_weights::InitWeightsArgs),
+    /// Print the default pipeline config (`config/pipeline.toml`).
+    GenConfig(commands::gen_config::GenConfigArgs),
+    /// One process of the multi-process pipeline (started by the supervisor role).
+    #[command(hide = true)]
+    Stage(commands::stage::StageArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -40,6 +45,8 @@ fn main() -> std::process::ExitCode {
         Command::Synth(args) => commands::synth::run(args),
         Command::ModelInfo(args) => commands::model_info::run(args),
         Command::InitWeights(args) => commands::init_weights::run(args),
+        Command::GenConfig(args) => commands::gen_config::run(args),
+        Command::Stage(args) => commands::stage::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -173,7 +173,7 @@ impl Default for PipelineConfig {
                 window: 4,
                 replay_after: Duration::from_secs(30),
                 heartbeat_interval: Duration::from_millis(500),
-                checksum: true,
+                checksum: false,
             },
             transport: TransportConfig::default(),
             stages: StagesConfig {

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
-    Heartbeat, Stage, StageState, cleanup_dead_nodes, control_event, create_node, footprints,
-    open_control, open_health, release_namespace,
+    Heartbeat, MessageReceiver, Stage, StageState, cleanup_dead_nodes, control_event, create_node,
+    footprints, open_control, open_health, release_namespace,
 };
 
 use crate::config::PipelineConfig;
@@ -193,6 +193,16 @@ impl Supervisor {
         }
     }
 
+    fn read_heartbeats(
+        &mut self,
+        health: &MessageReceiver<Heartbeat>,
+    ) -> Result<(), SuperviseError> {
+        let mut beats = Vec::new();
+        health.drain(|b| beats.push(b))?;
+        beats.into_iter().for_each(|b| self.on_heartbeat(b));
+        Ok(())
+    }
+
     fn fail(&mut self, index: usize, why: &str) -> Result<(), SuperviseError> {
         let cfg = &self.config.supervisor;
         let slot = &mut self.slots[index];
@@ -220,7 +230,10 @@ impl Supervisor {
     fn supervise_tick(
         &mut self,
         node: &flowssc_wire::IpcNode,
+        health: &MessageReceiver<Heartbeat>,
     ) -> Result<Option<RunOutcome>, SuperviseError> {
+        // Heartbeats first: a stage's last words (e.g. Finished) precede its exit.
+        self.read_heartbeats(health)?;
         let now = Instant::now();
         for index in 0..self.slots.len() {
             let deadline = self.config.stages.get(self.slots[index].stage).deadline;
@@ -327,20 +340,16 @@ impl Supervisor {
         let _tick = waitset
             .attach_interval(self.config.supervisor.tick)
             .map_err(|e| waitset_error(Stage::Ingest, e))?;
-        self.supervise_tick(node)?;
+        self.supervise_tick(node, &health)?;
 
         let mut failure = None;
         let mut outcome = RunOutcome::Stopped;
         let result = waitset.wait_and_process(|id| {
             let step = (|| -> Result<Option<RunOutcome>, SuperviseError> {
                 if id.has_event_from(&health_guard) {
-                    let mut beats = Vec::new();
-                    health.drain(|b| beats.push(b))?;
-                    beats.into_iter().for_each(|b| self.on_heartbeat(b));
-                } else {
-                    if let Some(done) = self.supervise_tick(node)? {
-                        return Ok(Some(done));
-                    }
+                    self.read_heartbeats(&health)?;
+                } else if let Some(done) = self.supervise_tick(node, &health)? {
+                    return Ok(Some(done));
                 }
                 // A restarted stage that is ready again: ingest re-sends what was lost.
                 for slot in &mut self.slots {

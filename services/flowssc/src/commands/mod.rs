@@ -2,7 +2,9 @@
 
 pub mod bench;
 pub mod eval;
+pub mod gen_config;
 pub mod init_weights;
 pub mod model_info;
 pub mod render;
+pub mod stage;
 pub mod synth;
