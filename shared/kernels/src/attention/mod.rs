@@ -66,6 +66,7 @@
 //! ```
 
 mod driver;
+mod error;
 mod kernel;
 mod pack;
 mod scalar;
@@ -77,6 +78,7 @@ mod x86_avx512;
 mod x86_bf16;
 
 pub use driver::{KEY_BLOCK, QUERY_BLOCK};
+pub use error::AttentionError;
 pub use half::bf16;
 
 use crate::Isa;
@@ -164,79 +166,6 @@ pub enum KeyMask<'a> {
     Length(usize),
 }
 
-/// Why an attention call was rejected.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum AttentionError {
-    /// `heads` or `head_dim` is zero.
-    #[error(
-        "attention: heads and head_dim must be at least 1, found heads={heads} head_dim={head_dim}"
-    )]
-    EmptyHeads {
-        /// Heads given.
-        heads: usize,
-        /// Head dimension given.
-        head_dim: usize,
-    },
-    /// The softmax scale is not finite.
-    #[error("attention: scale must be finite, found {0}")]
-    Scale(f32),
-    /// A row stride is smaller than a row.
-    #[error(
-        "attention: {matrix} row_stride must be at least heads*head_dim = {expected}, found {found}"
-    )]
-    RowStride {
-        /// `"q"`, `"k"`, `"v"` or `"out"`.
-        matrix: &'static str,
-        /// Minimum stride.
-        expected: usize,
-        /// Stride given.
-        found: usize,
-    },
-    /// A matrix slice is too short for its rows.
-    #[error(
-        "attention: {matrix} must hold at least {expected} elements for {rows} rows, found {found}"
-    )]
-    TooShort {
-        /// `"q"`, `"k"`, `"v"` or `"out"`.
-        matrix: &'static str,
-        /// Rows expected.
-        rows: usize,
-        /// Minimum length.
-        expected: usize,
-        /// Length given.
-        found: usize,
-    },
-    /// The validity mask does not have one entry per key.
-    #[error("attention: key mask has {found} entries, expected one per key ({expected})")]
-    MaskLength {
-        /// Keys.
-        expected: usize,
-        /// Entries given.
-        found: usize,
-    },
-    /// The key length exceeds the number of keys.
-    #[error("attention: key length {found} exceeds the number of keys {keys}")]
-    KeyLength {
-        /// Keys.
-        keys: usize,
-        /// Length given.
-        found: usize,
-    },
-    /// The workspace is too small.
-    #[error(
-        "attention: workspace holds {found} f32 words, needs {expected} (Attention::workspace_len)"
-    )]
-    Workspace {
-        /// Words needed.
-        expected: usize,
-        /// Words given.
-        found: usize,
-    },
-    /// This CPU cannot run the requested path.
-    #[error("attention: dispatch path {0} is not supported by this CPU")]
-    Unsupported(Isa),
-}
-
 /// One multi-head attention problem: shapes, scale and precision.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Attention {
@@ -290,6 +219,12 @@ impl Attention {
     }
 
     /// f32 words of workspace [`Attention::run`] needs on `isa` (enough for any key mask).
+    ///
+    /// With `Nk64 = ceil(Nk / 64) * 64`, `Dh2 = ceil(Dh / 2)`, `Dh16 = ceil(Dh / 16) * 16`:
+    /// `H * (Nq * Dh + Nk64 * Dh + Nk64 * Dh16) + Nk64` for the f32 format, and
+    /// `H * (Nq * Dh2 + Nk64 * Dh2 + Nk64 / 2 * Dh16) + Nk64` on [`Isa::Avx512Bf16`] with
+    /// [`Precision::Bf16`] (bf16 pairs). For the 20,480 x 100,000 x 64 cross-attention that is
+    /// about 56 MB (f32) or 28 MB (bf16).
     pub fn workspace_len(&self, isa: Isa) -> usize {
         Layout::new(self, isa, self.keys).total
     }
