@@ -19,6 +19,11 @@ impl OrderGate {
         }
     }
 
+    /// The last published sequence number, if any.
+    pub fn last(&self) -> Option<u64> {
+        self.last
+    }
+
     /// Records that `sequence` was published.
     pub fn published(&mut self, sequence: u64) {
         self.last = Some(sequence);

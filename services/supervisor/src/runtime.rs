@@ -92,6 +92,16 @@ impl<C: StageCompute> Transform<'_, C> {
         }
         if self.ordered && !self.gate.admits(input.sequence, input.ack_floor) {
             tracing::debug!(stage = %self.stage, seq = input.sequence, "out-of-order frame dropped (awaiting re-send)");
+            // An already published frame means the sender lost track (e.g. a restarted ingest
+            // that got no history yet): acknowledge the last published frame again.
+            if let (Some(last), Some(progress)) = (self.gate.last(), &self.progress)
+                && input.sequence <= last
+            {
+                progress.send(FrameDone {
+                    sequence: last,
+                    ..FrameDone::default()
+                })?;
+            }
             self.health.end_frame(None)?;
             return Ok(true);
         }

@@ -1,0 +1,39 @@
+//! The committed pipeline config equals `flowssc gen-config`, and a bad config fails with a
+//! clear message before any process starts.
+
+use std::process::Command;
+
+#[test]
+fn committed_config_equals_the_defaults() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/pipeline.toml");
+    let committed = std::fs::read_to_string(path).expect("config/pipeline.toml");
+    assert_eq!(
+        committed,
+        flowssc_supervisor::default_config_text(),
+        "config/pipeline.toml drifted: regenerate it with `flowssc gen-config > config/pipeline.toml`"
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_flowssc"))
+        .arg("gen-config")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert_eq!(String::from_utf8(out.stdout).unwrap(), committed);
+}
+
+#[test]
+fn an_unknown_key_is_refused_with_file_and_key() {
+    let dir = std::env::temp_dir().join(format!("flowssc-badcfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("bad.toml");
+    let text = flowssc_supervisor::default_config_text().replace("[flow]", "[flow]\nwindw = 2");
+    std::fs::write(&path, text).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_flowssc"))
+        .args(["stage", "supervisor", "--config"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.toml") && err.contains("windw"), "{err}");
+}

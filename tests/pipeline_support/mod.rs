@@ -1,0 +1,284 @@
+//! Shared helpers of the multi-process pipeline tests: an isolated pipeline (own iceoryx2
+//! prefix, own config file), the real `flowssc stage supervisor` process, an output consumer
+//! in the test process, and /dev/shm bookkeeping.
+
+#![allow(dead_code)]
+
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use flowssc_supervisor::test_transform::expected_output;
+use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig};
+use flowssc_wire::iceoryx2::prelude::*;
+use flowssc_wire::{
+    FrameHeader, IpcNode, LabelsHop, TensorService, TensorSubscriber, create_node, flags,
+    open_tensor_service,
+};
+
+/// Generous bound on every wait (loaded 2-core machines).
+pub const PATIENCE: Duration = Duration::from_secs(120);
+
+/// The shared-memory files of a prefix.
+pub fn shm_files(prefix: &str) -> BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|dir| {
+            dir.filter_map(Result::ok)
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// A small, fast test pipeline config with its own prefix.
+pub fn test_config(tag: &str, frames: u64) -> PipelineConfig {
+    let mut c = PipelineConfig::default();
+    c.compute = ComputeKind::TestTransform;
+    c.mode = Mode::Dataset;
+    c.source.frames = frames;
+    c.source.image_shape = [3, 8, 10];
+    c.flow.checksum = true;
+    c.flow.heartbeat_interval = Duration::from_millis(100);
+    c.flow.replay_after = Duration::from_secs(5);
+    c.transport.prefix = format!("fps{}{tag}_", std::process::id());
+    c.transport.image.max_len = 240;
+    c.transport.coarse.max_len = 512;
+    c.transport.latent.max_len = 96;
+    c.transport.labels.max_len = 1000;
+    // The test consumer must never lose a frame to overflow, however slowly it runs.
+    c.transport.labels.buffer_size = 512;
+    for stage in [
+        &mut c.stages.ingest,
+        &mut c.stages.coarse,
+        &mut c.stages.refine,
+        &mut c.stages.decode,
+    ] {
+        stage.threads = 1;
+        stage.deadline = Duration::from_secs(60);
+    }
+    c.supervisor.restart_backoff = Duration::from_millis(50);
+    c.supervisor.ready_timeout = PATIENCE;
+    c
+}
+
+/// One received output frame.
+#[derive(Debug, Clone)]
+pub struct Received {
+    /// Its header.
+    pub header: FrameHeader,
+    /// Whether the payload equals the test transform's expected output for its frame id.
+    pub correct: bool,
+}
+
+/// A consumer of the output service, living in the test process.
+pub struct Consumer {
+    config: PipelineConfig,
+    subscriber: TensorSubscriber<LabelsHop>,
+    _service: TensorService<LabelsHop>,
+    node: IpcNode,
+    /// Everything received so far, in order.
+    pub frames: Vec<Received>,
+}
+
+impl Consumer {
+    /// Subscribes to the pipeline's output (before the pipeline starts, so nothing is missed).
+    pub fn new(config: &PipelineConfig) -> Self {
+        let node = create_node(&config.transport, "flowssc-test-consumer").unwrap();
+        let service = open_tensor_service::<LabelsHop>(&node, &config.transport).unwrap();
+        let subscriber = service.subscriber().unwrap();
+        Self {
+            config: config.clone(),
+            subscriber,
+            _service: service,
+            node,
+            frames: Vec::new(),
+        }
+    }
+
+    fn drain(
+        subscriber: &TensorSubscriber<LabelsHop>,
+        config: &PipelineConfig,
+        frames: &mut Vec<Received>,
+    ) {
+        subscriber.clear_events().unwrap();
+        let t = &config.transport;
+        let image_len = config.source.image_shape.iter().product();
+        while let Some(sample) = subscriber.receive().unwrap() {
+            let header = *sample.user_header();
+            let expected = expected_output(
+                header.frame_id,
+                image_len,
+                [t.coarse.max_len, t.latent.max_len, t.labels.max_len],
+            );
+            let correct = sample.payload() == expected.as_slice()
+                && header.verify_checksum(sample.payload()) == Some(true)
+                && header.dims() == [t.labels.max_len as u32];
+            frames.push(Received { header, correct });
+        }
+    }
+
+    /// Blocks (event-driven) until `done(frames)` holds or [`PATIENCE`] passes; returns whether
+    /// it held.
+    pub fn wait_until(&mut self, mut done: impl FnMut(&[Received]) -> bool) -> bool {
+        let waitset = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
+        let _guard = waitset
+            .attach_notification(self.subscriber.listener())
+            .unwrap();
+        let give_up = Instant::now() + PATIENCE;
+        loop {
+            Self::drain(&self.subscriber, &self.config, &mut self.frames);
+            if done(&self.frames) {
+                return true;
+            }
+            if Instant::now() > give_up {
+                return false;
+            }
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::from_secs(1),
+                )
+                .unwrap();
+        }
+    }
+
+    /// Sequence numbers received, in order.
+    pub fn sequences(&self) -> Vec<u64> {
+        self.frames.iter().map(|f| f.header.sequence).collect()
+    }
+
+    /// Sequence numbers with consecutive re-sent duplicates removed (at-least-once delivery
+    /// around a crash of the last stage), plus how many were removed.
+    pub fn deduplicated(&self) -> (Vec<u64>, usize) {
+        let mut out: Vec<u64> = Vec::new();
+        let mut dups = 0;
+        for f in &self.frames {
+            if out.last() == Some(&f.header.sequence) && f.header.has_flag(flags::REPLAYED) {
+                dups += 1;
+            } else {
+                out.push(f.header.sequence);
+            }
+        }
+        (out, dups)
+    }
+
+    /// The consumer's node (e.g. for dead-node cleanup).
+    pub fn node(&self) -> &IpcNode {
+        &self.node
+    }
+}
+
+/// A running `flowssc stage supervisor` process with its log captured.
+pub struct Pipeline {
+    /// The config it runs.
+    pub config: PipelineConfig,
+    dir: PathBuf,
+    log: PathBuf,
+    /// The supervisor process.
+    pub child: Child,
+}
+
+impl Pipeline {
+    /// Writes the config and starts the supervisor.
+    pub fn start(config: &PipelineConfig) -> Self {
+        let dir = std::env::temp_dir()
+            .join("flowssc-pipeline-tests")
+            .join(&config.transport.prefix);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("pipeline.toml");
+        std::fs::write(&path, config.to_toml()).unwrap();
+        let log = dir.join("supervisor.log");
+        let child = Command::new(env!("CARGO_BIN_EXE_flowssc"))
+            .args(["stage", "supervisor", "--config"])
+            .arg(&path)
+            .env("FLOWSSC_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        Self {
+            config: config.clone(),
+            dir,
+            log,
+            child,
+        }
+    }
+
+    /// The supervisor's (and its stages') log so far.
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Waits (bounded) for the supervisor to exit.
+    pub fn wait(&mut self) -> Option<ExitStatus> {
+        let give_up = Instant::now() + PATIENCE;
+        while Instant::now() < give_up {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
+    /// Sends a signal to the supervisor.
+    pub fn signal(&self, sig: i32) {
+        send_signal(self.child.id() as i32, sig);
+    }
+
+    /// The pid of the live node `flowssc-<stage>`, once it exists (bounded wait).
+    pub fn stage_pid(&self, stage: &str) -> Option<i32> {
+        let name = format!("flowssc-{stage}");
+        let give_up = Instant::now() + PATIENCE;
+        while Instant::now() < give_up {
+            let nodes = flowssc_wire::list_nodes(&self.config.transport).unwrap();
+            if let Some(n) = nodes.iter().find(|n| n.alive && n.name == name) {
+                return Some(n.pid);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+}
+
+impl Drop for Pipeline {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            send_signal(self.child.id() as i32, libc::SIGTERM);
+            let _ = self.wait();
+        }
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+/// Sends `sig` to `pid`.
+pub fn send_signal(pid: i32, sig: i32) {
+    // SAFETY: kill() takes a pid and a signal number and touches no memory of ours.
+    let rc = unsafe { libc::kill(pid, sig) };
+    assert_eq!(rc, 0, "kill({pid}, {sig}) failed");
+}
+
+/// Waits (bounded) until no node of the pipeline other than `except` is alive.
+pub fn wait_for_no_alive_nodes(config: &PipelineConfig, except: &str) -> bool {
+    let give_up = Instant::now() + PATIENCE;
+    while Instant::now() < give_up {
+        let nodes = flowssc_wire::list_nodes(&config.transport).unwrap();
+        if !nodes.iter().any(|n| n.alive && n.name != except) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
+}
+
+/// Drops the consumer, releases the prefix and asserts that /dev/shm holds nothing of it.
+pub fn assert_clean(config: &PipelineConfig, consumer: Consumer) {
+    drop(consumer);
+    let _ = flowssc_wire::release_namespace(&config.transport);
+    let left = shm_files(&config.transport.prefix);
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+}
