@@ -120,7 +120,7 @@ impl WeightFile {
             reason,
         };
         let (header_len, meta) =
-            SafeTensors::read_metadata(&map).map_err(|e| corrupt(format!("{e:?}")))?;
+            SafeTensors::read_metadata(&map).map_err(|e| corrupt(e.to_string()))?;
         let base = 8 + header_len;
         let mut entries = HashMap::new();
         for (name, info) in meta.tensors() {
