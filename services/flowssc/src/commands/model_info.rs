@@ -94,3 +94,39 @@ fn text_report(cfg: &ModelConfig, cost: &ModelCost) -> String {
     ));
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn json_has_params_and_gflops_keyed_by_stage() {
+        for name in flowssc_model::config::PRESETS {
+            let cfg = ModelConfig::preset(name).unwrap();
+            let report = json_report(&cfg, &model_cost(&cfg));
+            for key in ["params", "gflops", "activation_mib"] {
+                let map = report[key]
+                    .as_object()
+                    .unwrap_or_else(|| panic!("{name}: no `{key}`"));
+                let mut stages: Vec<&str> = map.keys().map(String::as_str).collect();
+                stages.sort_unstable();
+                assert_eq!(
+                    stages,
+                    ["coarse", "dit_step", "vae_decoder", "vae_encoder"],
+                    "{name} {key}"
+                );
+                assert!(
+                    map.values().all(|v| v.as_f64().is_some_and(|x| x > 0.0)),
+                    "{name} {key}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn paper_dit_step_is_about_two_teraflops() {
+        let cfg = ModelConfig::preset("paper").unwrap();
+        let g = model_cost(&cfg).dit_step.flops / 1e9;
+        assert!((1800.0..2000.0).contains(&g), "paper DiT step {g} GFLOP");
+    }
+}
