@@ -73,7 +73,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
             let data = synth::generate_in(&config, u64::from(frame), world);
             dataset::write_frame(&args.out, args.sequence, frame, &data)?;
             let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-            if n % 50 == 0 || n == total {
+            if n.is_multiple_of(50) || n == total {
                 tracing::info!(frames = n, of = total, "synthetic frames written");
             }
             Ok(())
