@@ -51,10 +51,10 @@ type FrameKey = (String, String);
 
 /// Runs the subcommand.
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    if let Some(r) = args.range {
-        if !(r.is_finite() && r > 0.0) {
-            bail!("--range: expected a positive number of metres, found {r}");
-        }
+    if let Some(r) = args.range
+        && !(r.is_finite() && r > 0.0)
+    {
+        bail!("--range: expected a positive number of metres, found {r}");
     }
     let gt_root = KittiRoot::new(&args.gt);
     let pred_root = KittiRoot::new(&args.pred);
