@@ -2,4 +2,6 @@
 //! other tools can call the same code the binary runs.
 
 pub mod commands;
+pub mod engine;
 pub mod logging;
+pub mod picture;

@@ -27,7 +27,9 @@ pub const ISA_ENV: &str = "FLOWSSC_ISA";
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum IsaError {
     /// The name is not one of the known paths.
-    #[error("{ISA_ENV}={found:?} is not a dispatch path; expected one of scalar, avx2, avx512, avx512bf16")]
+    #[error(
+        "{ISA_ENV}={found:?} is not a dispatch path; expected one of scalar, avx2, avx512, avx512bf16"
+    )]
     UnknownName {
         /// The value that was given.
         found: String,
@@ -79,7 +81,10 @@ impl Isa {
 
     /// Every path this CPU can run, from the reference upwards (what tests iterate over).
     pub fn available() -> Vec<Isa> {
-        Isa::ALL.into_iter().filter(|isa| isa.is_supported()).collect()
+        Isa::ALL
+            .into_iter()
+            .filter(|isa| isa.is_supported())
+            .collect()
     }
 
     /// The path for this process: `FLOWSSC_ISA` when set (and supported), otherwise the best one.

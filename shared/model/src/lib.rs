@@ -20,6 +20,7 @@ pub mod config;
 pub mod dit;
 pub mod error;
 pub mod flops;
+pub mod grid_map;
 pub mod init;
 pub mod nn;
 pub mod noise;

@@ -1,0 +1,139 @@
+//! Maps label grids between the dataset grid (SemanticKITTI: 256 x 256 x 32) and a model
+//! config's grid when they differ (the `tiny` test config predicts at 32 x 32 x 8).
+//!
+//! Down: each model voxel covers a block of `fx x fy x fz` dataset voxels, reduced with the
+//! SSCNet rule (as `_downsample_label`): if empty (0) and ignore (255) voxels make up more than
+//! 95% of the block, the result is 0 if empty outnumbers ignore, else 255; otherwise the most
+//! frequent class in 1..=254 (ties to the lowest). Up: nearest neighbour (each model voxel's label
+//! fills its block).
+
+/// Why two grids cannot be mapped onto each other.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "grid {from:?} cannot be mapped to {to:?}: every axis of the larger must be a whole multiple of the smaller"
+)]
+pub struct GridMapError {
+    /// Source dims.
+    pub from: [usize; 3],
+    /// Target dims.
+    pub to: [usize; 3],
+}
+
+fn factors(large: [usize; 3], small: [usize; 3]) -> Option<[usize; 3]> {
+    let mut f = [0; 3];
+    for a in 0..3 {
+        if small[a] == 0 || !large[a].is_multiple_of(small[a]) {
+            return None;
+        }
+        f[a] = large[a] / small[a];
+    }
+    Some(f)
+}
+
+/// Reduces `src` (`src_dims`, class values with 255 = ignore) into `dst` (`dst_dims`, each axis
+/// a divisor of the source's) with the SSCNet rule.
+pub fn downsample(
+    src: &[u8],
+    src_dims: [usize; 3],
+    dst: &mut [u8],
+    dst_dims: [usize; 3],
+) -> Result<(), GridMapError> {
+    let err = GridMapError {
+        from: src_dims,
+        to: dst_dims,
+    };
+    let f = factors(src_dims, dst_dims).ok_or(err.clone())?;
+    if src.len() != src_dims.iter().product::<usize>()
+        || dst.len() != dst_dims.iter().product::<usize>()
+    {
+        return Err(err);
+    }
+    let block = f[0] * f[1] * f[2];
+    let [_, sy, sz] = src_dims;
+    let [_, dy, dz] = dst_dims;
+    let mut counts = [0u32; 256];
+    for (index, out) in dst.iter_mut().enumerate() {
+        let (i, j, k) = (index / (dy * dz), (index / dz) % dy, index % dz);
+        counts.fill(0);
+        for a in 0..f[0] {
+            for b in 0..f[1] {
+                let row = ((i * f[0] + a) * sy + j * f[1] + b) * sz + k * f[2];
+                for &v in &src[row..row + f[2]] {
+                    counts[usize::from(v)] += 1;
+                }
+            }
+        }
+        let (empty, ignore) = (counts[0] as usize, counts[255] as usize);
+        *out = if 20 * (empty + ignore) > 19 * block {
+            if empty > ignore { 0 } else { 255 }
+        } else {
+            let mut best = 1usize;
+            for label in 2..255 {
+                if counts[label] > counts[best] {
+                    best = label;
+                }
+            }
+            best as u8
+        };
+    }
+    Ok(())
+}
+
+/// Expands `src` (`src_dims`) into `dst` (`dst_dims`, each axis a multiple) by nearest
+/// neighbour.
+pub fn upsample_nearest(
+    src: &[u8],
+    src_dims: [usize; 3],
+    dst: &mut [u8],
+    dst_dims: [usize; 3],
+) -> Result<(), GridMapError> {
+    let err = GridMapError {
+        from: src_dims,
+        to: dst_dims,
+    };
+    let f = factors(dst_dims, src_dims).ok_or(err.clone())?;
+    if src.len() != src_dims.iter().product::<usize>()
+        || dst.len() != dst_dims.iter().product::<usize>()
+    {
+        return Err(err);
+    }
+    let [_, sy, sz] = src_dims;
+    let [_, dy, dz] = dst_dims;
+    for (index, out) in dst.iter_mut().enumerate() {
+        let (i, j, k) = (index / (dy * dz), (index / dz) % dy, index % dz);
+        *out = src[((i / f[0]) * sy + j / f[1]) * sz + k / f[2]];
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn downsample_follows_the_sscnet_rule() {
+        // 2x2x1 blocks of a 4x2x1 grid -> 2x1x1.
+        // Block 0: one car among three empty -> 75% empty, not > 95% -> car.
+        // Block 1: all ignore except one empty -> 100% empty+ignore, ignore wins -> 255.
+        let src = [1, 0, 0, 0, 255, 255, 0, 255];
+        let mut dst = [9u8; 2];
+        downsample(&src, [4, 2, 1], &mut dst, [2, 1, 1]).unwrap();
+        assert_eq!(dst, [1, 255]);
+        // Ties between classes go to the lowest id.
+        let src = [5, 3, 5, 3];
+        let mut dst = [0u8; 1];
+        downsample(&src, [2, 2, 1], &mut dst, [1, 1, 1]).unwrap();
+        assert_eq!(dst, [3]);
+    }
+
+    #[test]
+    fn upsample_then_downsample_is_identity_and_bad_dims_are_errors() {
+        let src: Vec<u8> = (0..2 * 3 * 2).map(|v| (v % 19 + 1) as u8).collect();
+        let mut big = vec![0u8; 8 * 6 * 8];
+        upsample_nearest(&src, [2, 3, 2], &mut big, [8, 6, 8]).unwrap();
+        let mut back = vec![0u8; src.len()];
+        downsample(&big, [8, 6, 8], &mut back, [2, 3, 2]).unwrap();
+        assert_eq!(back, src);
+        assert!(downsample(&big, [8, 6, 8], &mut back, [3, 3, 2]).is_err());
+    }
+}

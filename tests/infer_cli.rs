@@ -1,0 +1,154 @@
+//! `flowssc infer` end to end on the bundled demo frames with the tiny model: every frame is
+//! written as a valid SemanticKITTI `.label`, results do not depend on the thread count, and the
+//! universal mode (`--coarse-from`) refines another method's predictions.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn flowssc() -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_flowssc"));
+    cmd.current_dir(env!("CARGO_MANIFEST_DIR"));
+    cmd
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("flowssc-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn weights(dir: &Path) -> PathBuf {
+    let path = dir.join("tiny.safetensors");
+    let status = flowssc()
+        .args(["init-weights", "--config", "tiny", "--seed", "3", "--out"])
+        .arg(&path)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    path
+}
+
+fn infer(weights: &Path, out: &Path, extra: &[&str]) {
+    let output = flowssc()
+        .args([
+            "infer",
+            "--model",
+            "tiny",
+            "--data",
+            "data/demo",
+            "--seed",
+            "5",
+            "--weights",
+        ])
+        .arg(weights)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "infer failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
+fn predictions(out: &Path) -> Vec<(String, Vec<u8>)> {
+    let dir = out.join("sequences/08/predictions");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "label"))
+        .collect();
+    files.sort();
+    files
+        .into_iter()
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// Original SemanticKITTI ids a prediction may hold (learning_map_inv).
+const ORIGINAL_IDS: [u16; 20] = [
+    0, 10, 11, 15, 18, 20, 30, 31, 32, 40, 44, 48, 49, 50, 51, 70, 71, 72, 80, 81,
+];
+
+#[test]
+fn infer_writes_every_frame_and_is_thread_count_independent() {
+    let dir = temp_dir("infer");
+    let w = weights(&dir);
+    let (one, two) = (dir.join("one"), dir.join("two"));
+    infer(&w, &one, &["--threads", "1", "--write-coarse"]);
+    infer(&w, &two, &["--threads", "2"]);
+    let a = predictions(&one);
+    assert_eq!(
+        a.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(),
+        ["000000.label", "000001.label", "000002.label"]
+    );
+    for (name, bytes) in &a {
+        assert_eq!(bytes.len(), 256 * 256 * 32 * 2, "{name}: size");
+        for pair in bytes.chunks_exact(2) {
+            let id = u16::from_le_bytes([pair[0], pair[1]]);
+            assert!(
+                ORIGINAL_IDS.contains(&id),
+                "{name}: id {id} is not an original SemanticKITTI id"
+            );
+        }
+    }
+    assert_eq!(
+        a,
+        predictions(&two),
+        "1 and 2 threads must give the same bits"
+    );
+
+    // Universal mode: refine the coarse labels written above as if another method produced them;
+    // the built-in coarse path and the external path then see the same coarse grid.
+    let coarse_root = dir.join("coarse");
+    std::fs::create_dir_all(coarse_root.join("sequences/08")).unwrap();
+    std::fs::rename(
+        one.join("sequences/08/coarse"),
+        coarse_root.join("sequences/08/predictions"),
+    )
+    .unwrap();
+    let external = dir.join("external");
+    infer(
+        &w,
+        &external,
+        &["--coarse-from", coarse_root.to_str().unwrap()],
+    );
+    assert_eq!(predictions(&external), a);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn infer_rejects_a_missing_coarse_prediction_naming_the_file() {
+    let dir = temp_dir("infer-missing");
+    let w = weights(&dir);
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(empty.join("sequences/08/predictions")).unwrap();
+    let output = flowssc()
+        .args([
+            "infer",
+            "--model",
+            "tiny",
+            "--data",
+            "data/demo",
+            "--weights",
+        ])
+        .arg(&w)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .arg("--coarse-from")
+        .arg(&empty)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("000000.label"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
