@@ -28,6 +28,8 @@ enum Command {
     ModelInfo(commands::model_info::ModelInfoArgs),
     /// Write deterministic random weights for a model config.
     InitWeights(commands::init_weights::InitWeightsArgs),
+    /// Run the whole model in one process over a KITTI-layout dataset.
+    Infer(commands::infer::InferArgs),
     /// Print the default pipeline config (`config/pipeline.toml`).
     GenConfig(commands::gen_config::GenConfigArgs),
     /// One process of the multi-process pipeline (started by the supervisor role).
@@ -45,6 +47,7 @@ fn main() -> std::process::ExitCode {
         Command::Synth(args) => commands::synth::run(args),
         Command::ModelInfo(args) => commands::model_info::run(args),
         Command::InitWeights(args) => commands::init_weights::run(args),
+        Command::Infer(args) => commands::infer::run(args),
         Command::GenConfig(args) => commands::gen_config::run(args),
         Command::Stage(args) => commands::stage::run(args),
     };

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod eval;
 pub mod gen_config;
+pub mod infer;
 pub mod init_weights;
 pub mod model_info;
 pub mod render;
