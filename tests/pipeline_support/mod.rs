@@ -10,7 +10,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use flowssc_supervisor::test_transform::expected_output;
-use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig};
+use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
     FrameHeader, IpcNode, LabelsHop, TensorService, TensorSubscriber, create_node, flags,
@@ -37,6 +37,7 @@ pub fn test_config(tag: &str, frames: u64) -> PipelineConfig {
     let mut c = PipelineConfig::default();
     c.compute = ComputeKind::TestTransform;
     c.mode = Mode::Dataset;
+    c.source.kind = SourceKind::TestPattern;
     c.source.frames = frames;
     c.source.image_shape = [3, 8, 10];
     c.flow.checksum = true;

@@ -30,6 +30,8 @@ enum Command {
     InitWeights(commands::init_weights::InitWeightsArgs),
     /// Run the whole model in one process over a KITTI-layout dataset.
     Infer(commands::infer::InferArgs),
+    /// Run the multi-process pipeline (supervisor + four stage processes) over a dataset.
+    Run(commands::run::RunArgs),
     /// Print the default pipeline config (`config/pipeline.toml`).
     GenConfig(commands::gen_config::GenConfigArgs),
     /// One process of the multi-process pipeline (started by the supervisor role).
@@ -48,6 +50,7 @@ fn main() -> std::process::ExitCode {
         Command::ModelInfo(args) => commands::model_info::run(args),
         Command::InitWeights(args) => commands::init_weights::run(args),
         Command::Infer(args) => commands::infer::run(args),
+        Command::Run(args) => commands::run::run(args),
         Command::GenConfig(args) => commands::gen_config::run(args),
         Command::Stage(args) => commands::stage::run(args),
     };

@@ -1,1 +1,87 @@
-//! placeholder
+//! The refine stage for `compute = "model"`: model-grid coarse labels -> VAE encoder -> Shortcut
+//! DiT (`model.steps` steps from the noise of `(model.seed, frame_id)`) -> refined latent
+//! `[num_queries, channels]`, written straight into the loaned sample.
+
+use flowssc_kernels::Isa;
+use flowssc_model::nn::Loader;
+use flowssc_model::refiner::Refiner;
+use flowssc_supervisor::{ComputeError, PipelineConfig, SetupError, StageCompute};
+use flowssc_wire::{CoarseHop, FrameHeader, LatentHop, Stage};
+
+/// The refine stage compute.
+pub struct ModelRefine {
+    refiner: Box<Refiner>,
+    isa: Isa,
+    voxels: usize,
+    shape: [usize; 2],
+    steps: u32,
+    seed: u64,
+}
+
+impl ModelRefine {
+    /// Builds the stage from the pipeline config (loads the weights).
+    pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
+        let (cfg, file) = flowssc_coarse::load_model(&config.model, Stage::Refine)?;
+        let loader = Loader::new(&file, cfg.runtime.dtype);
+        let refiner = Refiner::new(&cfg, &loader).map_err(|e| SetupError {
+            stage: Stage::Refine,
+            message: e.to_string(),
+        })?;
+        let steps = match config.model.steps {
+            0 => cfg.sampler.default_steps,
+            n => n,
+        };
+        Ok(Self {
+            refiner: Box::new(refiner),
+            isa: Isa::active(),
+            voxels: cfg.num_voxels(),
+            shape: [cfg.num_queries(), cfg.triplane.channels],
+            steps,
+            seed: config.model.seed,
+        })
+    }
+}
+
+impl StageCompute for ModelRefine {
+    type In = CoarseHop;
+    type Out = LatentHop;
+
+    fn output_len(&self, _input: &FrameHeader) -> Result<usize, ComputeError> {
+        Ok(self.shape[0] * self.shape[1])
+    }
+
+    fn compute(
+        &mut self,
+        in_header: &FrameHeader,
+        input: &[u8],
+        out_header: &mut FrameHeader,
+        output: &mut [f32],
+    ) -> Result<(), ComputeError> {
+        let fail = |message: String| ComputeError {
+            frame_id: in_header.frame_id,
+            message: format!(
+                "scene {} frame {}: {message}",
+                in_header.scene, in_header.frame_id
+            ),
+        };
+        if input.len() != self.voxels {
+            return Err(fail(format!(
+                "{} coarse labels, expected {}",
+                input.len(),
+                self.voxels
+            )));
+        }
+        self.refiner
+            .refine(
+                self.isa,
+                input,
+                self.steps,
+                self.seed,
+                in_header.frame_id,
+                output,
+            )
+            .map_err(|e| fail(e.to_string()))?;
+        out_header.set_shape(&self.shape);
+        Ok(())
+    }
+}

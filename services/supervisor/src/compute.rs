@@ -52,3 +52,13 @@ pub trait FrameSource {
         image: &mut [f32],
     ) -> Result<(), ComputeError>;
 }
+
+/// A stage compute that could not be built (bad model config, weights, data root).
+#[derive(Debug, thiserror::Error)]
+#[error("stage {stage}: {message}")]
+pub struct SetupError {
+    /// The stage.
+    pub stage: flowssc_wire::Stage,
+    /// What went wrong (the file, field, expected and found value where known).
+    pub message: String,
+}

@@ -34,9 +34,10 @@ pub enum ComputeKind {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SourceKind {
-    /// Deterministic synthetic images (frame index -> pixels); the only source until the scene
-    /// readers are wired.
+    /// TEST ONLY: deterministic synthetic images (frame index -> pixels).
     TestPattern,
+    /// Every frame of a KITTI-layout root (`ROOT/sequences/SS/image_2/*.png` + `calib.txt`).
+    Kitti,
 }
 
 /// The `[source]` section.
@@ -45,12 +46,40 @@ pub enum SourceKind {
 pub struct SourceConfig {
     /// Source kind.
     pub kind: SourceKind,
-    /// Frames to deliver; 0 = endless (live mode only).
+    /// Frames to deliver; 0 = endless (test pattern, live mode only) or every frame (kitti).
     pub frames: u64,
     /// Frames per second; 0 = as fast as the pipeline accepts (dataset mode only).
     pub rate_hz: f64,
-    /// Image shape `[channels, height, width]`; must fit `transport.image.max-len`.
+    /// Image shape `[channels, height, width]` (for `kitti`: the largest accepted image);
+    /// must fit `transport.image.max-len`.
     pub image_shape: [usize; 3],
+    /// KITTI-layout root (`kind = "kitti"`).
+    pub root: PathBuf,
+}
+
+/// The `[model]` section: what `compute = "model"` runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ModelSection {
+    /// Model config: a preset (tiny, edge, paper) or a TOML file.
+    pub config: String,
+    /// Weights (safetensors); absent = deterministic random weights (seed 0), resolved once by
+    /// the supervisor before it spawns the stages.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<PathBuf>,
+    /// Sampler steps; 0 = the model config's default.
+    pub steps: u32,
+    /// Noise seed (with the frame id it keys each frame's noise).
+    pub seed: u64,
+    /// Take another method's predictions (`DIR/sequences/SS/predictions/NNNNNN.label` or
+    /// `.npy`) as the coarse input instead of the built-in coarse predictor.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coarse_from: Option<PathBuf>,
+    /// The `coarse-from` `.label` files hold class indices 0..19 instead of original ids.
+    pub coarse_class_indices: bool,
+    /// Output root: decode writes `OUT/sequences/SS/predictions/NNNNNN.label`; absent = none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub out: Option<PathBuf>,
 }
 
 /// The `[flow]` section: credits, replays, heartbeats.
@@ -143,6 +172,8 @@ pub struct PipelineConfig {
     pub compute: ComputeKind,
     /// Frame source.
     pub source: SourceConfig,
+    /// The model stages (`compute = "model"`).
+    pub model: ModelSection,
     /// Credits, replays, heartbeats.
     pub flow: FlowConfig,
     /// iceoryx2 prefix and per-hop QoS.
@@ -164,10 +195,20 @@ impl Default for PipelineConfig {
             mode: Mode::Dataset,
             compute: ComputeKind::Model,
             source: SourceConfig {
-                kind: SourceKind::TestPattern,
-                frames: 8,
+                kind: SourceKind::Kitti,
+                frames: 0,
                 rate_hz: 0.0,
-                image_shape: [3, 370, 1220],
+                image_shape: [3, 376, 1241],
+                root: PathBuf::from("data/demo"),
+            },
+            model: ModelSection {
+                config: "tiny".into(),
+                weights: None,
+                steps: 0,
+                seed: 0,
+                coarse_from: None,
+                coarse_class_indices: false,
+                out: None,
             },
             flow: FlowConfig {
                 window: 4,
@@ -292,7 +333,7 @@ impl PipelineConfig {
         }
         match self.mode {
             Mode::Dataset => {
-                if self.source.frames == 0 {
+                if self.source.frames == 0 && self.source.kind == SourceKind::TestPattern {
                     return Err(invalid(
                         "source.frames",
                         "dataset mode needs a finite frame count, found 0".into(),
@@ -385,7 +426,7 @@ mod tests {
     #[test]
     fn an_image_larger_than_its_hop_is_refused() {
         let mut c = PipelineConfig::default();
-        c.source.image_shape = [3, 371, 1220];
+        c.source.image_shape = [3, 377, 1241];
         let err = c.validate(Path::new("p.toml")).unwrap_err().to_string();
         assert!(err.contains("source.image-shape"), "{err}");
     }

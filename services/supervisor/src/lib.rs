@@ -19,10 +19,10 @@ mod runtime;
 mod supervise;
 pub mod test_transform;
 
-pub use compute::{ComputeError, FrameSource, StageCompute};
+pub use compute::{ComputeError, FrameSource, SetupError, StageCompute};
 pub use config::{
-    ComputeKind, ConfigError, FlowConfig, Mode, PipelineConfig, SourceConfig, SourceKind,
-    StageConfig, StagesConfig, SupervisorConfig, default_config_text,
+    ComputeKind, ConfigError, FlowConfig, Mode, ModelSection, PipelineConfig, SourceConfig,
+    SourceKind, StageConfig, StagesConfig, SupervisorConfig, default_config_text,
 };
 pub use health::HealthReporter;
 pub use ingest::run_ingest;

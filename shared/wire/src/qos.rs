@@ -107,7 +107,7 @@ impl Default for TransportConfig {
             root_path: None,
             max_nodes: 16,
             // KITTI colour image cropped to 370 x 1220, 3 channels.
-            image: HopQos::latest_wins(3 * 370 * 1220),
+            image: HopQos::latest_wins(3 * 376 * 1241),
             // 256 x 256 x 32 labels.
             coarse: HopQos::latest_wins(256 * 256 * 32),
             // 64-channel composed triplane canvas of 144 x 144.

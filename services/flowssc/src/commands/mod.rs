@@ -7,5 +7,6 @@ pub mod infer;
 pub mod init_weights;
 pub mod model_info;
 pub mod render;
+pub mod run;
 pub mod stage;
 pub mod synth;

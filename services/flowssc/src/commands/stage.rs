@@ -1,15 +1,23 @@
 //! `flowssc stage <role> --config FILE` (hidden): one process of the multi-process pipeline.
 //! The supervisor role spawns the four stage roles as `flowssc stage <stage> --config FILE`
-//! from this same binary; `flowssc run` (later) wraps the supervisor role.
+//! from this same binary; `flowssc run` wraps the supervisor role.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
+use flowssc_coarse::ModelCoarse;
+use flowssc_decode::ModelDecode;
+use flowssc_ingest::KittiSource;
+use flowssc_model::ModelConfig;
+use flowssc_refine::ModelRefine;
 use flowssc_supervisor::{
-    ComputeKind, Launcher, PipelineConfig, RunOutcome, StageExit, Supervisor,
-    apply_stage_resources, exit_with_parent, run_test_stage, supervisor_pid,
+    ComputeKind, Launcher, PipelineConfig, RunOutcome, SourceKind, StageExit, Supervisor,
+    apply_stage_resources, exit_with_parent, run_ingest, run_test_stage, run_transform,
+    supervisor_pid,
 };
+
+use crate::engine::resolve_weights;
 use flowssc_wire::Stage;
 
 /// The process roles of the pipeline.
@@ -42,7 +50,7 @@ pub struct StageArgs {
 pub fn run(args: StageArgs) -> Result<()> {
     let config = PipelineConfig::from_file(&args.config)?;
     let stage = match args.role {
-        Role::Supervisor => return supervise(config, args.config),
+        Role::Supervisor => return supervise(config, args.config).map(drop),
         Role::Ingest => Stage::Ingest,
         Role::Coarse => Stage::Coarse,
         Role::Refine => Stage::Refine,
@@ -54,11 +62,8 @@ pub fn run(args: StageArgs) -> Result<()> {
     apply_stage_resources(config.stages.get(stage))?;
     let exit = match config.compute {
         ComputeKind::TestTransform => run_test_stage(&config, stage)?,
-        ComputeKind::Model => bail!(
-            "{}: compute = \"model\": the model stages are not wired into the pipeline yet; \
-             use compute = \"test-transform\" (test only)",
-            args.config.display()
-        ),
+        ComputeKind::Model => run_model_stage(&config, stage)
+            .with_context(|| format!("{}: stage {stage}", args.config.display()))?,
     };
     tracing::debug!(%stage, ?exit, "stage exit");
     if exit == StageExit::Orphaned {
@@ -67,16 +72,57 @@ pub fn run(args: StageArgs) -> Result<()> {
     Ok(())
 }
 
-fn supervise(config: PipelineConfig, config_path: PathBuf) -> Result<()> {
+/// Runs `stage` with the FlowSSC models (`compute = "model"`).
+fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
+    if config.source.kind != SourceKind::Kitti {
+        bail!("compute = \"model\" needs source.kind = \"kitti\" (camera frames with calibration)");
+    }
+    let t = &config.transport;
+    Ok(match stage {
+        Stage::Ingest => run_ingest(
+            config,
+            KittiSource::new(&config.source.root, config.source.frames, t.image.max_len)?,
+        )?,
+        Stage::Coarse => run_transform(config, stage, ModelCoarse::new(config)?)?,
+        Stage::Refine => run_transform(config, stage, ModelRefine::new(config)?)?,
+        Stage::Decode => run_transform(config, stage, ModelDecode::new(config)?)?,
+    })
+}
+
+/// Supervises the pipeline of the config file `config_path` until it finishes or is stopped.
+/// With `compute = "model"` and no `model.weights`, the deterministic random weights are
+/// resolved here, once, and the stages get a config naming them (so every stage agrees).
+pub fn supervise(mut config: PipelineConfig, mut config_path: PathBuf) -> Result<RunOutcome> {
+    let mut resolved = None;
+    if config.compute == ComputeKind::Model && config.model.weights.is_none() {
+        let cfg = ModelConfig::load(&config.model.config)
+            .with_context(|| format!("loading model config `{}`", config.model.config))?;
+        config.model.weights = Some(resolve_weights(&cfg, None)?);
+        let path =
+            std::env::temp_dir().join(format!("flowssc-pipeline-{}.toml", std::process::id()));
+        std::fs::write(&path, config.to_toml())
+            .with_context(|| format!("writing the resolved config {}", path.display()))?;
+        config_path = path.clone();
+        resolved = Some(path);
+    }
+    let outcome = supervise_file(config, config_path);
+    if let Some(path) = resolved {
+        let _ = std::fs::remove_file(path);
+    }
+    outcome
+}
+
+fn supervise_file(config: PipelineConfig, config_path: PathBuf) -> Result<RunOutcome> {
     let exe = std::env::current_exe().context("cannot find the flowssc executable")?;
     let launcher = Launcher {
         exe,
         args: vec!["stage".into()],
         config_path,
     };
-    match Supervisor::new(config, launcher).run()? {
+    let outcome = Supervisor::new(config, launcher).run()?;
+    match outcome {
         RunOutcome::Finished => tracing::info!("pipeline finished"),
         RunOutcome::Stopped => tracing::info!("pipeline stopped"),
     }
-    Ok(())
+    Ok(outcome)
 }

@@ -1,0 +1,104 @@
+//! `flowssc run`: the multi-process pipeline over a KITTI-layout dataset. Starts the supervisor
+//! (in this process), which spawns the four stage processes; the decode stage writes
+//! `OUT/sequences/SS/predictions/NNNNNN.label` exactly as `flowssc infer` does and prints each
+//! frame's stage latencies and a summary. Exits 0 once every frame is written (dataset mode).
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use clap::Args;
+use flowssc_supervisor::{ComputeKind, PipelineConfig, RunOutcome, SourceKind};
+
+use super::stage::supervise;
+
+/// Arguments of `flowssc run` (flags override the config file).
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Pipeline config file; without one (and no `config/pipeline.toml`), the defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// KITTI-layout root with `sequences/SS/image_2/*.png` and `calib.txt` (`source.root`).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Output root for `OUT/sequences/SS/predictions/NNNNNN.label` (`model.out`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Model config: a preset (tiny, edge, paper) or a TOML file (`model.config`).
+    #[arg(long)]
+    pub model: Option<String>,
+    /// Weights (safetensors); default: deterministic random weights (seed 0) (`model.weights`).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Another method's predictions as the coarse input (`model.coarse-from`).
+    #[arg(long)]
+    pub coarse_from: Option<PathBuf>,
+    /// The `--coarse-from` `.label` files hold class indices 0..19 instead of original ids.
+    #[arg(long)]
+    pub coarse_class_indices: bool,
+    /// Sampler steps (a power of two); default: the model config's (`model.steps`).
+    #[arg(long)]
+    pub steps: Option<u32>,
+    /// Noise seed (`model.seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// iceoryx2 service prefix (`transport.prefix`), so several pipelines never collide.
+    #[arg(long)]
+    pub prefix: Option<String>,
+}
+
+const DEFAULT_CONFIG: &str = "config/pipeline.toml";
+
+/// Runs the subcommand.
+pub fn run(args: RunArgs) -> Result<()> {
+    let (mut config, origin) = match &args.config {
+        Some(path) => (PipelineConfig::from_file(path)?, path.clone()),
+        None if std::path::Path::new(DEFAULT_CONFIG).exists() => {
+            let path = PathBuf::from(DEFAULT_CONFIG);
+            (PipelineConfig::from_file(&path)?, path)
+        }
+        None => (PipelineConfig::default(), PathBuf::from("<defaults>")),
+    };
+    if let Some(data) = args.data {
+        config.source.kind = SourceKind::Kitti;
+        config.source.root = data;
+    }
+    let m = &mut config.model;
+    if let Some(out) = args.out {
+        m.out = Some(out);
+    }
+    if let Some(model) = args.model {
+        m.config = model;
+    }
+    if let Some(weights) = args.weights {
+        m.weights = Some(weights);
+    }
+    if let Some(dir) = args.coarse_from {
+        m.coarse_from = Some(dir);
+    }
+    m.coarse_class_indices |= args.coarse_class_indices;
+    if let Some(steps) = args.steps {
+        m.steps = steps;
+    }
+    if let Some(seed) = args.seed {
+        m.seed = seed;
+    }
+    if let Some(prefix) = args.prefix {
+        config.transport.prefix = prefix;
+    }
+    if config.compute != ComputeKind::Model {
+        bail!(
+            "{}: flowssc run needs compute = \"model\"",
+            origin.display()
+        );
+    }
+    config.validate(&origin)?;
+    // The stages read the effective config from a file of this run's own.
+    let path = std::env::temp_dir().join(format!("flowssc-run-{}.toml", std::process::id()));
+    std::fs::write(&path, config.to_toml())?;
+    let outcome = supervise(config, path.clone());
+    let _ = std::fs::remove_file(&path);
+    match outcome? {
+        RunOutcome::Finished => Ok(()),
+        RunOutcome::Stopped => bail!("pipeline stopped before every frame was written"),
+    }
+}
