@@ -34,9 +34,11 @@ pub fn shm_files(prefix: &str) -> BTreeSet<String> {
 
 /// A small, fast test pipeline config with its own prefix.
 pub fn test_config(tag: &str, frames: u64) -> PipelineConfig {
-    let mut c = PipelineConfig::default();
-    c.compute = ComputeKind::TestTransform;
-    c.mode = Mode::Dataset;
+    let mut c = PipelineConfig {
+        compute: ComputeKind::TestTransform,
+        mode: Mode::Dataset,
+        ..Default::default()
+    };
     c.source.kind = SourceKind::TestPattern;
     c.source.frames = frames;
     c.source.image_shape = [3, 8, 10];

@@ -4,6 +4,7 @@
 //! into model-grid coarse labels written straight into the loaned sample.
 
 use std::collections::HashMap;
+use std::collections::hash_map::Entry;
 use std::path::{Path, PathBuf};
 
 use flowssc_kernels::Isa;
@@ -181,12 +182,12 @@ impl StageCompute for ModelCoarse {
                         ),
                     ));
                 }
-                if !calibs.contains_key(&in_header.scene) {
-                    let calib =
-                        Calib::read(&data.calib_path(&seq)).map_err(|e| fail(in_header, e))?;
-                    calibs.insert(in_header.scene, calib);
-                }
-                let calib = &calibs[&in_header.scene];
+                let calib = match calibs.entry(in_header.scene) {
+                    Entry::Occupied(known) => known.into_mut(),
+                    Entry::Vacant(slot) => slot.insert(
+                        Calib::read(&data.calib_path(&seq)).map_err(|e| fail(in_header, e))?,
+                    ),
+                };
                 // The predictor takes u8 RGB; the wire carries f32 (one reused buffer, no allocation).
                 rgb.clear();
                 rgb.extend(input.iter().map(|&v| v.clamp(0.0, 255.0) as u8));
