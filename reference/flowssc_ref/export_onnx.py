@@ -2,16 +2,26 @@
 
     python -m flowssc_ref.export_onnx --config tiny --weights W.safetensors --out DIR
 
-Stages: `coarse` (image, P, Tr -> logits), `vae_encoder` (labels -> normalised latent),
-`dit_step` (x canvas, coarse canvas, t, dt_base -> velocity), `vae_decoder` (latent -> logits).
-Known gap: the legacy (TorchScript) exporter drops the encoder's `labels` input (the traced graph
-comes out constant), so `vae_encoder` fails the check; the torch.export-based exporter needs
-`onnxscript`, not in the pinned set yet.
+Stages: `coarse` (image, P, Tr -> logits), `vae_encoder` (labels u8 [Gx, Gy, Gz] -> normalised
+latent [Nq, C]), `dit_step` (x canvas, coarse canvas, t, dt_base -> velocity), `vae_decoder`
+(latent -> logits). Every graph is checked on the export inputs AND on a second, different input
+set (so a graph that came out constant fails).
+
+The encoder's token count depends on the labels (`nonzero`), which the legacy TorchScript
+exporter cannot express: it traced a constant graph without the `labels` input. The encoder is
+therefore exported with the torch.export-based exporter (`dynamo=True`, needs `onnxscript`,
+pinned in requirements.txt), which keeps the data-dependent token axis; the other stages use the
+legacy exporter (same graphs, faster export). Local-window attention is exported as the dense
+[Nq, Nt] mask of the reference: exact, but only practical at tiny sizes.
+
+`--time-runs N` also times each stage with ONNX Runtime (median of N runs after one warm-up,
+`--threads` intra-op threads) for comparison with `flowssc infer`.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 import numpy as np
@@ -87,20 +97,53 @@ class DitGraph(nn.Module):
         return self.dit(x, cond, t, dt_base)
 
 
-def export(graph: nn.Module, args: tuple, names: list[str], path: Path) -> float:
-    """Exports, runs with ONNX Runtime, returns the max abs difference to PyTorch."""
+def export(
+    graph: nn.Module,
+    inputs: list[tuple],
+    names: list[str],
+    path: Path,
+    dynamo: bool,
+    threads: int,
+    time_runs: int,
+) -> tuple[float, float | None]:
+    """Exports with the first input set, runs every input set with ONNX Runtime; returns the
+    max abs difference to PyTorch over all sets and the median ORT time in ms (or None)."""
     import onnxruntime as ort
 
-    with torch.no_grad():
-        want = graph(*args).numpy()
-    torch.onnx.export(graph, args, str(path), input_names=names, output_names=["out"], dynamo=False, opset_version=17, do_constant_folding=False)
-    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    if dynamo:
+        program = torch.onnx.export(graph, inputs[0], input_names=names, output_names=["out"], dynamo=True)
+        program.save(str(path))
+    else:
+        torch.onnx.export(graph, inputs[0], str(path), input_names=names, output_names=["out"], dynamo=False, opset_version=17, do_constant_folding=False)
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
     present = {i.name for i in sess.get_inputs()}
     if present != set(names):
         raise RuntimeError(f"{path}: graph inputs {sorted(present)} != {names}")
-    feeds = {n: a.numpy() for n, a in zip(names, args)}
-    got = sess.run(None, feeds)[0]
-    return float(np.abs(got - want).max())
+    err = 0.0
+    for args in inputs:
+        with torch.no_grad():
+            want = graph(*args).numpy()
+        feeds = {n: a.numpy() for n, a in zip(names, args)}
+        got = sess.run(None, feeds)[0]
+        if got.shape != want.shape:
+            raise RuntimeError(f"{path}: output shape {got.shape} != {want.shape}")
+        err = max(err, float(np.abs(got - want).max()))
+    if time_runs <= 0:
+        return err, None
+    feeds = {n: a.numpy() for n, a in zip(names, inputs[0])}
+    sess.run(None, feeds)
+    times = []
+    for _ in range(time_runs):
+        start = time.perf_counter()
+        sess.run(None, feeds)
+        times.append((time.perf_counter() - start) * 1e3)
+    return err, float(np.median(times))
+
+
+STAGES = ["coarse", "vae_encoder", "dit_step", "vae_decoder"]
 
 
 def main() -> None:
@@ -108,7 +151,16 @@ def main() -> None:
     ap.add_argument("--config", default="tiny")
     ap.add_argument("--weights", required=True)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--stages", default=",".join(STAGES), help="comma-separated subset of " + ",".join(STAGES))
+    ap.add_argument("--threads", type=int, default=0, help="ONNX Runtime intra-op threads (0 = its default)")
+    ap.add_argument("--time-runs", type=int, default=0, help="also time each stage: median of N runs")
     a = ap.parse_args()
+    stages = a.stages.split(",")
+    unknown = sorted(set(stages) - set(STAGES))
+    if unknown:
+        raise SystemExit(f"--stages: unknown {unknown}, expected a subset of {STAGES}")
+    if a.threads > 0:
+        torch.set_num_threads(a.threads)
     cfg = Config.load(a.config)
     model = FlowSSC(cfg).eval()
     model.load_weights(a.weights)
@@ -116,31 +168,41 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     from .calib import P2, TR
     from .coarse import preprocess
+    from .common import compose_canvas
 
     hi, wi = cfg.coarse["image"]
     f = cfg.coarse["downsample"]
-    frame = (np.random.default_rng(0).random((hi * f, wi * f, 3)) * 255).astype(np.uint8)
-    img, p = preprocess(frame, P2, cfg)
-    pt, trt = torch.from_numpy(p), torch.from_numpy(TR.copy())
+    rng = np.random.default_rng(0)
+    frames = [(rng.random((hi * f, wi * f, 3)) * 255).astype(np.uint8) for _ in range(2)]
+    pre = [preprocess(frame, P2, cfg) for frame in frames]
+    trt = torch.from_numpy(TR.copy())
     with torch.no_grad():
-        labels = model.coarse.predict(img, p, TR)
+        labels = model.coarse.predict(pre[0][0], pre[0][1], TR)
         z = model.vae.encode(labels)
-    from .common import compose_canvas
-
+    # A second label grid: every 7th voxel of a shifted copy relabelled (other tokens, other count).
+    labels2 = labels.roll(shifts=1, dims=0).clone()
+    flat = labels2.reshape(-1)
+    flat[::7] = torch.from_numpy((np.arange(flat[::7].numel()) % cfg.classes).astype(np.uint8))
     cond = compose_canvas(z, cfg.triplane_size)
-    x = torch.from_numpy(canvas_noise(cfg, 0, 0))
-    t, d = torch.tensor([0.25]), torch.tensor([2.0])
-    jobs = [
-        ("coarse", CoarseGraph(model), (img, pt, trt), ["image", "P", "Tr"]),
-        ("vae_encoder", EncoderGraph(model), (labels.long(),), ["labels"]),
-        ("dit_step", DitGraph(model), (x, cond, t, d), ["x", "cond", "t", "dt_base"]),
-        ("vae_decoder", DecoderGraph(model), (z,), ["z"]),
-    ]
+    noise = [torch.from_numpy(canvas_noise(cfg, 0, frame)) for frame in range(2)]
+    jobs = {
+        "coarse": (CoarseGraph(model), [(img, torch.from_numpy(p), trt) for img, p in pre], ["image", "P", "Tr"], False),
+        "vae_encoder": (EncoderGraph(model), [(labels,), (labels2,)], ["labels"], True),
+        "dit_step": (
+            DitGraph(model),
+            [(noise[0], cond, torch.tensor([0.25]), torch.tensor([2.0])), (noise[1], cond * 0.5, torch.tensor([0.0]), torch.tensor([0.0]))],
+            ["x", "cond", "t", "dt_base"],
+            False,
+        ),
+        "vae_decoder": (DecoderGraph(model), [(z,), (z * 0.5 + 0.1,)], ["z"], False),
+    }
     failed = []
-    for name, graph, args, names in jobs:
+    for name in stages:
+        graph, inputs, names, dynamo = jobs[name]
         try:
-            err = export(graph.eval(), args, names, out / f"{name}.onnx")
-            print(f"{name}.onnx: max |onnxruntime - torch| = {err:.3g}")
+            err, ms = export(graph.eval(), inputs, names, out / f"{name}.onnx", dynamo, a.threads, a.time_runs)
+            timing = "" if ms is None else f", onnxruntime {ms:.1f} ms (median of {a.time_runs})"
+            print(f"{name}.onnx: max |onnxruntime - torch| = {err:.3g} over {len(inputs)} input sets{timing}")
         except Exception as exc:  # report every stage, fail at the end
             failed.append(name)
             print(f"{name}.onnx: FAILED: {exc}")

@@ -26,17 +26,17 @@ class CrossAttention(nn.Module):
         nq, dim = xq.shape
         dh = dim // self.heads
         q = self.to_q(xq).reshape(nq, self.heads, dh).transpose(0, 1)
-        if ctx.shape[0] == 0:
-            attn = torch.zeros(nq, dim)
-        else:
-            k = self.to_k(ctx).reshape(-1, self.heads, dh).transpose(0, 1)
-            v = self.to_v(ctx).reshape(-1, self.heads, dh).transpose(0, 1)
-            logits = q @ k.transpose(1, 2) * (dh**-0.5)
-            if mask is not None:
-                logits = logits.masked_fill(~mask[None], float("-inf"))
-            probs = torch.softmax(logits, dim=-1)
-            probs = torch.nan_to_num(probs, nan=0.0)  # rows without any key -> 0
-            attn = (probs @ v).transpose(0, 1).reshape(nq, dim)
+        # No Python branch on the token count (an empty scene has Nt = 0): the softmax over an
+        # empty key axis is empty and `probs @ v` is then exactly 0, and data-dependent control
+        # flow would keep torch.export (the ONNX exporter) from tracing the graph.
+        k = self.to_k(ctx).reshape(-1, self.heads, dh).transpose(0, 1)
+        v = self.to_v(ctx).reshape(-1, self.heads, dh).transpose(0, 1)
+        logits = q @ k.transpose(1, 2) * (dh**-0.5)
+        if mask is not None:
+            logits = logits.masked_fill(~mask[None], float("-inf"))
+        probs = torch.softmax(logits, dim=-1)
+        probs = torch.nan_to_num(probs, nan=0.0)  # rows without any key -> 0
+        attn = (probs @ v).transpose(0, 1).reshape(nq, dim)
         return self.to_out(attn)
 
 
