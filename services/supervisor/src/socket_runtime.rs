@@ -130,7 +130,11 @@ pub fn listen(stage: Stage, path: &Path) -> Result<UnixListener, SocketError> {
 }
 
 /// Accepts the one producer of a stage's input.
-pub fn accept(stage: Stage, listener: &UnixListener, path: &Path) -> Result<UnixStream, SocketError> {
+pub fn accept(
+    stage: Stage,
+    listener: &UnixListener,
+    path: &Path,
+) -> Result<UnixStream, SocketError> {
     listener
         .accept()
         .map(|(stream, _)| stream)
@@ -166,6 +170,25 @@ pub fn connect(stage: Stage, path: &Path, patience: Duration) -> Result<UnixStre
     }
 }
 
+/// Tells the producer on `input` that this stage is ready (one byte), so its first frame's
+/// timings exclude this stage's set-up.
+pub fn signal_ready(stage: Stage, input: &mut UnixStream) -> Result<(), SocketError> {
+    input
+        .write_all(&[READY])
+        .map_err(|e| hop_error(stage, "signal readiness", "input", e))
+}
+
+/// Waits until the consumer on `output` is ready ([`signal_ready`]).
+pub fn await_ready(stage: Stage, output: &mut UnixStream) -> Result<(), SocketError> {
+    let mut byte = [0u8];
+    output
+        .read_exact(&mut byte)
+        .map_err(|e| hop_error(stage, "await the consumer's readiness", "output", e))
+}
+
+/// The readiness byte.
+const READY: u8 = b'R';
+
 fn io_error(stage: Stage, what: &'static str, path: &Path, source: io::Error) -> SocketError {
     SocketError::Io {
         stage,
@@ -185,18 +208,25 @@ fn hop_error(stage: Stage, what: &'static str, hop: &str, source: io::Error) -> 
 }
 
 /// Sends `frames` frames of `source` (looping over its frames when it has fewer) into
-/// `output`, then closes it; returns the frames sent. A frame the source cannot read is sent
-/// as a tombstone (logged).
+/// `output`, then closes it; returns the frames sent. With `rate_hz > 0` frame `n` starts no
+/// earlier than `n / rate_hz` seconds after the first (paced input); with 0, as fast as the
+/// consumer reads. A frame the source cannot read is sent as a tombstone (logged).
 pub fn run_socket_ingest<S: FrameSource>(
     mut source: S,
     frames: u64,
+    rate_hz: f64,
     mut output: UnixStream,
 ) -> Result<u64, SocketError> {
     let stage = Stage::Ingest;
     let available = source.frame_count().unwrap_or(frames).max(1);
     let mut image: Vec<<ImageHop as Hop>::Elem> = Vec::new();
     let mut sent = 0;
+    let first = Instant::now();
     for seq in 0..frames {
+        if rate_hz > 0.0 {
+            let due = first + Duration::from_secs_f64(seq as f64 / rate_hz);
+            std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        }
         let index = seq % available;
         let start = now_ns();
         image.resize(source.image_len(index), bytemuck::Zeroable::zeroed());
@@ -264,11 +294,13 @@ pub fn run_socket_transform<C: StageCompute>(
         let computed = if in_header.is_dropped() {
             Err(None)
         } else {
-            compute.output_len(&in_header).and_then(|len| {
-                out_payload.resize(len, bytemuck::Zeroable::zeroed());
-                compute.compute(&in_header, &in_payload, &mut header, &mut out_payload)
-            })
-            .map_err(Some)
+            compute
+                .output_len(&in_header)
+                .and_then(|len| {
+                    out_payload.resize(len, bytemuck::Zeroable::zeroed());
+                    compute.compute(&in_header, &in_payload, &mut header, &mut out_payload)
+                })
+                .map_err(Some)
         };
         if let Err(err) = &computed {
             let reason = match err {
@@ -281,7 +313,11 @@ pub fn run_socket_transform<C: StageCompute>(
             header.mark_dropped(reason);
         }
         header.stage_end_ns[index] = now_ns();
-        let payload = if computed.is_ok() { &out_payload[..] } else { &[] };
+        let payload = if computed.is_ok() {
+            &out_payload[..]
+        } else {
+            &[]
+        };
         write_frame(&mut output, &header, payload)
             .map_err(|e| hop_error(stage, "write", out_hop, e))?;
         written += 1;
@@ -307,12 +343,21 @@ mod tests {
         write_frame(&mut a, &header, &data[..0]).unwrap();
         drop(a);
         let (mut got, mut payload) = (FrameHeader::default(), vec![9.0f32; 100]);
-        assert_eq!(read_frame(&mut b, &mut got, &mut payload, 6).unwrap(), Ok(true));
+        assert_eq!(
+            read_frame(&mut b, &mut got, &mut payload, 6).unwrap(),
+            Ok(true)
+        );
         assert_eq!(got, header);
         assert_eq!(payload, data);
-        assert_eq!(read_frame(&mut b, &mut got, &mut payload, 6).unwrap(), Ok(true));
+        assert_eq!(
+            read_frame(&mut b, &mut got, &mut payload, 6).unwrap(),
+            Ok(true)
+        );
         assert!(payload.is_empty());
-        assert_eq!(read_frame(&mut b, &mut got, &mut payload, 6).unwrap(), Ok(false));
+        assert_eq!(
+            read_frame(&mut b, &mut got, &mut payload, 6).unwrap(),
+            Ok(false)
+        );
     }
 
     #[test]
@@ -323,7 +368,8 @@ mod tests {
         assert_eq!(read_frame(&mut b, &mut h, &mut p, 9).unwrap(), Err(10));
 
         let (mut a, mut b) = UnixStream::pair().unwrap();
-        a.write_all(&header_bytes(&FrameHeader::default())[..5]).unwrap();
+        a.write_all(&header_bytes(&FrameHeader::default())[..5])
+            .unwrap();
         drop(a);
         let err = read_frame(&mut b, &mut h, &mut p, 9).unwrap_err();
         assert_eq!(err.kind(), io::ErrorKind::UnexpectedEof);
@@ -336,7 +382,7 @@ mod tests {
         let (tx, rx) = UnixStream::pair().unwrap();
         let (out_tx, mut out_rx) = UnixStream::pair().unwrap();
         let ingest = std::thread::spawn(move || {
-            run_socket_ingest(TestPatternSource::new(0, [3, 4, 5]), 5, tx).unwrap()
+            run_socket_ingest(TestPatternSource::new(0, [3, 4, 5]), 5, 0.0, tx).unwrap()
         });
         let coarse = std::thread::spawn(move || {
             let t = HashTransform::<ImageHop, CoarseHop>::new(Stage::Coarse, 64);

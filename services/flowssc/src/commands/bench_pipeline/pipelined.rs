@@ -1,0 +1,122 @@
+//! Layout "pipelined": the real multi-process pipeline over iceoryx2 shared memory. The
+//! supervisor runs in a thread of this process and spawns the four `flowssc stage` processes;
+//! the bench subscribes to the `labels` output service like any external consumer and keeps
+//! each output header (capture and per-stage timestamps).
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use flowssc_supervisor::{Launcher, Supervisor};
+use flowssc_wire::iceoryx2::prelude::*;
+use flowssc_wire::{
+    LabelsHop, TensorSubscriber, create_node, open_tensor_service, release_namespace,
+};
+
+use super::measurement::{FrameRecord, ProcSampler, cpu_seconds, shm_files};
+use super::report::LayoutRun;
+use super::setup::BenchSetup;
+
+/// Longest a layout may run before the bench gives up.
+pub const PATIENCE: Duration = Duration::from_secs(600);
+
+/// Runs the pipelined layout.
+pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
+    let transport = setup.config.transport.clone();
+    let before = shm_files(&transport.prefix);
+    if before.files > 0 {
+        bail!(
+            "/dev/shm already holds {} files of prefix {}; pick another --prefix",
+            before.files,
+            transport.prefix
+        );
+    }
+    let cpu0 = cpu_seconds("self").map_or(0.0, |c| c.0);
+    let start = Instant::now();
+    let sampler = ProcSampler::start(Some(transport.prefix.clone()), Duration::from_millis(50));
+    let outcome = (|| -> Result<_> {
+        let node = create_node(&transport, "flowssc-bench")?;
+        let labels = open_tensor_service::<LabelsHop>(&node, &transport)?;
+        let subscriber = labels.subscriber()?;
+        let launcher = Launcher {
+            exe: std::env::current_exe().context("cannot find the flowssc executable")?,
+            args: vec!["stage".into()],
+            config_path: setup.config_path.clone(),
+        };
+        let supervisor = Supervisor::new(setup.config.clone(), launcher);
+        let thread = std::thread::spawn(move || supervisor.run_reporting());
+        let mut records = Vec::new();
+        let waited = consume(&subscriber, &mut records, || thread.is_finished());
+        let report = thread
+            .join()
+            .map_err(|_| anyhow::anyhow!("the supervisor thread panicked"))?
+            .context("pipelined layout: the supervisor failed")?;
+        waited?;
+        drain(&subscriber, &mut records)?;
+        Ok((records, report))
+    })();
+    let wall_s = start.elapsed().as_secs_f64();
+    let (processes, shm_peak) = sampler.finish();
+    // The bench's own node kept the prefix in use when the supervisor tried to release it.
+    let released = release_namespace(&transport);
+    let (records, report) = outcome?;
+    released?;
+    let left = shm_files(&transport.prefix);
+    Ok(LayoutRun {
+        name: "pipelined",
+        records,
+        wall_s,
+        bench_cpu_s: cpu_seconds("self").map_or(0.0, |c| c.0) - cpu0,
+        processes,
+        shm_peak: Some(shm_peak),
+        shm_left: Some(left),
+        run_report: Some(report),
+    })
+}
+
+/// Blocks on the output service's wake-ups, recording every frame, until `done()` (checked on
+/// a short interval) or [`PATIENCE`].
+fn consume(
+    subscriber: &TensorSubscriber<LabelsHop>,
+    records: &mut Vec<FrameRecord>,
+    done: impl Fn() -> bool,
+) -> Result<()> {
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("bench wait set: {e:?}"))?;
+    let frames = waitset
+        .attach_notification(subscriber.listener())
+        .map_err(|e| anyhow::anyhow!("bench wait set: {e:?}"))?;
+    let _tick = waitset
+        .attach_interval(Duration::from_millis(20))
+        .map_err(|e| anyhow::anyhow!("bench wait set: {e:?}"))?;
+    let start = Instant::now();
+    let mut failure = None;
+    waitset
+        .wait_and_process(|id| {
+            if id.has_event_from(&frames)
+                && let Err(e) = drain(subscriber, records)
+            {
+                failure = Some(e);
+                return CallbackProgression::Stop;
+            }
+            if done() || start.elapsed() > PATIENCE {
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| anyhow::anyhow!("bench wait set: {e:?}"))?;
+    match failure {
+        Some(e) => Err(e),
+        None if !done() => bail!("pipelined layout did not finish within {PATIENCE:?}"),
+        None => Ok(()),
+    }
+}
+
+/// Records every queued output frame.
+fn drain(subscriber: &TensorSubscriber<LabelsHop>, records: &mut Vec<FrameRecord>) -> Result<()> {
+    subscriber.clear_events()?;
+    while let Some(sample) = subscriber.receive()? {
+        records.push(FrameRecord::now(*sample.user_header(), sample.payload()));
+    }
+    Ok(())
+}

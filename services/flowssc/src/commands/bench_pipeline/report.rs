@@ -1,0 +1,456 @@
+//! What `flowssc bench pipeline` reports: one [`LayoutReport`] per layout, the targets
+//! next to the measurement, as JSON (`--json`) or a human table.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use flowssc_supervisor::RunReport;
+use flowssc_wire::{STAGE_COUNT, Stage, footprints};
+use serde::Serialize;
+
+use super::measurement::{Delivery, FrameRecord, Percentiles, ProcessUsage, ShmPeak, peak_rss_mib};
+use super::setup::{BenchSetup, HOPS};
+
+/// The raw outcome of one layout.
+pub struct LayoutRun {
+    /// "pipelined", "sequential" or "copying".
+    pub name: &'static str,
+    /// Every output frame the consumer got (replays included).
+    pub records: Vec<FrameRecord>,
+    /// Wall seconds of the whole layout (process start-up included).
+    pub wall_s: f64,
+    /// CPU seconds of the bench process itself over the layout.
+    pub bench_cpu_s: f64,
+    /// The child processes (stages), last sample each.
+    pub processes: Vec<ProcessUsage>,
+    /// Peak of the prefix's /dev/shm files (shared-memory layouts).
+    pub shm_peak: Option<ShmPeak>,
+    /// The prefix's /dev/shm files after shutdown (shared-memory layouts).
+    pub shm_left: Option<ShmPeak>,
+    /// The supervisor's report (pipelined).
+    pub run_report: Option<RunReport>,
+}
+
+/// Dropped frames of a layout.
+#[derive(Debug, Serialize)]
+pub struct Dropped {
+    /// All of them.
+    pub total: u64,
+    /// By reason name (tombstones' reasons; "missing" = a sequence number that never arrived).
+    pub reasons: BTreeMap<String, u64>,
+}
+
+/// One hop's transport overhead: end of the producing stage to start of the consumer's.
+#[derive(Debug, Serialize)]
+pub struct HopReport {
+    /// Service (`image`, `coarse`, `latent`, `labels`).
+    pub service: &'static str,
+    /// Producing stage.
+    pub from: &'static str,
+    /// Consuming stage (`consumer` = the bench reading the output).
+    pub to: &'static str,
+    /// Payload bytes per frame.
+    pub payload_bytes: u64,
+    /// Overhead percentiles, ms (queueing behind the consumer's previous frame included).
+    pub overhead_ms: Percentiles,
+}
+
+/// One process of a layout.
+#[derive(Debug, Serialize)]
+pub struct ProcessReport {
+    /// Role (stage name, or `bench`).
+    pub role: String,
+    /// Process id.
+    pub pid: u32,
+    /// User + system CPU seconds over its life.
+    pub cpu_s: f64,
+    /// `cpu_s` over the layout's wall time (1.0 = one core busy).
+    pub cpu_utilisation: f64,
+    /// Peak resident set (VmHWM), MiB; for the bench, its peak so far.
+    pub peak_rss_mib: f64,
+}
+
+/// Shared memory of a shared-memory layout.
+#[derive(Debug, Serialize)]
+pub struct SharedMemory {
+    /// Computed footprint of one publisher per hop, bytes (`flowssc_wire::footprints`).
+    pub footprint_bytes: u64,
+    /// The same per service.
+    pub per_service: BTreeMap<String, u64>,
+    /// Most files of the prefix seen in /dev/shm at once.
+    pub files_peak: usize,
+    /// Most bytes of those files at once (their sizes; the files are sparse).
+    pub file_bytes_peak: u64,
+    /// Most bytes of those files backed by memory at once (allocated blocks).
+    pub file_allocated_bytes_peak: u64,
+    /// Files of the prefix left after shutdown (0 expected).
+    pub files_left: usize,
+}
+
+/// The output checksum of one frame.
+#[derive(Debug, Serialize)]
+pub struct FrameChecksum {
+    /// Sequence number.
+    pub sequence: u64,
+    /// Frame id.
+    pub frame_id: u64,
+    /// FNV-1a 64 of the output labels, hex.
+    pub fnv1a64: String,
+}
+
+/// Everything measured for one layout.
+#[derive(Debug, Serialize)]
+pub struct LayoutReport {
+    /// "pipelined", "sequential" or "copying".
+    pub name: &'static str,
+    /// Output grids delivered (= frames requested - dropped.total).
+    pub frames: u64,
+    /// Dropped frames.
+    pub dropped: Dropped,
+    /// `frames` over `measured_s`.
+    pub throughput_fps: f64,
+    /// First ingest start to last output received, seconds.
+    pub measured_s: f64,
+    /// Whole layout including process start-up, seconds.
+    pub wall_s: f64,
+    /// Ingest start to the consumer's receive, ms.
+    pub e2e_ms: Percentiles,
+    /// Time inside each stage, ms, keyed by stage name.
+    pub stages: BTreeMap<&'static str, Percentiles>,
+    /// Transport overhead per hop (empty for the sequential layout).
+    pub hops: Vec<HopReport>,
+    /// CPU and memory per process.
+    pub processes: Vec<ProcessReport>,
+    /// CPU seconds of every process of the layout per delivered frame.
+    pub cpu_s_per_frame: f64,
+    /// Shared memory (pipelined only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shared_memory: Option<SharedMemory>,
+    /// The supervisor's per-stage counters (pipelined only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub run_report: Option<RunReport>,
+    /// Output checksum per delivered frame, by sequence number.
+    pub checksums: Vec<FrameChecksum>,
+}
+
+/// The targets next to what was measured (reported, never asserted).
+#[derive(Debug, Serialize)]
+pub struct Targets {
+    /// Input rate, frames/s (0 = as fast as accepted; the p99/p50 target assumes steady input).
+    pub rate_hz: f64,
+    /// Largest pipelined hop overhead p50 over the pipelined frame period (target <= 0.01); the
+    /// p50 includes waiting behind the consumer's previous frame.
+    pub transport_overhead_over_frame_time: f64,
+    /// The same with each hop's smallest overhead (the transport alone, no queueing).
+    pub transport_overhead_min_over_frame_time: f64,
+    /// Cores used for the ideal throughput.
+    pub cores: usize,
+    /// Sum of stage CPU seconds per frame (sequential layout, this process's CPU time).
+    pub stage_cpu_s_per_frame: f64,
+    /// `cores / stage_cpu_s_per_frame`, frames/s.
+    pub ideal_fps: f64,
+    /// Pipelined throughput over `ideal_fps` (target >= 0.9).
+    pub pipelined_over_ideal: f64,
+    /// Pipelined end-to-end p99 over p50 (target <= 1.2).
+    pub e2e_p99_over_p50: f64,
+}
+
+/// The whole report (`--json` prints it as one document).
+#[derive(Debug, Serialize)]
+pub struct BenchReport {
+    /// Model config name.
+    pub model: String,
+    /// Frames each layout ran.
+    pub frames_requested: u64,
+    /// The layouts, in the order they ran.
+    pub layouts: Vec<LayoutReport>,
+    /// The targets.
+    pub targets: Targets,
+}
+
+impl LayoutReport {
+    /// Summarises one layout's run.
+    pub fn new(run: LayoutRun, setup: &BenchSetup) -> Self {
+        let delivery = Delivery::from_records(run.records, setup.frames);
+        let grids: Vec<&FrameRecord> = delivery.grids.values().collect();
+        let col =
+            |f: &dyn Fn(&FrameRecord) -> f64| Percentiles::of(grids.iter().map(|r| f(r)).collect());
+        let first = grids
+            .iter()
+            .map(|r| r.header.stage_start_ns[0])
+            .min()
+            .unwrap_or(0);
+        let last = grids.iter().map(|r| r.received_ns).max().unwrap_or(0);
+        let measured_s = last.saturating_sub(first) as f64 / 1e9;
+        let frames = grids.len() as u64;
+        let stages = Stage::ALL
+            .iter()
+            .map(|s| (s.name(), col(&|r| r.stage_ms(s.index()))))
+            .collect();
+        let hops = if run.name == "sequential" {
+            Vec::new()
+        } else {
+            (0..STAGE_COUNT)
+                .map(|i| HopReport {
+                    service: HOPS[i].0,
+                    from: HOPS[i].1,
+                    to: HOPS[i].2,
+                    payload_bytes: setup.hop_bytes[i],
+                    overhead_ms: col(&|r| r.hop_ms(i)),
+                })
+                .collect()
+        };
+        let util = |cpu_s: f64| {
+            if run.wall_s > 0.0 {
+                cpu_s / run.wall_s
+            } else {
+                0.0
+            }
+        };
+        let mut processes: Vec<ProcessReport> = run
+            .processes
+            .iter()
+            .map(|p| ProcessReport {
+                role: p.role.clone(),
+                pid: p.pid,
+                cpu_s: p.cpu_s,
+                cpu_utilisation: util(p.cpu_s),
+                peak_rss_mib: p.peak_rss_mib,
+            })
+            .collect();
+        processes.push(ProcessReport {
+            role: "bench".into(),
+            pid: std::process::id(),
+            cpu_s: run.bench_cpu_s,
+            cpu_utilisation: util(run.bench_cpu_s),
+            peak_rss_mib: peak_rss_mib("self").unwrap_or(0.0),
+        });
+        let cpu_total: f64 = processes.iter().map(|p| p.cpu_s).sum();
+        let shared_memory = run.shm_peak.map(|peak| {
+            let per_service: BTreeMap<String, u64> = footprints(&setup.config.transport)
+                .into_iter()
+                .map(|(s, b)| (s, b as u64))
+                .collect();
+            SharedMemory {
+                footprint_bytes: per_service.values().sum(),
+                per_service,
+                files_peak: peak.files,
+                file_bytes_peak: peak.bytes,
+                file_allocated_bytes_peak: peak.allocated_bytes,
+                files_left: run.shm_left.map_or(0, |l| l.files),
+            }
+        });
+        let checksums = grids
+            .iter()
+            .map(|r| FrameChecksum {
+                sequence: r.header.sequence,
+                frame_id: r.header.frame_id,
+                fnv1a64: format!("{:016x}", r.checksum),
+            })
+            .collect();
+        Self {
+            name: run.name,
+            frames,
+            dropped: Dropped {
+                total: delivery.dropped.values().sum(),
+                reasons: delivery.dropped,
+            },
+            throughput_fps: if measured_s > 0.0 {
+                frames as f64 / measured_s
+            } else {
+                0.0
+            },
+            measured_s,
+            wall_s: run.wall_s,
+            e2e_ms: col(&|r| r.end_to_end_ms()),
+            stages,
+            hops,
+            processes,
+            cpu_s_per_frame: if frames > 0 {
+                cpu_total / frames as f64
+            } else {
+                0.0
+            },
+            shared_memory,
+            run_report: run.run_report,
+            checksums,
+        }
+    }
+}
+
+impl BenchReport {
+    /// The report of `layouts`, with the targets computed from the pipelined and sequential ones.
+    pub fn new(setup: &BenchSetup, layouts: Vec<LayoutReport>) -> Self {
+        let find = |name| layouts.iter().find(|l| l.name == name);
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
+        let (mut overhead, mut overhead_min, mut fps, mut p99_p50) = (0.0, 0.0, 0.0, 0.0);
+        if let Some(p) = find("pipelined") {
+            let period_ms = ratio(1e3, p.throughput_fps);
+            let worst = |f: fn(&Percentiles) -> f64| {
+                p.hops.iter().map(|h| f(&h.overhead_ms)).fold(0.0, f64::max)
+            };
+            overhead = ratio(worst(|o| o.p50), period_ms);
+            overhead_min = ratio(worst(|o| o.min), period_ms);
+            fps = p.throughput_fps;
+            p99_p50 = ratio(p.e2e_ms.p99, p.e2e_ms.p50);
+        }
+        let cpu = find("sequential").map_or(0.0, |s| s.cpu_s_per_frame);
+        let ideal = ratio(cores as f64, cpu);
+        let targets = Targets {
+            rate_hz: setup.rate_hz,
+            transport_overhead_over_frame_time: overhead,
+            transport_overhead_min_over_frame_time: overhead_min,
+            cores,
+            stage_cpu_s_per_frame: cpu,
+            ideal_fps: ideal,
+            pipelined_over_ideal: ratio(fps, ideal),
+            e2e_p99_over_p50: p99_p50,
+        };
+        Self {
+            model: setup.model.clone(),
+            frames_requested: setup.frames,
+            layouts,
+            targets,
+        }
+    }
+
+    /// The human table.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        let _ = self.write_table(&mut s);
+        s
+    }
+
+    fn write_table(&self, s: &mut String) -> std::fmt::Result {
+        writeln!(
+            s,
+            "flowssc bench pipeline: model {}, {} frames per layout, input {}",
+            self.model,
+            self.frames_requested,
+            if self.targets.rate_hz > 0.0 {
+                format!("paced at {} Hz", self.targets.rate_hz)
+            } else {
+                "unpaced".to_owned()
+            }
+        )?;
+        writeln!(
+            s,
+            "\n{:<11} {:>6} {:>5} {:>7}  {:<30} per-stage p50 ms (ingest/coarse/refine/decode)",
+            "layout", "frames", "drops", "fps", "e2e ms p50/p90/p99/max"
+        )?;
+        for l in &self.layouts {
+            let e = &l.e2e_ms;
+            let st: Vec<String> = Stage::ALL
+                .iter()
+                .map(|st| format!("{:.1}", l.stages[st.name()].p50))
+                .collect();
+            writeln!(
+                s,
+                "{:<11} {:>6} {:>5} {:>7.2}  {:<30} {}",
+                l.name,
+                l.frames,
+                l.dropped.total,
+                l.throughput_fps,
+                format!("{:.1}/{:.1}/{:.1}/{:.1}", e.p50, e.p90, e.p99, e.max),
+                st.join("/")
+            )?;
+        }
+        writeln!(
+            s,
+            "\ntransport overhead per hop, ms min / p50 / max (previous stage end -> next stage start)"
+        )?;
+        writeln!(
+            s,
+            "{:<8} {:>12} {:>26} {:>26}",
+            "hop", "payload", "pipelined (shm)", "copying (socket)"
+        )?;
+        for (i, (service, _, _)) in HOPS.iter().enumerate() {
+            let cell = |name| {
+                self.layouts
+                    .iter()
+                    .find(|l| l.name == name)
+                    .and_then(|l| l.hops.get(i))
+                    .map_or("-".to_owned(), |h| {
+                        let o = &h.overhead_ms;
+                        format!("{:.3} / {:.3} / {:.3}", o.min, o.p50, o.max)
+                    })
+            };
+            let bytes = self
+                .layouts
+                .iter()
+                .find_map(|l| l.hops.get(i))
+                .map_or(0, |h| h.payload_bytes);
+            writeln!(
+                s,
+                "{:<8} {:>12} {:>26} {:>26}",
+                service,
+                bytes_text(bytes),
+                cell("pipelined"),
+                cell("copying")
+            )?;
+        }
+        writeln!(s, "\nprocesses: layout role pid cpu_s util peak_rss_MiB")?;
+        for l in &self.layouts {
+            for p in &l.processes {
+                writeln!(
+                    s,
+                    "  {:<11} {:<8} {:>7} {:>7.2} {:>5.2} {:>8.1}",
+                    l.name, p.role, p.pid, p.cpu_s, p.cpu_utilisation, p.peak_rss_mib
+                )?;
+            }
+        }
+        for l in &self.layouts {
+            if l.dropped.total > 0 {
+                writeln!(s, "dropped ({}): {:?}", l.name, l.dropped.reasons)?;
+            }
+            if let Some(m) = &l.shared_memory {
+                writeln!(
+                    s,
+                    "\nshared memory ({}): footprint {} ({}); /dev/shm peak {} files, {} in size, {} allocated; left after shutdown: {} files",
+                    l.name,
+                    bytes_text(m.footprint_bytes),
+                    m.per_service
+                        .iter()
+                        .map(|(k, v)| format!("{k} {}", bytes_text(*v)))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    m.files_peak,
+                    bytes_text(m.file_bytes_peak),
+                    bytes_text(m.file_allocated_bytes_peak),
+                    m.files_left
+                )?;
+            }
+        }
+        let t = &self.targets;
+        writeln!(s, "\ntargets (reported, not asserted):")?;
+        writeln!(
+            s,
+            "  transport overhead / frame time: {:.4} at the p50, {:.4} at the min (target <= 0.01)",
+            t.transport_overhead_over_frame_time, t.transport_overhead_min_over_frame_time
+        )?;
+        writeln!(
+            s,
+            "  pipelined throughput / (cores {} / stage CPU {:.3} s per frame = {:.2} fps): {:.2} (target >= 0.9)",
+            t.cores, t.stage_cpu_s_per_frame, t.ideal_fps, t.pipelined_over_ideal
+        )?;
+        let input = if t.rate_hz > 0.0 {
+            format!("steady input at {} Hz", t.rate_hz)
+        } else {
+            "unpaced input; use --rate for steady input".to_owned()
+        };
+        writeln!(
+            s,
+            "  pipelined e2e p99 / p50: {:.2} (target <= 1.2; {input})",
+            t.e2e_p99_over_p50
+        )
+    }
+}
+
+fn bytes_text(b: u64) -> String {
+    match b {
+        b if b >= 1 << 20 => format!("{:.2} MiB", b as f64 / (1 << 20) as f64),
+        b if b >= 1 << 10 => format!("{:.1} KiB", b as f64 / 1024.0),
+        b => format!("{b} B"),
+    }
+}

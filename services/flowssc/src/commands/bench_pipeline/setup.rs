@@ -1,0 +1,138 @@
+//! The one set-up every layout shares: the effective pipeline config (dataset mode, lossless;
+//! paced at `--rate` if given; model, weights resolved once, an own iceoryx2 prefix), a dataset of exactly N frames (the source's frames looped,
+//! as symbolic links in a scratch folder), and the payload size of each hop.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use flowssc_ingest::{KittiSource, list_dataset};
+use flowssc_model::ModelConfig;
+use flowssc_scene::kitti::{KittiRoot, frame_name};
+use flowssc_supervisor::{ComputeKind, FrameSource, Mode, PipelineConfig, SourceKind};
+use flowssc_wire::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop};
+
+use super::PipelineArgs;
+use crate::engine::resolve_weights;
+
+/// Everything the three layouts share.
+pub struct BenchSetup {
+    /// The effective config (what every stage process reads from [`BenchSetup::config_path`]).
+    pub config: PipelineConfig,
+    /// The config file of this run.
+    pub config_path: PathBuf,
+    /// Scratch folder (looped dataset, config, sockets); removed on drop.
+    pub work: PathBuf,
+    /// Frames each layout runs.
+    pub frames: u64,
+    /// Model config name.
+    pub model: String,
+    /// Input rate, frames/s (0 = as fast as each layout accepts).
+    pub rate_hz: f64,
+    /// Payload bytes of the image, coarse, latent and labels hops.
+    pub hop_bytes: [u64; 4],
+}
+
+/// The hops in data-flow order: (service, producing stage, consuming stage).
+pub const HOPS: [(&str, &str, &str); 4] = [
+    (ImageHop::NAME, "ingest", "coarse"),
+    (CoarseHop::NAME, "coarse", "refine"),
+    (LatentHop::NAME, "refine", "decode"),
+    (LabelsHop::NAME, "decode", "consumer"),
+];
+
+const DEFAULT_CONFIG: &str = "config/pipeline.toml";
+
+impl BenchSetup {
+    /// Builds the set-up from the command line.
+    pub fn new(args: &PipelineArgs) -> Result<Self> {
+        let (mut config, origin) = match &args.config {
+            Some(path) => (PipelineConfig::from_file(path)?, path.clone()),
+            None if Path::new(DEFAULT_CONFIG).exists() => {
+                let path = PathBuf::from(DEFAULT_CONFIG);
+                (PipelineConfig::from_file(&path)?, path)
+            }
+            None => (PipelineConfig::default(), PathBuf::from("<defaults>")),
+        };
+        let pid = std::process::id();
+        let work = std::env::temp_dir().join(format!("flowssc-bench-{pid}"));
+        let _ = std::fs::remove_dir_all(&work);
+        std::fs::create_dir_all(&work)
+            .with_context(|| format!("creating the scratch folder {}", work.display()))?;
+        let data = args
+            .data
+            .clone()
+            .unwrap_or_else(|| config.source.root.clone());
+        let root = work.join("data");
+        loop_dataset(&data, &root, args.frames)?;
+
+        config.compute = ComputeKind::Model;
+        config.mode = Mode::Dataset;
+        config.source.kind = SourceKind::Kitti;
+        config.source.root = root.clone();
+        config.source.frames = 0;
+        config.source.rate_hz = args.rate.unwrap_or(0.0);
+        let m = &mut config.model;
+        m.config = args.model.clone();
+        m.out = None;
+        if let Some(steps) = args.steps {
+            m.steps = steps;
+        }
+        let cfg = ModelConfig::load(&m.config)
+            .with_context(|| format!("loading model config `{}`", m.config))?;
+        m.weights = Some(resolve_weights(&cfg, args.weights.as_deref())?);
+        config.transport.prefix = args
+            .prefix
+            .clone()
+            .unwrap_or_else(|| format!("flowssc_bench{pid}_"));
+        config.validate(&origin)?;
+
+        let source = KittiSource::new(&root, 0, config.transport.image.max_len)?;
+        let image = source.image_len(0) * size_of::<<ImageHop as Hop>::Elem>();
+        let voxels = cfg.num_voxels();
+        let latent = cfg.num_queries() * cfg.triplane.channels * size_of::<f32>();
+        let config_path = work.join("pipeline.toml");
+        std::fs::write(&config_path, config.to_toml())
+            .with_context(|| format!("writing {}", config_path.display()))?;
+        Ok(Self {
+            config,
+            config_path,
+            work,
+            frames: args.frames,
+            model: cfg.name.clone(),
+            rate_hz: args.rate.unwrap_or(0.0),
+            hop_bytes: [image as u64, voxels as u64, latent as u64, voxels as u64],
+        })
+    }
+}
+
+impl Drop for BenchSetup {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.work);
+    }
+}
+
+/// Writes a KITTI-layout root at `dest` with exactly `frames` frames: frame `i` links to the
+/// source's frame `i mod n` (in sequence then frame order), named `i` in that frame's sequence,
+/// next to a link to the sequence's `calib.txt`.
+pub fn loop_dataset(src: &Path, dest: &Path, frames: u64) -> Result<()> {
+    let listed = list_dataset(src, 0).map_err(anyhow::Error::msg)?;
+    let (from, to) = (KittiRoot::new(src), KittiRoot::new(dest));
+    for i in 0..frames {
+        let f = &listed[(i % listed.len() as u64) as usize];
+        let image = to.image_path(&f.sequence, &frame_name(i as u32));
+        let dir = image.parent().expect("an image path has a folder");
+        if !dir.exists() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            symlink(&from.calib_path(&f.sequence), &to.calib_path(&f.sequence))?;
+        }
+        symlink(&from.image_path(&f.sequence, &f.frame), &image)?;
+    }
+    Ok(())
+}
+
+fn symlink(target: &Path, link: &Path) -> Result<()> {
+    let target =
+        std::path::absolute(target).with_context(|| format!("resolving {}", target.display()))?;
+    std::os::unix::fs::symlink(&target, link)
+        .with_context(|| format!("linking {} -> {}", link.display(), target.display()))
+}
