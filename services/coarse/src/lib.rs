@@ -15,7 +15,7 @@ use flowssc_scene::coarse::{LabelEncoding, read_prediction};
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
 use flowssc_scene::{Calib, LabelGrid};
 use flowssc_supervisor::{ComputeError, ModelSection, PipelineConfig, SetupError, StageCompute};
-use flowssc_wire::{CoarseHop, FrameHeader, ImageHop, Stage};
+use flowssc_wire::{CoarseHop, DropReason, FrameHeader, ImageHop, Stage};
 
 /// Loads the model config and validated weights of `model` for `stage`.
 pub fn load_model(
@@ -86,14 +86,19 @@ impl ModelCoarse {
     }
 }
 
-fn fail(header: &FrameHeader, message: impl core::fmt::Display) -> ComputeError {
-    ComputeError {
-        frame_id: header.frame_id,
-        message: format!(
+fn fail(
+    header: &FrameHeader,
+    reason: DropReason,
+    message: impl core::fmt::Display,
+) -> ComputeError {
+    ComputeError::new(
+        header.frame_id,
+        reason,
+        format!(
             "scene {} frame {}: {message}",
             header.scene, header.frame_id
         ),
-    }
+    )
 }
 
 /// Reads another method's prediction (`.label`, else `.npy`) for `seq/frame`.
@@ -142,18 +147,18 @@ impl StageCompute for ModelCoarse {
     ) -> Result<(), ComputeError> {
         let seq = sequence_name(in_header.scene);
         let frame_id = u32::try_from(in_header.frame_id)
-            .map_err(|_| fail(in_header, "frame id exceeds u32"))?;
+            .map_err(|_| fail(in_header, DropReason::Compute, "frame id exceeds u32"))?;
         match &mut self.source {
             Source::External { dir, class_indices } => {
                 let labels = read_external(dir, &seq, &frame_name(frame_id), *class_indices)
-                    .map_err(|e| fail(in_header, e))?;
+                    .map_err(|e| fail(in_header, DropReason::CoarseInput, e))?;
                 let d = labels.dims();
                 let dims = [d.nx, d.ny, d.nz];
                 if dims == self.grid {
                     output.copy_from_slice(labels.as_slice());
                 } else {
                     grid_map::downsample(labels.as_slice(), dims, output, self.grid)
-                        .map_err(|e| fail(in_header, e))?;
+                        .map_err(|e| fail(in_header, DropReason::CoarseInput, e))?;
                 }
             }
             Source::Predictor {
@@ -165,6 +170,7 @@ impl StageCompute for ModelCoarse {
                 let &[height, width, 3] = in_header.dims() else {
                     return Err(fail(
                         in_header,
+                        DropReason::ImageShape,
                         format!(
                             "image shape {:?}, expected [height, width, 3]",
                             in_header.dims()
@@ -175,6 +181,7 @@ impl StageCompute for ModelCoarse {
                 if input.len() != width * height * 3 {
                     return Err(fail(
                         in_header,
+                        DropReason::ImageShape,
                         format!(
                             "{} image values, expected {}",
                             input.len(),
@@ -185,14 +192,15 @@ impl StageCompute for ModelCoarse {
                 let calib = match calibs.entry(in_header.scene) {
                     Entry::Occupied(known) => known.into_mut(),
                     Entry::Vacant(slot) => slot.insert(
-                        Calib::read(&data.calib_path(&seq)).map_err(|e| fail(in_header, e))?,
+                        Calib::read(&data.calib_path(&seq))
+                            .map_err(|e| fail(in_header, DropReason::Calibration, e))?,
                     ),
                 };
                 // The predictor takes u8 RGB; the wire carries f32 (one reused buffer, no allocation).
                 rgb.clear();
                 rgb.extend(input.iter().map(|&v| v.clamp(0.0, 255.0) as u8));
                 net.forward(self.isa, rgb, width, height, &calib.p2, &calib.tr, output)
-                    .map_err(|e| fail(in_header, e))?;
+                    .map_err(|e| fail(in_header, DropReason::Compute, e))?;
             }
         }
         out_header.set_shape(&self.grid);

@@ -16,7 +16,7 @@ use flowssc_scene::grid::GridDims;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
 use flowssc_scene::voxel_io::write_label;
 use flowssc_supervisor::{ComputeError, PipelineConfig, SetupError, StageCompute};
-use flowssc_wire::{FrameHeader, LabelsHop, LatentHop, Stage, now_ns};
+use flowssc_wire::{DropReason, FrameHeader, LabelsHop, LatentHop, Stage, now_ns};
 
 /// The dataset grid every file format uses (SemanticKITTI 256 x 256 x 32).
 pub const DATASET_GRID: [usize; 3] = [256, 256, 32];
@@ -138,12 +138,15 @@ impl StageCompute for ModelDecode {
         out_header: &mut FrameHeader,
         output: &mut [u8],
     ) -> Result<(), ComputeError> {
-        let fail = |message: String| ComputeError {
-            frame_id: in_header.frame_id,
-            message: format!(
-                "scene {} frame {}: {message}",
-                in_header.scene, in_header.frame_id
-            ),
+        let fail = |message: String| {
+            ComputeError::new(
+                in_header.frame_id,
+                DropReason::Compute,
+                format!(
+                    "scene {} frame {}: {message}",
+                    in_header.scene, in_header.frame_id
+                ),
+            )
         };
         if input.len() != self.latent_len {
             return Err(fail(format!(

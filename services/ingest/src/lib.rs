@@ -12,7 +12,7 @@ use std::path::Path;
 use flowssc_scene::image_io::{RgbImage, read_png};
 use flowssc_scene::kitti::{KittiRoot, frame_name, list_frames, sequence_name};
 use flowssc_supervisor::{ComputeError, FrameSource, SetupError};
-use flowssc_wire::{FrameHeader, Stage, now_ns};
+use flowssc_wire::{DropReason, FrameHeader, Stage, now_ns};
 
 /// One frame of the dataset.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -129,25 +129,31 @@ impl FrameSource for KittiSource {
         image: &mut [f32],
     ) -> Result<(), ComputeError> {
         let f = self.frames[index as usize].clone();
-        let fail = |message: String| ComputeError {
-            frame_id: f.frame_id,
-            message: format!("{}/{}: {message}", f.sequence, f.frame),
+        let fail = |reason, message: String| {
+            ComputeError::new(
+                f.frame_id,
+                reason,
+                format!("{}/{}: {message}", f.sequence, f.frame),
+            )
         };
         self.decode(index);
         let decoded = self.decoded.borrow_mut().take();
         let rgb = match decoded {
             Some((_, Ok(rgb))) => rgb,
-            Some((_, Err(e))) => return Err(fail(e)),
-            None => return Err(fail("image not decoded".into())),
+            Some((_, Err(e))) => return Err(fail(DropReason::SourceRead, e)),
+            None => return Err(fail(DropReason::SourceRead, "image not decoded".into())),
         };
         if rgb.pixels.len() != image.len() {
-            return Err(fail(format!(
-                "image of {}x{} = {} values, expected at most {} (transport.image.max-len)",
-                rgb.width,
-                rgb.height,
-                rgb.pixels.len(),
-                self.max_len
-            )));
+            return Err(fail(
+                DropReason::ImageShape,
+                format!(
+                    "image of {}x{} = {} values, expected at most {} (transport.image.max-len)",
+                    rgb.width,
+                    rgb.height,
+                    rgb.pixels.len(),
+                    self.max_len
+                ),
+            ));
         }
         for (dst, &src) in image.iter_mut().zip(&rgb.pixels) {
             *dst = f32::from(src);

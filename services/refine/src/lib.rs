@@ -6,7 +6,7 @@ use flowssc_kernels::Isa;
 use flowssc_model::nn::Loader;
 use flowssc_model::refiner::Refiner;
 use flowssc_supervisor::{ComputeError, PipelineConfig, SetupError, StageCompute};
-use flowssc_wire::{CoarseHop, FrameHeader, LatentHop, Stage};
+use flowssc_wire::{CoarseHop, DropReason, FrameHeader, LatentHop, Stage};
 
 /// The refine stage compute.
 pub struct ModelRefine {
@@ -57,12 +57,15 @@ impl StageCompute for ModelRefine {
         out_header: &mut FrameHeader,
         output: &mut [f32],
     ) -> Result<(), ComputeError> {
-        let fail = |message: String| ComputeError {
-            frame_id: in_header.frame_id,
-            message: format!(
-                "scene {} frame {}: {message}",
-                in_header.scene, in_header.frame_id
-            ),
+        let fail = |message: String| {
+            ComputeError::new(
+                in_header.frame_id,
+                DropReason::Compute,
+                format!(
+                    "scene {} frame {}: {message}",
+                    in_header.scene, in_header.frame_id
+                ),
+            )
         };
         if input.len() != self.voxels {
             return Err(fail(format!(

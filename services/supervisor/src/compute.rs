@@ -1,15 +1,29 @@
 //! What a transform stage computes: the [`StageCompute`] trait the models implement.
 
-use flowssc_wire::{FrameHeader, Hop};
+use flowssc_wire::{DropReason, FrameHeader, Hop};
 
-/// A frame a stage could not process (the frame is dropped and counted; the stage goes on).
+/// A frame a stage could not process: the frame is dropped, counted under `reason` and travels
+/// on as a tombstone; the stage goes on.
 #[derive(Debug, thiserror::Error)]
-#[error("frame {frame_id}: {message}")]
+#[error("frame {frame_id} ({reason}): {message}")]
 pub struct ComputeError {
     /// Frame id of the input.
     pub frame_id: u64,
+    /// Why the frame is dropped (the tombstone's and the counters' reason).
+    pub reason: DropReason,
     /// What went wrong (expected versus found).
     pub message: String,
+}
+
+impl ComputeError {
+    /// A failure of frame `frame_id` for `reason`.
+    pub fn new(frame_id: u64, reason: DropReason, message: impl Into<String>) -> Self {
+        Self {
+            frame_id,
+            reason,
+            message: message.into(),
+        }
+    }
 }
 
 /// One transform stage: reads the input sample in place and writes its output straight into

@@ -1,6 +1,6 @@
 //! A stage's side of the health service: counters plus heartbeat sending.
 
-use flowssc_wire::{Heartbeat, MessageSender, Stage, StageState, WireError, now_ns};
+use flowssc_wire::{DropReason, Heartbeat, MessageSender, Stage, StageState, WireError, now_ns};
 
 /// Counters and the heartbeat sender of one stage process.
 pub struct HealthReporter {
@@ -37,22 +37,37 @@ impl HealthReporter {
         self.send(StageState::Ready)
     }
 
-    /// Marks the end of a frame: `published` = the frame went out with this sequence number.
-    pub fn end_frame(&mut self, published: Option<u64>) -> Result<(), WireError> {
+    /// Ends a frame that went out with a payload as `sequence` (`degraded`: the fallback).
+    pub fn published(&mut self, sequence: u64, degraded: bool) -> Result<(), WireError> {
+        self.beat.frames_out += 1;
+        self.beat.frames_degraded += u64::from(degraded);
+        self.beat.last_sequence = sequence;
+        self.idle()
+    }
+
+    /// Ends a frame that was already dropped upstream and went on as a tombstone (not counted
+    /// again: the stage that dropped it did).
+    pub fn forwarded(&mut self, sequence: u64) -> Result<(), WireError> {
+        self.beat.last_sequence = sequence;
+        self.idle()
+    }
+
+    /// Ends a frame this stage dropped for `reason`.
+    pub fn dropped(&mut self, reason: DropReason) -> Result<(), WireError> {
+        self.count_dropped(reason, 1);
+        self.idle()
+    }
+
+    /// Ends a frame without counting it (e.g. one refused until its re-send arrives).
+    pub fn idle(&mut self) -> Result<(), WireError> {
         self.beat.busy_since_ns = 0;
-        match published {
-            Some(seq) => {
-                self.beat.frames_out += 1;
-                self.beat.last_sequence = seq;
-            }
-            None => self.beat.frames_dropped += 1,
-        }
         self.send(StageState::Ready)
     }
 
-    /// Counts `n` frames lost upstream (sequence gaps in live mode).
-    pub fn count_dropped(&mut self, n: u64) {
-        self.beat.frames_dropped += n;
+    /// Counts `n` frames dropped for `reason` without sending a heartbeat (e.g. live-mode
+    /// gaps).
+    pub fn count_dropped(&mut self, reason: DropReason, n: u64) {
+        self.beat.dropped[reason as usize] += n;
     }
 
     /// The counters so far.

@@ -9,12 +9,12 @@ use std::time::{Duration, Instant};
 
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
-    FrameDone, FrameHeader, ImageHop, MessageReceiver, Stage, StageState, TensorPublisher,
-    control_event, create_node, flags, now_ns, open_control, open_health, open_progress,
-    open_tensor_service,
+    DropReason, FrameDone, FrameHeader, ImageHop, MessageReceiver, Stage, StageState,
+    TensorPublisher, control_event, create_node, flags, now_ns, open_control, open_health,
+    open_progress, open_tensor_service,
 };
 
-use crate::compute::FrameSource;
+use crate::compute::{ComputeError, FrameSource};
 use crate::config::{Mode, PipelineConfig};
 use crate::health::HealthReporter;
 use crate::process::{parent_is, supervisor_pid};
@@ -96,37 +96,69 @@ impl<S: FrameSource> Ingest<'_, S> {
         };
         self.health.begin_frame()?;
         let start = now_ns();
-        let mut sample = self.publisher.loan(self.source.image_len(index))?;
         let mut header = FrameHeader {
             sequence: seq,
             ack_floor: self.acked,
             dtype: flowssc_wire::DType::F32 as u32,
             ..FrameHeader::default()
         };
-        if let Err(err) = self.source.fill(index, &mut header, sample.payload_mut()) {
-            tracing::warn!(seq, "frame dropped: {err}");
-            self.next += 1;
-            self.health.end_frame(None)?;
-            return Ok(());
-        }
+        let loaned = self.publisher.loan(self.source.image_len(index));
+        let filled = loaned
+            .map_err(|e| ComputeError::new(index, DropReason::Transport, e.to_string()))
+            .and_then(|mut sample| {
+                self.source
+                    .fill(index, &mut header, sample.payload_mut())
+                    .map(|()| sample)
+            });
         header.sequence = seq;
         header.ack_floor = self.acked;
         header.stage_start_ns[Stage::Ingest.index()] = start;
-        header.stage_end_ns[Stage::Ingest.index()] = now_ns();
         if seq < self.sent_high {
             header.flags |= flags::REPLAYED;
         }
         if self.frames.is_some_and(|n| index + 1 == n) {
             header.flags |= flags::LAST;
         }
-        if self.checksum {
-            header.seal_checksum(bytemuck::cast_slice(sample.payload()));
+        match filled {
+            Ok(mut sample) => {
+                header.stage_end_ns[Stage::Ingest.index()] = now_ns();
+                if self.checksum {
+                    header.seal_checksum(bytemuck::cast_slice(sample.payload()));
+                }
+                *sample.user_header_mut() = header;
+                self.publisher.send(sample)?;
+                self.health.published(seq, false)?;
+            }
+            Err(err) => self.send_tombstone(header, &err)?,
         }
-        *sample.user_header_mut() = header;
-        self.publisher.send(sample)?;
         self.next += 1;
         self.sent_high = self.sent_high.max(self.next);
-        self.health.end_frame(Some(seq))?;
+        Ok(())
+    }
+
+    /// Sends the header-only tombstone of a frame the source could not fill, so the frame is
+    /// accounted for downstream (and acknowledged, so dataset mode does not wait for it).
+    fn send_tombstone(
+        &mut self,
+        mut header: FrameHeader,
+        err: &ComputeError,
+    ) -> Result<(), StageError> {
+        let first_time = !header.has_flag(flags::REPLAYED);
+        tracing::warn!(seq = header.sequence, reason = %err.reason, "frame dropped: {err}");
+        if header.frame_id == 0 {
+            header.frame_id = err.frame_id;
+        }
+        header.mark_dropped(err.reason);
+        header.stage_end_ns[Stage::Ingest.index()] = now_ns();
+        let mut sample = self.publisher.loan(0)?;
+        *sample.user_header_mut() = header;
+        self.publisher.send(sample)?;
+        // A replayed frame's drop was counted when it was first sent.
+        if first_time {
+            self.health.dropped(err.reason)?;
+        } else {
+            self.health.forwarded(header.sequence)?;
+        }
         Ok(())
     }
 }
@@ -252,6 +284,6 @@ pub fn run_ingest<S: FrameSource>(
     };
     let _ = ingest.health.send(state);
     let beat = ingest.health.current();
-    tracing::info!(%stage, frames_out = beat.frames_out, dropped = beat.frames_dropped, ?exit, "stage stopped");
+    tracing::info!(%stage, frames_out = beat.frames_out, dropped = beat.frames_dropped(), ?exit, "stage stopped");
     Ok(exit)
 }

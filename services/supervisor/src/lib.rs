@@ -15,6 +15,7 @@ mod health;
 mod ingest;
 mod order;
 mod process;
+mod report;
 mod runtime;
 mod supervise;
 pub mod test_transform;
@@ -30,6 +31,7 @@ pub use order::{GapCounter, OrderGate};
 pub use process::{
     ProcessError, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,
 };
+pub use report::{RunReport, StageReport};
 pub use runtime::{StageError, StageExit, node_name, run_transform};
 pub use supervise::{Launcher, RunOutcome, SuperviseError, Supervisor};
 

@@ -4,12 +4,12 @@
 
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
-    FrameDone, FrameHeader, Hop, MessageSender, Stage, StageState, TensorPublisher,
-    TensorSubscriber, WireError, create_node, now_ns, open_health, open_progress,
+    DropReason, FrameDone, FrameHeader, Hop, MessageSender, Stage, StageState, TensorPublisher,
+    TensorSubscriber, WireError, create_node, flags, now_ns, open_health, open_progress,
     open_tensor_service,
 };
 
-use crate::compute::StageCompute;
+use crate::compute::{ComputeError, StageCompute};
 use crate::config::{Mode, PipelineConfig};
 use crate::health::HealthReporter;
 use crate::order::{GapCounter, OrderGate};
@@ -66,7 +66,7 @@ struct Transform<'a, C: StageCompute> {
     progress: Option<MessageSender<FrameDone>>,
     health: HealthReporter,
     ordered: bool,
-    live: bool,
+    count_gaps: bool,
     checksum: bool,
     gate: OrderGate,
     gaps: GapCounter,
@@ -86,12 +86,12 @@ impl<C: StageCompute> Transform<'_, C> {
             return Ok(false);
         };
         let input = *sample.user_header();
-        if self.live {
+        if self.count_gaps {
             let lost = self.gaps.observe(input.sequence);
-            self.health.count_dropped(lost);
+            self.health.count_dropped(DropReason::Overload, lost);
         }
         if self.ordered && !self.gate.admits(input.sequence, input.ack_floor) {
-            tracing::debug!(stage = %self.stage, seq = input.sequence, "out-of-order frame dropped (awaiting re-send)");
+            tracing::debug!(stage = %self.stage, seq = input.sequence, "out-of-order frame refused (awaiting re-send)");
             // An already published frame means the sender lost track (e.g. a restarted ingest
             // that got no history yet): acknowledge the last published frame again.
             if let (Some(last), Some(progress)) = (self.gate.last(), &self.progress)
@@ -102,7 +102,7 @@ impl<C: StageCompute> Transform<'_, C> {
                     ..FrameDone::default()
                 })?;
             }
-            self.health.end_frame(None)?;
+            self.health.idle()?;
             return Ok(true);
         }
         self.health.begin_frame()?;
@@ -110,10 +110,19 @@ impl<C: StageCompute> Transform<'_, C> {
         let mut header = FrameHeader::derive_from(&input);
         header.stage_start_ns[index] = now_ns();
         header.dtype = <C::Out as Hop>::DTYPE as u32;
+        if input.is_dropped() {
+            // Dropped upstream: forward the tombstone without computing.
+            drop(sample);
+            let sent = self.send_tombstone(&mut header)?;
+            self.health.forwarded(input.sequence)?;
+            if sent {
+                self.finish(&header)?;
+            }
+            return Ok(true);
+        }
         let computed = self.compute.output_len(&input).and_then(|len| {
-            let mut out = self.publisher.loan(len).map_err(|e| crate::ComputeError {
-                frame_id: input.frame_id,
-                message: e.to_string(),
+            let mut out = self.publisher.loan(len).map_err(|e| {
+                ComputeError::new(input.frame_id, DropReason::Transport, e.to_string())
             })?;
             self.compute
                 .compute(&input, sample.payload(), &mut header, out.payload_mut())?;
@@ -123,8 +132,13 @@ impl<C: StageCompute> Transform<'_, C> {
         let mut out = match computed {
             Ok(out) => out,
             Err(err) => {
-                tracing::warn!(stage = %self.stage, seq = input.sequence, "frame dropped: {err}");
-                self.health.end_frame(None)?;
+                tracing::warn!(stage = %self.stage, seq = input.sequence, reason = %err.reason, "frame dropped: {err}");
+                header.mark_dropped(err.reason);
+                let sent = self.send_tombstone(&mut header)?;
+                self.health.dropped(err.reason)?;
+                if sent {
+                    self.finish(&header)?;
+                }
                 return Ok(true);
             }
         };
@@ -134,19 +148,49 @@ impl<C: StageCompute> Transform<'_, C> {
         }
         *out.user_header_mut() = header;
         self.publisher.send(out)?;
+        // Counters first: the acknowledgement may end the run (the supervisor's report reads
+        // the heartbeats).
+        self.health
+            .published(input.sequence, header.has_flag(flags::DEGRADED))?;
+        self.finish(&header)?;
+        Ok(true)
+    }
+
+    /// Publishes the header-only tombstone of a dropped frame (payload length 0), so later
+    /// stages and the output's consumers still see its sequence number; `false` when no
+    /// sample could be loaned (counted as a transport drop).
+    fn send_tombstone(&mut self, header: &mut FrameHeader) -> Result<bool, StageError> {
+        header.stage_end_ns[self.stage.index()] = now_ns();
+        match self.publisher.loan(0) {
+            Ok(mut out) => {
+                *out.user_header_mut() = *header;
+                self.publisher.send(out)?;
+                Ok(true)
+            }
+            // Nothing goes downstream; dataset mode recovers through ingest's replay.
+            Err(e) => {
+                tracing::warn!(stage = %self.stage, seq = header.sequence, "cannot send the tombstone: {e}");
+                self.health.count_dropped(DropReason::Transport, 1);
+                Ok(false)
+            }
+        }
+    }
+
+    /// Bookkeeping after a frame (grid or tombstone) went out: the order gate and, at the last
+    /// stage, the acknowledgement on the progress service.
+    fn finish(&mut self, header: &FrameHeader) -> Result<(), StageError> {
         if self.ordered {
-            self.gate.published(input.sequence);
+            self.gate.published(header.sequence);
         }
         if let Some(progress) = &self.progress {
             progress.send(FrameDone {
                 sequence: header.sequence,
                 frame_id: header.frame_id,
                 flags: header.flags,
-                reserved: 0,
+                drop_reason: header.drop_reason,
             })?;
         }
-        self.health.end_frame(Some(input.sequence))?;
-        Ok(true)
+        Ok(())
     }
 }
 
@@ -180,7 +224,9 @@ pub fn run_transform<C: StageCompute>(
         progress,
         health,
         ordered: last && config.mode == Mode::Dataset,
-        live: config.mode == Mode::Live,
+        // Every frame a stage receives goes on (grid or tombstone), so the sequence gaps the
+        // last stage sees are exactly the frames lost to latest-wins overflow on any hop.
+        count_gaps: last && config.mode == Mode::Live,
         checksum: config.flow.checksum,
         gate: OrderGate::default(),
         gaps: GapCounter::default(),
@@ -231,7 +277,7 @@ pub fn run_transform<C: StageCompute>(
     }
     outcome.map_err(|e| waitset_error(stage, e))?;
     let beat = transform.health.current();
-    tracing::info!(%stage, frames_out = beat.frames_out, dropped = beat.frames_dropped, "stage stopped");
+    tracing::info!(%stage, frames_out = beat.frames_out, dropped = beat.frames_dropped(), "stage stopped");
     Ok(if orphaned {
         StageExit::Orphaned
     } else {

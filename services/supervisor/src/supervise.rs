@@ -16,10 +16,12 @@ use flowssc_wire::{
 
 use crate::config::PipelineConfig;
 use crate::process::SUPERVISOR_PID_ENV;
+use crate::report::{Ledger, RunReport, StageReport};
 use crate::runtime::{StageError, waitset_error};
 
 /// How a supervised run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum RunOutcome {
     /// The source was exhausted and every frame completed.
     Finished,
@@ -98,6 +100,8 @@ struct Slot {
     failures: u32,
     restart_at: Option<Instant>,
     restarted: bool,
+    /// Every process id that ran the stage, in start order.
+    pids: Vec<u32>,
 }
 
 impl Slot {
@@ -113,6 +117,7 @@ impl Slot {
             failures: 0,
             restart_at: None,
             restarted: false,
+            pids: Vec::new(),
         }
     }
 
@@ -126,6 +131,7 @@ pub struct Supervisor {
     config: PipelineConfig,
     launcher: Launcher,
     slots: Vec<Slot>,
+    ledger: Ledger,
 }
 
 fn signal(child: &Child, sig: libc::c_int) {
@@ -146,6 +152,7 @@ impl Supervisor {
             config,
             launcher,
             slots,
+            ledger: Ledger::default(),
         }
     }
 
@@ -154,6 +161,7 @@ impl Supervisor {
         let slot = &mut self.slots[index];
         tracing::info!(stage = %slot.stage, pid = child.id(), "stage spawned");
         let now = Instant::now();
+        slot.pids.push(child.id());
         slot.child = Some(child);
         slot.spawned_at = now;
         slot.last_beat = now;
@@ -175,6 +183,14 @@ impl Supervisor {
     }
 
     fn on_heartbeat(&mut self, beat: Heartbeat) {
+        // Every beat of a process we spawned counts, also one read after the process died.
+        if self
+            .slots
+            .iter()
+            .any(|s| s.stage as u32 == beat.stage && s.pids.contains(&beat.pid))
+        {
+            self.ledger.record(beat);
+        }
         let Some(slot) = self
             .slots
             .iter_mut()
@@ -288,7 +304,14 @@ impl Supervisor {
 
     /// Runs the pipeline until the source is exhausted or SIGTERM/SIGINT, then stops every
     /// stage and releases the prefix's shared memory.
-    pub fn run(mut self) -> Result<RunOutcome, SuperviseError> {
+    pub fn run(self) -> Result<RunOutcome, SuperviseError> {
+        self.run_reporting().map(|report| report.outcome)
+    }
+
+    /// [`Supervisor::run`], returning what every stage did over the whole run: counters
+    /// summed over every process that ran a stage (restarted ones included, up to each
+    /// process's last heartbeat), restarts and pids.
+    pub fn run_reporting(mut self) -> Result<RunReport, SuperviseError> {
         let transport = self.config.transport.clone();
         for (service, bytes) in footprints(&transport) {
             tracing::info!(
@@ -303,8 +326,13 @@ impl Supervisor {
             if cleaned > 0 {
                 tracing::info!(cleaned, "removed stale nodes of an earlier run");
             }
-            let result = self.supervise(&node);
+            let health = open_health(&node, &transport)?.receiver()?;
+            let result = self.supervise(&node, &health);
             self.stop_all();
+            // The stages' last words (final counters) arrive while they stop.
+            if let Err(e) = self.read_heartbeats(&health) {
+                tracing::warn!("cannot read the final heartbeats: {e}");
+            }
             let (cleaned, failed) = cleanup_dead_nodes(&node);
             if cleaned + failed > 0 {
                 tracing::info!(cleaned, failed, "cleaned dead iceoryx2 nodes at shutdown");
@@ -319,12 +347,32 @@ impl Supervisor {
             ),
             Err(e) => tracing::warn!("cannot release the prefix: {e}"),
         }
-        result
+        let outcome = result?;
+        Ok(self.report(outcome))
     }
 
-    fn supervise(&mut self, node: &flowssc_wire::IpcNode) -> Result<RunOutcome, SuperviseError> {
+    fn report(&self, outcome: RunOutcome) -> RunReport {
+        let stages = Stage::ALL
+            .into_iter()
+            .map(|stage| {
+                let mut report = StageReport::new(stage);
+                if let Some(slot) = self.slots.iter().find(|s| s.stage == stage) {
+                    report.restarts = slot.failures;
+                    report.pids = slot.pids.clone();
+                }
+                self.ledger.add_to(&mut report);
+                report
+            })
+            .collect();
+        RunReport { outcome, stages }
+    }
+
+    fn supervise(
+        &mut self,
+        node: &flowssc_wire::IpcNode,
+        health: &MessageReceiver<Heartbeat>,
+    ) -> Result<RunOutcome, SuperviseError> {
         let transport = &self.config.transport;
-        let health = open_health(node, transport)?.receiver()?;
         let control = open_control(node, transport)?;
         let replay = control
             .notifier_builder()
@@ -340,15 +388,15 @@ impl Supervisor {
         let _tick = waitset
             .attach_interval(self.config.supervisor.tick)
             .map_err(|e| waitset_error(Stage::Ingest, e))?;
-        self.supervise_tick(node, &health)?;
+        self.supervise_tick(node, health)?;
 
         let mut failure = None;
         let mut outcome = RunOutcome::Stopped;
         let result = waitset.wait_and_process(|id| {
             let step = (|| -> Result<Option<RunOutcome>, SuperviseError> {
                 if id.has_event_from(&health_guard) {
-                    self.read_heartbeats(&health)?;
-                } else if let Some(done) = self.supervise_tick(node, &health)? {
+                    self.read_heartbeats(health)?;
+                } else if let Some(done) = self.supervise_tick(node, health)? {
                     return Ok(Some(done));
                 }
                 // A restarted stage that is ready again: ingest re-sends what was lost.

@@ -5,7 +5,7 @@
 
 use core::marker::PhantomData;
 
-use flowssc_wire::{FrameHeader, Hop, Stage, fnv1a64, now_ns};
+use flowssc_wire::{DropReason, FrameHeader, Hop, Stage, fnv1a64, now_ns};
 
 use crate::compute::{ComputeError, FrameSource, StageCompute};
 
@@ -137,20 +137,22 @@ where
         output: &mut [Out::Elem],
     ) -> Result<(), ComputeError> {
         if in_header.element_count() != input.len() as u64 {
-            return Err(ComputeError {
-                frame_id: in_header.frame_id,
-                message: format!(
+            return Err(ComputeError::new(
+                in_header.frame_id,
+                DropReason::Compute,
+                format!(
                     "header shape {:?} does not match the {} payload elements",
                     in_header.dims(),
                     input.len()
                 ),
-            });
+            ));
         }
         if in_header.verify_checksum(bytemuck::cast_slice(input)) == Some(false) {
-            return Err(ComputeError {
-                frame_id: in_header.frame_id,
-                message: "payload checksum mismatch".into(),
-            });
+            return Err(ComputeError::new(
+                in_header.frame_id,
+                DropReason::Compute,
+                "payload checksum mismatch",
+            ));
         }
         transform_into(self.stage, bytemuck::cast_slice(input), output);
         out_header.set_shape(&[output.len()]);

@@ -2,6 +2,8 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+use crate::drop::{DROP_REASONS, DropReason};
+
 /// Life-cycle state a stage reports in its [`Heartbeat`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
@@ -33,16 +35,20 @@ impl StageState {
 /// interval tick and around every frame.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flowssc.HeartbeatV1")]
+#[type_name("flowssc.HeartbeatV2")]
 pub struct Heartbeat {
     /// Send time, ns since the Unix epoch.
     pub timestamp_ns: u64,
     /// Heartbeats sent by this process so far.
     pub beat: u64,
-    /// Frames this process has published.
+    /// Frames this process has published with a payload (DEGRADED ones included; forwarded
+    /// tombstones not).
     pub frames_out: u64,
-    /// Frames this process has dropped (gaps seen, stale or out-of-order input, compute errors).
-    pub frames_dropped: u64,
+    /// Of `frames_out`, those flagged DEGRADED (the coarse fallback after a missed deadline).
+    pub frames_degraded: u64,
+    /// Frames this process dropped, indexed by [`DropReason`] code. A drop is counted by the
+    /// process where it happened, not by the stages that forward its tombstone.
+    pub dropped: [u64; DROP_REASONS],
     /// Start of the frame being processed, ns since the Unix epoch; 0 when idle.
     pub busy_since_ns: u64,
     /// Sequence number of the last frame published, `u64::MAX` before the first.
@@ -57,6 +63,18 @@ pub struct Heartbeat {
     pub reserved: u32,
 }
 
+impl Heartbeat {
+    /// Frames dropped for any reason.
+    pub fn frames_dropped(&self) -> u64 {
+        self.dropped.iter().sum()
+    }
+
+    /// Frames dropped for `reason`.
+    pub fn dropped_for(&self, reason: DropReason) -> u64 {
+        self.dropped[reason as usize]
+    }
+}
+
 /// Acknowledgement the last stage publishes on the progress service after each output frame:
 /// ingest's credit window (dataset mode) and resume point after a restart.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
@@ -69,8 +87,8 @@ pub struct FrameDone {
     pub frame_id: u64,
     /// The output header's flags.
     pub flags: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// The output header's drop reason (a tombstone's [`DropReason`] code, else 0).
+    pub drop_reason: u32,
 }
 
 /// Event ids on the control event service (supervisor -> stages).

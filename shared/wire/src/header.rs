@@ -3,6 +3,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::checksum::fnv1a64;
+use crate::drop::DropReason;
 use crate::stage::STAGE_COUNT;
 
 /// Version written into [`FrameHeader::version`]; bump with the type name on any layout change.
@@ -46,6 +47,10 @@ pub mod flags {
     pub const REPLAYED: u32 = 1 << 2;
     /// The frame is the last one of a finite source.
     pub const LAST: u32 = 1 << 3;
+    /// A header-only tombstone (payload length 0, shape `[0]`): the frame was dropped for
+    /// [`FrameHeader::drop_reason`](super::FrameHeader::drop_reason); later stages forward it
+    /// without computing, so every sequence number reaches the output exactly once.
+    pub const DROPPED: u32 = 1 << 4;
 }
 
 /// Header of every tensor sample. Plain `#[repr(C)]` data, no padding: fields are ordered by
@@ -82,8 +87,8 @@ pub struct FrameHeader {
     pub shape: [u32; MAX_RANK],
     /// Bitfield of [`flags`].
     pub flags: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// A [`DropReason`] code; 0 ([`DropReason::None`]) unless [`flags::DROPPED`] is set.
+    pub drop_reason: u32,
     /// Identity of the model/weights that produced the payload (all zeros when none).
     pub model_id: [u8; MODEL_ID_LEN],
 }
@@ -104,7 +109,7 @@ impl Default for FrameHeader {
             rank: 0,
             shape: [0; MAX_RANK],
             flags: 0,
-            reserved: 0,
+            drop_reason: 0,
             model_id: [0; MODEL_ID_LEN],
         }
     }
@@ -152,9 +157,32 @@ impl FrameHeader {
             .then(|| fnv1a64(payload) == self.checksum)
     }
 
+    /// Whether this is a tombstone ([`flags::DROPPED`]).
+    pub fn is_dropped(&self) -> bool {
+        self.has_flag(flags::DROPPED)
+    }
+
+    /// The drop reason of a tombstone ([`DropReason::None`] otherwise or for an unknown code).
+    pub fn reason(&self) -> DropReason {
+        if self.is_dropped() {
+            DropReason::from_code(self.drop_reason).unwrap_or(DropReason::None)
+        } else {
+            DropReason::None
+        }
+    }
+
+    /// Turns this header into a tombstone's: sets [`flags::DROPPED`] and the reason, shape `[0]`
+    /// (no elements) and clears the checksum.
+    pub fn mark_dropped(&mut self, reason: DropReason) {
+        self.flags = (self.flags | flags::DROPPED) & !flags::CHECKSUM;
+        self.drop_reason = reason.code();
+        self.checksum = 0;
+        self.set_shape(&[0]);
+    }
+
     /// Copies the identity fields (frame, sequence, timing, scene, model) from an input header,
-    /// leaving shape, dtype and checksum to the producer of the new payload. Keeps the DEGRADED
-    /// and REPLAYED flags.
+    /// leaving shape, dtype and checksum to the producer of the new payload. Keeps the DEGRADED,
+    /// REPLAYED, LAST and DROPPED flags and the drop reason.
     pub fn derive_from(input: &FrameHeader) -> Self {
         Self {
             frame_id: input.frame_id,
@@ -164,7 +192,8 @@ impl FrameHeader {
             stage_start_ns: input.stage_start_ns,
             stage_end_ns: input.stage_end_ns,
             scene: input.scene,
-            flags: input.flags & (flags::DEGRADED | flags::REPLAYED | flags::LAST),
+            flags: input.flags & (flags::DEGRADED | flags::REPLAYED | flags::LAST | flags::DROPPED),
+            drop_reason: input.drop_reason,
             model_id: input.model_id,
             ..Self::default()
         }
@@ -204,6 +233,19 @@ mod tests {
         assert_eq!(h.verify_checksum(&data), Some(true));
         data[999] ^= 1;
         assert_eq!(h.verify_checksum(&data), Some(false));
+    }
+
+    #[test]
+    fn a_tombstone_keeps_its_reason_through_derive() {
+        let mut h = FrameHeader::default();
+        h.seal_checksum(b"abc");
+        assert_eq!(h.reason(), DropReason::None);
+        h.mark_dropped(DropReason::Calibration);
+        assert!(h.is_dropped() && !h.has_flag(flags::CHECKSUM));
+        assert_eq!(h.element_count(), 0);
+        let d = FrameHeader::derive_from(&h);
+        assert!(d.is_dropped());
+        assert_eq!(d.reason(), DropReason::Calibration);
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! Wire layer of the FlowSSC pipeline over iceoryx2 shared memory.
 //!
-//! * [`FrameHeader`] (`flowssc.FrameHeaderV1`): the header every tensor sample carries.
+//! * [`FrameHeader`] (`flowssc.FrameHeaderV1`): the header every tensor sample carries; a
+//!   dropped frame travels on as a header-only tombstone ([`flags::DROPPED`], [`DropReason`]).
 //! * [`Hop`]s: `flowssc/image` (f32), `flowssc/coarse` (u8), `flowssc/latent` (f32) and
 //!   `flowssc/labels` (u8, the output), each opened by [`open_tensor_service`] with the QoS of
 //!   the `[transport]` config section, so every process asks for the same QoS.
@@ -12,6 +13,7 @@
 
 mod checksum;
 mod control;
+mod drop;
 mod error;
 mod header;
 mod hop;
@@ -23,6 +25,7 @@ mod tensor;
 
 pub use checksum::fnv1a64;
 pub use control::{FrameDone, Heartbeat, StageState, control_event};
+pub use drop::{DROP_REASONS, DropReason};
 pub use error::WireError;
 pub use header::{DType, FrameHeader, HEADER_VERSION, MAX_RANK, MODEL_ID_LEN, flags};
 pub use hop::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop, footprints, service_name};
