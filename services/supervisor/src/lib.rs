@@ -18,6 +18,7 @@ mod process;
 mod report;
 mod runtime;
 mod supervise;
+pub mod socket_runtime;
 pub mod test_transform;
 
 pub use compute::{ComputeError, FrameSource, SetupError, StageCompute};
