@@ -136,3 +136,28 @@ fn symlink(target: &Path, link: &Path) -> Result<()> {
     std::os::unix::fs::symlink(&target, link)
         .with_context(|| format!("linking {} -> {}", link.display(), target.display()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_demo_loops_to_the_requested_frames() {
+        let dest = std::env::temp_dir().join(format!("flowssc-loop-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dest);
+        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/demo");
+        loop_dataset(&src, &dest, 7).unwrap();
+        let frames = list_dataset(&dest, 0).unwrap();
+        let ids: Vec<u64> = frames.iter().map(|f| f.frame_id).collect();
+        assert_eq!(ids, [0, 1, 2, 3, 4, 5, 6]);
+        let (from, to) = (KittiRoot::new(&src), KittiRoot::new(&dest));
+        let read = |root: &KittiRoot, frame: u32| {
+            std::fs::read(root.image_path("08", &frame_name(frame))).unwrap()
+        };
+        // Frame 4 of the loop is frame 1 of the 3-frame demo.
+        assert_eq!(read(&to, 4), read(&from, 1));
+        assert!(to.calib_path("08").exists());
+        assert!(loop_dataset(&dest.join("nothing"), &dest.join("x"), 2).is_err());
+        let _ = std::fs::remove_dir_all(&dest);
+    }
+}
