@@ -98,8 +98,8 @@ fn run_matches_infer(tag: &str, extra: &[&str]) {
         );
     }
     assert!(
-        log.contains("3 frames, mean per frame"),
-        "no summary line:\n{log}"
+        log.contains("3 frames in, 3 out (0 degraded), 0 dropped (none)"),
+        "no run report:\n{log}"
     );
     assert!(
         shm_files(&prefix).is_empty(),

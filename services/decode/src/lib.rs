@@ -1,8 +1,8 @@
 //! The decode stage for `compute = "model"`: refined latent -> VAE decoder -> model-grid labels
 //! written straight into the loaned output sample; with `model.out` it also writes
 //! `OUT/sequences/SS/predictions/NNNNNN.label` (mapped to the 256 x 256 x 32 dataset grid,
-//! exactly as `flowssc infer` does) and prints each frame's stage latencies, and a summary when
-//! the stage stops.
+//! exactly as `flowssc infer` does) and prints each frame's stage latencies (the run's
+//! summary is the supervisor's `RunReport`).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -35,14 +35,6 @@ pub fn to_dataset_grid(labels: &[u8], grid: [usize; 3]) -> Result<LabelGrid, Str
     LabelGrid::from_vec(full, data).ok_or_else(|| format!("labels for grid {grid:?}: wrong size"))
 }
 
-/// Per-stage milliseconds summed over the frames written.
-#[derive(Debug, Default)]
-struct Totals {
-    frames: u64,
-    stage_ms: [f64; 4],
-    end_to_end_ms: f64,
-}
-
 /// The decode stage compute.
 pub struct ModelDecode {
     decoder: Box<Decoder>,
@@ -50,7 +42,6 @@ pub struct ModelDecode {
     grid: [usize; 3],
     latent_len: usize,
     out: Option<KittiRoot>,
-    totals: Totals,
 }
 
 impl ModelDecode {
@@ -72,7 +63,6 @@ impl ModelDecode {
                 .out
                 .as_ref()
                 .map(|p: &PathBuf| KittiRoot::new(p)),
-            totals: Totals::default(),
         })
     }
 
@@ -94,31 +84,6 @@ impl ModelDecode {
             stage_ms[2],
             stage_ms[3],
             end_to_end
-        );
-        let t = &mut self.totals;
-        t.frames += 1;
-        for (sum, v) in t.stage_ms.iter_mut().zip(stage_ms) {
-            *sum += v;
-        }
-        t.end_to_end_ms += end_to_end;
-    }
-}
-
-impl Drop for ModelDecode {
-    fn drop(&mut self) {
-        let t = &self.totals;
-        if t.frames == 0 {
-            return;
-        }
-        let n = t.frames as f64;
-        println!(
-            "{} frames, mean per frame: ingest {:.1} ms, coarse {:.1} ms, refine {:.1} ms, decode {:.1} ms, end-to-end {:.1} ms",
-            t.frames,
-            t.stage_ms[0] / n,
-            t.stage_ms[1] / n,
-            t.stage_ms[2] / n,
-            t.stage_ms[3] / n,
-            t.end_to_end_ms / n
         );
     }
 }

@@ -95,9 +95,12 @@ pub fn run(args: RunArgs) -> Result<()> {
     // The stages read the effective config from a file of this run's own.
     let path = std::env::temp_dir().join(format!("flowssc-run-{}.toml", std::process::id()));
     std::fs::write(&path, config.to_toml())?;
-    let outcome = supervise(config, path.clone());
+    let report = supervise(config, path.clone());
     let _ = std::fs::remove_file(&path);
-    match outcome? {
+    let report = report?;
+    // The run's summary: frames in / out / degraded / dropped per reason, restarts per stage.
+    print!("{report}");
+    match report.outcome {
         RunOutcome::Finished => Ok(()),
         RunOutcome::Stopped => bail!("pipeline stopped before every frame was written"),
     }

@@ -12,8 +12,8 @@ use flowssc_ingest::KittiSource;
 use flowssc_model::ModelConfig;
 use flowssc_refine::ModelRefine;
 use flowssc_supervisor::{
-    ComputeKind, Launcher, PipelineConfig, RunOutcome, SourceKind, StageExit, Supervisor,
-    apply_stage_resources, exit_with_parent, run_ingest, run_test_stage, run_transform,
+    ComputeKind, Launcher, PipelineConfig, RunOutcome, RunReport, SourceKind, StageExit,
+    Supervisor, apply_stage_resources, exit_with_parent, run_ingest, run_test_stage, run_transform,
     supervisor_pid,
 };
 
@@ -50,7 +50,10 @@ pub struct StageArgs {
 pub fn run(args: StageArgs) -> Result<()> {
     let config = PipelineConfig::from_file(&args.config)?;
     let stage = match args.role {
-        Role::Supervisor => return supervise(config, args.config).map(drop),
+        Role::Supervisor => {
+            print!("{}", supervise(config, args.config)?);
+            return Ok(());
+        }
         Role::Ingest => Stage::Ingest,
         Role::Coarse => Stage::Coarse,
         Role::Refine => Stage::Refine,
@@ -92,7 +95,7 @@ fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
 /// Supervises the pipeline of the config file `config_path` until it finishes or is stopped.
 /// With `compute = "model"` and no `model.weights`, the deterministic random weights are
 /// resolved here, once, and the stages get a config naming them (so every stage agrees).
-pub fn supervise(mut config: PipelineConfig, mut config_path: PathBuf) -> Result<RunOutcome> {
+pub fn supervise(mut config: PipelineConfig, mut config_path: PathBuf) -> Result<RunReport> {
     let mut resolved = None;
     if config.compute == ComputeKind::Model && config.model.weights.is_none() {
         let cfg = ModelConfig::load(&config.model.config)
@@ -112,17 +115,17 @@ pub fn supervise(mut config: PipelineConfig, mut config_path: PathBuf) -> Result
     outcome
 }
 
-fn supervise_file(config: PipelineConfig, config_path: PathBuf) -> Result<RunOutcome> {
+fn supervise_file(config: PipelineConfig, config_path: PathBuf) -> Result<RunReport> {
     let exe = std::env::current_exe().context("cannot find the flowssc executable")?;
     let launcher = Launcher {
         exe,
         args: vec!["stage".into()],
         config_path,
     };
-    let outcome = Supervisor::new(config, launcher).run()?;
-    match outcome {
+    let report = Supervisor::new(config, launcher).run_reporting()?;
+    match report.outcome {
         RunOutcome::Finished => tracing::info!("pipeline finished"),
         RunOutcome::Stopped => tracing::info!("pipeline stopped"),
     }
-    Ok(outcome)
+    Ok(report)
 }

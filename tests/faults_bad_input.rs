@@ -1,0 +1,218 @@
+//! Fault injection, bad input mid-stream (issue 5, scenario 4), with the real `flowssc run`
+//! processes and the tiny model: a truncated PNG, an image of the wrong size, a sequence
+//! without `calib.txt`, and external coarse files of the wrong size or with unknown ids. Each
+//! bad frame is dropped with its reason (the printed run report counts it), is not written,
+//! the good frames around it are written byte-identical to `flowssc infer`, the run exits 0
+//! and leaves nothing in /dev/shm.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use flowssc_scene::image_io::{RgbImage, write_png};
+
+const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+const DEMO: &str = "data/demo/sequences/08";
+
+/// A fresh scratch folder of this test process.
+fn scratch(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("flowssc-fbi-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Runs `flowssc ARGS` to completion; panics with its output unless it exits 0.
+fn flowssc(args: &[&str]) -> String {
+    let out = Command::new(BIN)
+        .args(args)
+        .current_dir(ROOT)
+        .env("FLOWSSC_LOG", "info")
+        .output()
+        .expect("spawning flowssc");
+    let text = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "flowssc {args:?} failed: {}\n{text}",
+        out.status
+    );
+    text
+}
+
+fn shm_files(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|dir| {
+            dir.filter_map(Result::ok)
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// `ROOT/sequences/SS/image_2` (created), with the demo's calibration unless `calib` is false.
+fn sequence(root: &Path, seq: &str, calib: bool) -> PathBuf {
+    let dir = root.join("sequences").join(seq);
+    std::fs::create_dir_all(dir.join("image_2")).unwrap();
+    if calib {
+        std::fs::copy(
+            Path::new(ROOT).join(DEMO).join("calib.txt"),
+            dir.join("calib.txt"),
+        )
+        .unwrap();
+    }
+    dir.join("image_2")
+}
+
+/// Copies demo frame `from` to `images/to.png`.
+fn demo_frame(images: &Path, from: &str, to: &str) {
+    let src = Path::new(ROOT)
+        .join(DEMO)
+        .join("image_2")
+        .join(format!("{from}.png"));
+    std::fs::copy(src, images.join(format!("{to}.png"))).unwrap();
+}
+
+/// The prediction files under `out`, as `(SS/NNNNNN.label, bytes)`, sorted.
+fn predictions(out: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files = Vec::new();
+    let Ok(seqs) = std::fs::read_dir(out.join("sequences")) else {
+        return files;
+    };
+    for seq in seqs {
+        let seq = seq.unwrap().path();
+        let Ok(preds) = std::fs::read_dir(seq.join("predictions")) else {
+            continue;
+        };
+        for p in preds {
+            let p = p.unwrap().path();
+            if p.extension().is_some_and(|x| x == "label") {
+                let name = format!(
+                    "{}/{}",
+                    seq.file_name().unwrap().to_string_lossy(),
+                    p.file_name().unwrap().to_string_lossy()
+                );
+                files.push((name, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+const MODEL: [&str; 6] = ["--model", "tiny", "--seed", "3", "--steps", "2"];
+
+fn infer(data: &Path, out: &Path, extra: &[&str]) {
+    let mut args = vec!["infer", "--data", data.to_str().unwrap()];
+    args.extend_from_slice(&MODEL);
+    args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    args.extend_from_slice(extra);
+    flowssc(&args);
+}
+
+/// `flowssc run` over `data`; returns its output (the run report and the log).
+fn run(tag: &str, data: &Path, out: &Path, extra: &[&str]) -> String {
+    let prefix = format!("fbi{}{tag}_", std::process::id());
+    let config = format!("{ROOT}/config/pipeline.toml");
+    let mut args = vec!["run", "--config", &config, "--data", data.to_str().unwrap()];
+    args.extend_from_slice(&MODEL);
+    args.extend_from_slice(&["--prefix", &prefix, "--out", out.to_str().unwrap()]);
+    args.extend_from_slice(extra);
+    let log = flowssc(&args);
+    assert!(
+        shm_files(&prefix).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_files(&prefix)
+    );
+    log
+}
+
+fn assert_same_files(got: &[(String, Vec<u8>)], expected: &[(String, Vec<u8>)], log: &str) {
+    let names = |v: &[(String, Vec<u8>)]| v.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
+    assert_eq!(names(got), names(expected), "{log}");
+    for ((name, a), (_, b)) in got.iter().zip(expected) {
+        assert!(
+            a == b,
+            "{name}: flowssc run differs from flowssc infer\n{log}"
+        );
+    }
+}
+
+#[test]
+fn bad_images_and_a_missing_calibration_drop_only_their_frames() {
+    let dir = scratch("img");
+    // The run's data: good, truncated, good, too large (08); a sequence without calib (09).
+    let bad = dir.join("bad");
+    let images = sequence(&bad, "08", true);
+    demo_frame(&images, "000000", "000000");
+    let png = std::fs::read(Path::new(ROOT).join(DEMO).join("image_2/000001.png")).unwrap();
+    std::fs::write(images.join("000001.png"), &png[..png.len() / 2]).unwrap();
+    demo_frame(&images, "000002", "000002");
+    write_png(&images.join("000003.png"), &RgbImage::new(1300, 400)).unwrap();
+    demo_frame(&sequence(&bad, "09", false), "000000", "000000");
+    // What infer writes for the good frames alone.
+    let good = dir.join("good");
+    let images = sequence(&good, "08", true);
+    demo_frame(&images, "000000", "000000");
+    demo_frame(&images, "000002", "000002");
+    let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
+    infer(&good, &infer_out, &[]);
+
+    let log = run("img", &bad, &run_out, &[]);
+    let expected = predictions(&infer_out);
+    assert_eq!(expected.len(), 2);
+    assert_same_files(&predictions(&run_out), &expected, &log);
+    assert!(
+        log.contains(
+            "5 frames in, 2 out (0 degraded), 3 dropped (source-read 1, image-shape 1, calibration 1)"
+        ),
+        "run report:\n{log}"
+    );
+    assert!(
+        log.contains("calib"),
+        "the calibration drop names the file:\n{log}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_external_coarse_files_drop_only_their_frames() {
+    let dir = scratch("ext");
+    let data = dir.join("data");
+    let images = sequence(&data, "08", true);
+    for f in ["000000", "000001", "000002"] {
+        demo_frame(&images, f, f);
+    }
+    // Another method's predictions: good, of the wrong size, with an unknown label id.
+    infer(&data, &dir.join("coarse"), &["--write-coarse"]);
+    let coarse = dir.join("coarse/sequences/08/coarse");
+    let preds = dir.join("external/sequences/08/predictions");
+    std::fs::create_dir_all(&preds).unwrap();
+    std::fs::copy(coarse.join("000000.label"), preds.join("000000.label")).unwrap();
+    let label = std::fs::read(coarse.join("000001.label")).unwrap();
+    std::fs::write(preds.join("000001.label"), &label[..1000]).unwrap();
+    let mut label = std::fs::read(coarse.join("000002.label")).unwrap();
+    label[..2].copy_from_slice(&2u16.to_le_bytes()); // no SemanticKITTI class has id 2
+    std::fs::write(preds.join("000002.label"), &label).unwrap();
+    let external = dir.join("external");
+    let from = ["--coarse-from", external.to_str().unwrap()];
+    // What infer writes for the good frame alone.
+    let good = dir.join("good");
+    demo_frame(&sequence(&good, "08", true), "000000", "000000");
+    let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
+    infer(&good, &infer_out, &from);
+
+    let log = run("ext", &data, &run_out, &from);
+    let expected = predictions(&infer_out);
+    assert_eq!(expected.len(), 1);
+    assert_same_files(&predictions(&run_out), &expected, &log);
+    assert!(
+        log.contains("3 frames in, 1 out (0 degraded), 2 dropped (coarse-input 2)"),
+        "run report:\n{log}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
