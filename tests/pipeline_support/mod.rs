@@ -10,6 +10,8 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use flowssc_supervisor::test_transform::expected_output;
+use flowssc_supervisor::test_transform::faults::release_path;
+pub use flowssc_supervisor::test_transform::faults::{Hold, HoldPoint};
 use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
@@ -284,4 +286,66 @@ pub fn assert_clean(config: &PipelineConfig, consumer: Consumer) {
     let _ = flowssc_wire::release_namespace(&config.transport);
     let left = shm_files(&config.transport.prefix);
     assert!(left.is_empty(), "shared memory left behind: {left:?}");
+}
+
+/// A fresh folder for one test's marker files (removed by the test when it passes).
+pub fn marker_dir(config: &PipelineConfig) -> PathBuf {
+    let dir = std::env::temp_dir()
+        .join("flowssc-fault-markers")
+        .join(&config.transport.prefix);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A TEST ONLY hold of `stage` at `point` of frame `sequence`, marked by `marker` (see
+/// `flowssc_supervisor::test_transform::faults`); it lasts until released or killed.
+pub fn hold(stage: &str, sequence: u64, point: HoldPoint, marker: PathBuf) -> Hold {
+    Hold {
+        stage: stage.into(),
+        sequence,
+        point,
+        marker,
+        hold: PATIENCE,
+    }
+}
+
+/// Waits (bounded) until a hold's marker exists; returns the pid of the holding process.
+pub fn wait_for_marker(marker: &std::path::Path) -> Option<i32> {
+    let give_up = Instant::now() + PATIENCE;
+    while Instant::now() < give_up {
+        if let Some(pid) = std::fs::read_to_string(marker)
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+        {
+            return Some(pid);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    None
+}
+
+/// Ends the hold of `marker` without killing the holder.
+pub fn release(marker: &std::path::Path) {
+    std::fs::write(release_path(marker), b"").unwrap();
+}
+
+/// Resident set size of a process in KiB (`/proc/PID/status` VmRSS), if it is alive.
+pub fn rss_kib(pid: i32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+/// Pids of the pipeline's alive stage nodes, by stage name.
+pub fn stage_pids(config: &PipelineConfig) -> Vec<(String, i32)> {
+    flowssc_wire::list_nodes(&config.transport)
+        .unwrap()
+        .into_iter()
+        .filter(|n| n.alive)
+        .filter_map(|n| Some((n.name.strip_prefix("flowssc-")?.to_owned(), n.pid)))
+        .filter(|(name, _)| flowssc_wire::Stage::from_name(name).is_some())
+        .collect()
 }

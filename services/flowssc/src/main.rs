@@ -32,6 +32,8 @@ enum Command {
     Infer(commands::infer::InferArgs),
     /// Run the multi-process pipeline (supervisor + four stage processes) over a dataset.
     Run(commands::run::RunArgs),
+    /// Run the live pipeline under random kills and stalls and report its invariants.
+    Soak(commands::soak::SoakArgs),
     /// Print the default pipeline config (`config/pipeline.toml`).
     GenConfig(commands::gen_config::GenConfigArgs),
     /// One process of the multi-process pipeline (started by the supervisor role).
@@ -51,6 +53,7 @@ fn main() -> std::process::ExitCode {
         Command::InitWeights(args) => commands::init_weights::run(args),
         Command::Infer(args) => commands::infer::run(args),
         Command::Run(args) => commands::run::run(args),
+        Command::Soak(args) => commands::soak::run(args),
         Command::GenConfig(args) => commands::gen_config::run(args),
         Command::Stage(args) => commands::stage::run(args),
     };

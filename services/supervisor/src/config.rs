@@ -7,6 +7,8 @@ use std::time::Duration;
 use flowssc_wire::{Stage, TransportConfig};
 use serde::{Deserialize, Serialize};
 
+use crate::test_transform::faults::TestFaults;
+
 /// How frames are paced through the pipeline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -182,6 +184,9 @@ pub struct PipelineConfig {
     pub stages: StagesConfig,
     /// Restart policy.
     pub supervisor: SupervisorConfig,
+    /// TEST ONLY fault hooks (`[test-faults]`); absent in production configs.
+    #[serde(default, skip_serializing_if = "TestFaults::is_empty")]
+    pub test_faults: TestFaults,
 }
 
 impl Default for PipelineConfig {
@@ -231,6 +236,7 @@ impl Default for PipelineConfig {
                 shutdown_grace: Duration::from_secs(10),
                 tick: Duration::from_millis(100),
             },
+            test_faults: TestFaults::default(),
         }
     }
 }
@@ -372,6 +378,9 @@ impl PipelineConfig {
                     format!("stages.{stage}.threads: expected >= 1, found 0"),
                 ));
             }
+        }
+        if let Err((field, message)) = self.test_faults.validate() {
+            return Err(invalid(field, message));
         }
         if self.flow.heartbeat_interval.is_zero() || self.supervisor.tick.is_zero() {
             return Err(invalid(

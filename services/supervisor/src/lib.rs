@@ -40,27 +40,44 @@ use flowssc_wire::{CoarseHop, ImageHop, LabelsHop, LatentHop, Stage};
 
 /// Runs `stage` with the TEST ONLY transform / test-pattern source of [`test_transform`].
 pub fn run_test_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit, StageError> {
+    use test_transform::faults::{Faulty, FaultySource};
     use test_transform::{HashTransform, TestPatternSource};
     let t = &config.transport;
+    let f = &config.test_faults;
     match stage {
         Stage::Ingest => run_ingest(
             config,
-            TestPatternSource::new(config.source.frames, config.source.image_shape),
+            FaultySource::new(
+                f,
+                TestPatternSource::new(config.source.frames, config.source.image_shape),
+            ),
         ),
         Stage::Coarse => run_transform(
             config,
             stage,
-            HashTransform::<ImageHop, CoarseHop>::new(stage, t.coarse.max_len),
+            Faulty::new(
+                f,
+                stage,
+                HashTransform::<ImageHop, CoarseHop>::new(stage, t.coarse.max_len),
+            ),
         ),
         Stage::Refine => run_transform(
             config,
             stage,
-            HashTransform::<CoarseHop, LatentHop>::new(stage, t.latent.max_len),
+            Faulty::new(
+                f,
+                stage,
+                HashTransform::<CoarseHop, LatentHop>::new(stage, t.latent.max_len),
+            ),
         ),
         Stage::Decode => run_transform(
             config,
             stage,
-            HashTransform::<LatentHop, LabelsHop>::new(stage, t.labels.max_len),
+            Faulty::new(
+                f,
+                stage,
+                HashTransform::<LatentHop, LabelsHop>::new(stage, t.labels.max_len),
+            ),
         ),
     }
 }

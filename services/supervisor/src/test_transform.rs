@@ -3,6 +3,8 @@
 //! processes. Every output element depends on a hash of the whole input, so a mixed, stale or
 //! corrupted payload gives a different output; [`expected_output`] recomputes the chain.
 
+pub mod faults;
+
 use core::marker::PhantomData;
 
 use flowssc_wire::{DropReason, FrameHeader, Hop, Stage, fnv1a64, now_ns};
@@ -62,6 +64,16 @@ pub fn expected_output(index: u64, image_len: usize, lens: [usize; 3]) -> Vec<u8
     let mut labels = vec![0u8; lens[2]];
     transform_into(Stage::Decode, bytemuck::cast_slice(&latent), &mut labels);
     labels
+}
+
+/// The coarse labels the test pipeline computes for frame `index` (what a DEGRADED output of
+/// that frame must hold), given the element counts of the image and the coarse hop.
+pub fn expected_coarse(index: u64, image_len: usize, coarse_len: usize) -> Vec<u8> {
+    let mut image = vec![bytemuck::Zeroable::zeroed(); image_len];
+    pattern_into(index, &mut image);
+    let mut coarse = vec![0u8; coarse_len];
+    transform_into(Stage::Coarse, bytemuck::cast_slice(&image), &mut coarse);
+    coarse
 }
 
 /// The test-pattern frame source: `frames` synthetic images of `shape` (0 = endless).

@@ -8,5 +8,6 @@ pub mod init_weights;
 pub mod model_info;
 pub mod render;
 pub mod run;
+pub mod soak;
 pub mod stage;
 pub mod synth;

@@ -9,7 +9,7 @@ use clap::{Args, ValueEnum};
 use flowssc_coarse::ModelCoarse;
 use flowssc_decode::ModelDecode;
 use flowssc_ingest::KittiSource;
-use flowssc_model::ModelConfig;
+use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_refine::ModelRefine;
 use flowssc_supervisor::{
     ComputeKind, Launcher, PipelineConfig, RunOutcome, RunReport, SourceKind, StageExit,
@@ -18,6 +18,7 @@ use flowssc_supervisor::{
 };
 
 use crate::engine::resolve_weights;
+use flowssc_supervisor::test_transform::faults::{Faulty, FaultySource};
 use flowssc_wire::Stage;
 
 /// The process roles of the pipeline.
@@ -81,14 +82,31 @@ fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
         bail!("compute = \"model\" needs source.kind = \"kitti\" (camera frames with calibration)");
     }
     let t = &config.transport;
+    // TEST ONLY hooks; no-ops unless the config has a `[test-faults]` section.
+    let f = &config.test_faults;
     Ok(match stage {
         Stage::Ingest => run_ingest(
             config,
-            KittiSource::new(&config.source.root, config.source.frames, t.image.max_len)?,
+            FaultySource::new(
+                f,
+                KittiSource::new(&config.source.root, config.source.frames, t.image.max_len)?,
+            ),
         )?,
-        Stage::Coarse => run_transform(config, stage, ModelCoarse::new(config)?)?,
-        Stage::Refine => run_transform(config, stage, ModelRefine::new(config)?)?,
-        Stage::Decode => run_transform(config, stage, ModelDecode::new(config)?)?,
+        Stage::Coarse => run_transform(
+            config,
+            stage,
+            Faulty::new(f, stage, ModelCoarse::new(config)?),
+        )?,
+        Stage::Refine => run_transform(
+            config,
+            stage,
+            Faulty::new(f, stage, ModelRefine::new(config)?),
+        )?,
+        Stage::Decode => run_transform(
+            config,
+            stage,
+            Faulty::new(f, stage, ModelDecode::new(config)?),
+        )?,
     })
 }
 
@@ -97,16 +115,22 @@ fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
 /// resolved here, once, and the stages get a config naming them (so every stage agrees).
 pub fn supervise(mut config: PipelineConfig, mut config_path: PathBuf) -> Result<RunReport> {
     let mut resolved = None;
-    if config.compute == ComputeKind::Model && config.model.weights.is_none() {
+    if config.compute == ComputeKind::Model {
+        // Everything a stage would refuse is checked here, before any process starts serving.
         let cfg = ModelConfig::load(&config.model.config)
-            .with_context(|| format!("loading model config `{}`", config.model.config))?;
-        config.model.weights = Some(resolve_weights(&cfg, None)?);
-        let path =
-            std::env::temp_dir().join(format!("flowssc-pipeline-{}.toml", std::process::id()));
-        std::fs::write(&path, config.to_toml())
-            .with_context(|| format!("writing the resolved config {}", path.display()))?;
-        config_path = path.clone();
-        resolved = Some(path);
+            .with_context(|| format!("model.config: loading `{}`", config.model.config))?;
+        if let Some(weights) = &config.model.weights {
+            WeightFile::open_validated(weights, &cfg)
+                .with_context(|| format!("model.weights: {} is unusable", weights.display()))?;
+        } else {
+            config.model.weights = Some(resolve_weights(&cfg, None)?);
+            let path =
+                std::env::temp_dir().join(format!("flowssc-pipeline-{}.toml", std::process::id()));
+            std::fs::write(&path, config.to_toml())
+                .with_context(|| format!("writing the resolved config {}", path.display()))?;
+            config_path = path.clone();
+            resolved = Some(path);
+        }
     }
     let outcome = supervise_file(config, config_path);
     if let Some(path) = resolved {

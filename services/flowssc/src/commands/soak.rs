@@ -1,0 +1,327 @@
+//! `flowssc soak`: a live pipeline under a seeded random schedule of faults (SIGKILL, or
+//! SIGSTOP then SIGCONT, on random stage processes) for a while, with an in-process consumer
+//! that verifies every output against the expected result for its frame id; prints the
+//! invariant report (`--json`: one object) and exits non-zero when an output was corrupted,
+//! shared memory leaked, or the supervisor did not shut down cleanly.
+//!
+//! The pipeline runs the TEST ONLY transform (fast, and every output is checkable bit for bit).
+
+mod chaos;
+mod report;
+mod verify;
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
+use flowssc_wire::iceoryx2::prelude::*;
+use flowssc_wire::iceoryx2::waitset::WaitSetRunResult;
+use flowssc_wire::{DropReason, Stage, cleanup_dead_nodes, release_namespace};
+
+use chaos::{Chaos, Fault};
+use report::{Percentiles, SoakReport};
+use verify::{Expected, Ports, Verifier};
+
+/// What the stages compute during a soak.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SoakCompute {
+    /// TEST ONLY deterministic transform (default: fast, every output checkable).
+    TestTransform,
+    /// The FlowSSC models.
+    Model,
+}
+
+/// Arguments of `flowssc soak`.
+#[derive(Debug, Args)]
+pub struct SoakArgs {
+    /// How long the pipeline runs under faults.
+    #[arg(long, default_value = "10m", value_parser = humantime::parse_duration)]
+    pub duration: Duration,
+    /// Interval between two injected faults.
+    #[arg(long, default_value = "2s", value_parser = humantime::parse_duration)]
+    pub kill_every: Duration,
+    /// Seed of the fault schedule (same seed, same choices).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print the report as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// What the stages compute.
+    #[arg(long, value_enum, default_value = "test-transform")]
+    pub compute: SoakCompute,
+    /// Input frames per second (`source.rate-hz`; default 50).
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// Base pipeline config (mode, source and prefix are set by the soak).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// KITTI-layout root (`--compute model`).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Model config (`--compute model`).
+    #[arg(long)]
+    pub model: Option<String>,
+    /// Weights (`--compute model`).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// iceoryx2 prefix (default: one of this process's own).
+    #[arg(long)]
+    pub prefix: Option<String>,
+}
+
+/// The soak's pipeline: live, endless test pattern, short deadlines so stalls are caught.
+fn soak_config(args: &SoakArgs) -> Result<PipelineConfig> {
+    if args.compute == SoakCompute::Model
+        || args.data.is_some()
+        || args.model.is_some()
+        || args.weights.is_some()
+    {
+        bail!(
+            "flowssc soak --compute model is not supported yet: the KITTI source does not loop in live mode, \
+             so a model soak would end after the dataset's frames; use the default test transform"
+        );
+    }
+    let mut c = match &args.config {
+        Some(path) => PipelineConfig::from_file(path)?,
+        None => {
+            let mut c = PipelineConfig::default();
+            c.source.image_shape = [3, 8, 10];
+            let t = &mut c.transport;
+            t.image.max_len = 240;
+            t.coarse.max_len = 512;
+            t.latent.max_len = 96;
+            t.labels.max_len = 1000;
+            t.labels.buffer_size = 512;
+            for stage in [
+                &mut c.stages.ingest,
+                &mut c.stages.coarse,
+                &mut c.stages.refine,
+                &mut c.stages.decode,
+            ] {
+                stage.threads = 1;
+                stage.deadline = Duration::from_secs(1);
+            }
+            c.flow.heartbeat_interval = Duration::from_millis(100);
+            c.flow.checksum = true;
+            c.supervisor.restart_backoff = Duration::from_millis(50);
+            c.supervisor.restart_backoff_max = Duration::from_millis(500);
+            c.supervisor.ready_timeout = Duration::from_secs(30);
+            c.supervisor.shutdown_grace = Duration::from_secs(5);
+            c
+        }
+    };
+    c.compute = ComputeKind::TestTransform;
+    c.mode = Mode::Live;
+    c.source.kind = SourceKind::TestPattern;
+    c.source.frames = 0;
+    c.source.rate_hz = args.rate.unwrap_or(if c.source.rate_hz > 0.0 {
+        c.source.rate_hz
+    } else {
+        50.0
+    });
+    // A soak restarts stages hundreds of times: never give up.
+    c.supervisor.max_restarts = u32::MAX / 2;
+    c.transport.prefix = args
+        .prefix
+        .clone()
+        .unwrap_or_else(|| format!("flowssc_soak{}_", std::process::id()));
+    c.validate(
+        args.config
+            .as_deref()
+            .unwrap_or(Path::new("<soak defaults>")),
+    )?;
+    Ok(c)
+}
+
+fn shm_files(prefix: &str) -> BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|dir| {
+            dir.filter_map(Result::ok)
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// SIGTERM, then (after `grace`) SIGKILL; true when it exited 0 within the grace period.
+fn stop(child: &mut Child, grace: Duration) -> bool {
+    // SAFETY: kill() takes a pid and a signal number; the pid is our own unreaped child.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    let give_up = Instant::now() + grace;
+    while Instant::now() < give_up {
+        if let Ok(Some(status)) = child.try_wait() {
+            return status.success();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    false
+}
+
+/// Runs the subcommand.
+pub fn run(args: SoakArgs) -> Result<()> {
+    let config = soak_config(&args)?;
+    let prefix = config.transport.prefix.clone();
+    let shm_before = shm_files(&prefix).len();
+    let dir = std::env::temp_dir().join(format!("flowssc-soak-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let config_path = dir.join("pipeline.toml");
+    std::fs::write(&config_path, config.to_toml())?;
+    let log_path = dir.join("supervisor.log");
+
+    let ports = Ports::new(&config)?;
+    let mut verifier = Verifier::new(Expected::test_transform(&config));
+    let exe = std::env::current_exe().context("cannot find the flowssc executable")?;
+    let mut supervisor = Command::new(exe)
+        .args(["stage", "supervisor", "--config"])
+        .arg(&config_path)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log_path)?)
+        .spawn()
+        .context("spawning the supervisor")?;
+    tracing::info!(pid = supervisor.id(), log = %log_path.display(), seed = args.seed, "soak started");
+
+    let max_stall = 2 * config.stages.coarse.deadline;
+    let mut chaos = Chaos::new(args.seed, args.kill_every, max_stall);
+    let start = Instant::now();
+    let end = start + args.duration;
+    let supervisor_died = {
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("wait set: {e:?}"))?;
+        let _labels = waitset
+            .attach_notification(ports.labels_listener())
+            .map_err(|e| anyhow::anyhow!("wait set: {e:?}"))?;
+        let _health = waitset
+            .attach_notification(ports.health_listener())
+            .map_err(|e| anyhow::anyhow!("wait set: {e:?}"))?;
+        loop {
+            verifier.drain(&ports)?;
+            chaos.step(&config.transport);
+            let now = Instant::now();
+            if now >= end {
+                break false;
+            }
+            if supervisor.try_wait()?.is_some() {
+                tracing::error!("soak: the supervisor exited early");
+                break true;
+            }
+            let timeout = chaos
+                .next_wake()
+                .min(end - now)
+                .clamp(Duration::from_millis(1), Duration::from_millis(100));
+            let result = waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+                .map_err(|e| anyhow::anyhow!("wait set: {e:?}"))?;
+            if matches!(
+                result,
+                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+            ) {
+                tracing::warn!("soak interrupted; shutting down");
+                break false;
+            }
+        }
+    };
+    let ran = start.elapsed();
+    chaos.resume_all();
+    let grace = config.supervisor.shutdown_grace + Duration::from_secs(30);
+    let clean_exit = !supervisor_died && stop(&mut supervisor, grace);
+    verifier.drain(&ports)?;
+
+    let report = build_report(&args, ran, &verifier, &chaos, shm_before, clean_exit);
+    cleanup_dead_nodes(ports.node());
+    drop(ports);
+    if let Err(e) = release_namespace(&config.transport) {
+        tracing::warn!("cannot release the soak's prefix: {e}");
+    }
+    let report = SoakReport {
+        shm_files_after: shm_files(&prefix).len(),
+        ..report
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{report}");
+    }
+    if !report.passed() {
+        bail!(
+            "soak invariants failed (corrupted {}, shm files {} -> {}, clean exit {}); supervisor log: {}",
+            report.corrupted,
+            report.shm_files_before,
+            report.shm_files_after,
+            report.supervisor_clean_exit,
+            log_path.display()
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+fn build_report(
+    args: &SoakArgs,
+    ran: Duration,
+    verifier: &Verifier,
+    chaos: &Chaos,
+    shm_before: usize,
+    clean_exit: bool,
+) -> SoakReport {
+    let seen = &verifier.seen;
+    let (frames_in, dropped) = verifier.counters();
+    let dropped_total: u64 = dropped.iter().sum();
+    let dropped_by_reason = DropReason::ALL
+        .iter()
+        .filter(|r| dropped[**r as usize] > 0)
+        .map(|r| (r.name(), dropped[*r as usize]))
+        .collect();
+    // Recovery: from each fault to the first delivery of a frame captured after it.
+    let recovery = chaos
+        .injected
+        .iter()
+        .filter_map(|fault| {
+            seen.deliveries
+                .iter()
+                .find(|(_, capture_ns)| *capture_ns > fault.at_ns)
+                .map(|(at, _)| at.saturating_duration_since(fault.at).as_secs_f64() * 1e3)
+        })
+        .collect();
+    let processes: BTreeSet<(Stage, i32)> = chaos
+        .seen_pids
+        .iter()
+        .copied()
+        .chain(verifier.processes())
+        .collect();
+    let kills = chaos
+        .injected
+        .iter()
+        .filter(|f| f.fault == Fault::Kill)
+        .count() as u64;
+    SoakReport {
+        seed: args.seed,
+        duration_s: ran.as_secs_f64(),
+        frames_in,
+        frames_out: seen.frames_out,
+        degraded: seen.degraded,
+        dropped: dropped_total,
+        dropped_by_reason,
+        tombstones: seen.tombstones,
+        unaccounted: frames_in as i64 - seen.frames_out as i64 - dropped_total as i64,
+        corrupted: seen.corrupted,
+        kills,
+        stalls: chaos.injected.len() as u64 - kills,
+        faults_by_stage: chaos.injected.iter().fold(Default::default(), |mut m, f| {
+            *m.entry(f.stage.name()).or_default() += 1;
+            m
+        }),
+        restarts: processes.len().saturating_sub(Stage::ALL.len()) as u64,
+        recovery_ms: Percentiles::of(recovery),
+        shm_files_before: shm_before,
+        shm_files_after: 0,
+        supervisor_clean_exit: clean_exit,
+    }
+}

@@ -1,0 +1,132 @@
+//! The soak's invariant report (`--json`: one object).
+
+use serde::Serialize;
+
+/// Nearest-rank percentiles of the recovery times.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+    /// Samples.
+    pub count: usize,
+}
+
+impl Percentiles {
+    /// Percentiles of `samples` (all zero when empty).
+    pub fn of(mut samples: Vec<f64>) -> Self {
+        if samples.is_empty() {
+            return Self::default();
+        }
+        samples.sort_by(f64::total_cmp);
+        let rank = |q: f64| {
+            samples[((q * samples.len() as f64).ceil() as usize).clamp(1, samples.len()) - 1]
+        };
+        Self {
+            p50: rank(0.5),
+            p99: rank(0.99),
+            max: samples[samples.len() - 1],
+            count: samples.len(),
+        }
+    }
+}
+
+/// What a soak did and whether the invariants held.
+#[derive(Debug, Clone, Serialize)]
+pub struct SoakReport {
+    /// Seed of the fault schedule.
+    pub seed: u64,
+    /// Seconds the pipeline ran.
+    pub duration_s: f64,
+    /// Frames the source published (ingest's counters over every ingest process).
+    pub frames_in: u64,
+    /// Grids the consumer received (DEGRADED included).
+    pub frames_out: u64,
+    /// Of those, DEGRADED (the coarse fallback).
+    pub degraded: u64,
+    /// Frames the stages counted as dropped, all reasons.
+    pub dropped: u64,
+    /// Dropped frames per reason (reasons with a count only).
+    pub dropped_by_reason: std::collections::BTreeMap<&'static str, u64>,
+    /// Header-only tombstones the consumer received.
+    pub tombstones: u64,
+    /// Frames neither delivered nor counted as dropped (lost inside a killed process).
+    pub unaccounted: i64,
+    /// Grids that differ from the expected result of their frame id (must be 0).
+    pub corrupted: u64,
+    /// SIGKILLs injected.
+    pub kills: u64,
+    /// SIGSTOP/SIGCONT stalls injected.
+    pub stalls: u64,
+    /// Faults injected per stage.
+    pub faults_by_stage: std::collections::BTreeMap<&'static str, u64>,
+    /// Stage processes started beyond the first four (restarts after kills and stalls).
+    pub restarts: u64,
+    /// Time from a fault to the first delivered frame captured after it, ms.
+    pub recovery_ms: Percentiles,
+    /// Shared-memory files of the soak's prefix before the run.
+    pub shm_files_before: usize,
+    /// ... and after shutdown (must not exceed `shm_files_before`).
+    pub shm_files_after: usize,
+    /// Whether the supervisor shut down cleanly (exit 0).
+    pub supervisor_clean_exit: bool,
+}
+
+impl SoakReport {
+    /// Whether every invariant held.
+    pub fn passed(&self) -> bool {
+        self.corrupted == 0
+            && self.shm_files_after <= self.shm_files_before
+            && self.supervisor_clean_exit
+    }
+}
+
+impl core::fmt::Display for SoakReport {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let r = &self.recovery_ms;
+        writeln!(f, "soak (seed {}): {:.1} s", self.seed, self.duration_s)?;
+        writeln!(
+            f,
+            "  frames in {}  out {}  degraded {}  dropped {} {:?}  tombstones {}  unaccounted {}",
+            self.frames_in,
+            self.frames_out,
+            self.degraded,
+            self.dropped,
+            self.dropped_by_reason,
+            self.tombstones,
+            self.unaccounted
+        )?;
+        writeln!(
+            f,
+            "  faults: {} kills, {} stalls; restarts {}; recovery ms p50 {:.1} p99 {:.1} max {:.1} ({} samples)",
+            self.kills, self.stalls, self.restarts, r.p50, r.p99, r.max, r.count
+        )?;
+        writeln!(
+            f,
+            "  corrupted {}  shm files before {} after {}  supervisor clean exit {}",
+            self.corrupted, self.shm_files_before, self.shm_files_after, self.supervisor_clean_exit
+        )?;
+        write!(
+            f,
+            "  invariants: {}",
+            if self.passed() { "PASS" } else { "FAIL" }
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_rank_percentiles() {
+        let p = Percentiles::of((1..=100).map(f64::from).collect());
+        assert_eq!((p.p50, p.p99, p.max, p.count), (50.0, 99.0, 100.0, 100));
+        let one = Percentiles::of(vec![3.0]);
+        assert_eq!((one.p50, one.p99), (3.0, 3.0));
+        assert_eq!(Percentiles::of(vec![]).count, 0);
+    }
+}

@@ -1,0 +1,176 @@
+//! The soak's in-process consumer: subscribes to the output (`labels`) and the health service,
+//! verifies every output against the expected result for its frame id, and keeps the stages'
+//! latest counters per process.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use anyhow::Result;
+use flowssc_supervisor::PipelineConfig;
+use flowssc_supervisor::test_transform::{expected_coarse, expected_output};
+use flowssc_wire::iceoryx2::port::listener::Listener;
+use flowssc_wire::iceoryx2::prelude::ipc;
+use flowssc_wire::{
+    DROP_REASONS, Heartbeat, IpcNode, LabelsHop, MessageReceiver, Stage, TensorService,
+    TensorSubscriber, create_node, flags, open_health, open_tensor_service,
+};
+
+/// What the consumer saw.
+#[derive(Debug, Default)]
+pub struct Seen {
+    /// Grids received (DEGRADED included).
+    pub frames_out: u64,
+    /// Of those, DEGRADED.
+    pub degraded: u64,
+    /// Header-only tombstones received (frames dropped upstream).
+    pub tombstones: u64,
+    /// Grids that differ from the expected result of their frame id.
+    pub corrupted: u64,
+    /// Receive times (and capture times, ns) of every grid, in order.
+    pub deliveries: Vec<(Instant, u64)>,
+}
+
+/// The expected output of a frame id (refined, and the coarse fallback for DEGRADED).
+pub struct Expected {
+    image_len: usize,
+    lens: [usize; 3],
+}
+
+impl Expected {
+    /// The TEST ONLY transform's chain for `config`.
+    pub fn test_transform(config: &PipelineConfig) -> Self {
+        let t = &config.transport;
+        Self {
+            image_len: config.source.image_shape.iter().product(),
+            lens: [t.coarse.max_len, t.latent.max_len, t.labels.max_len],
+        }
+    }
+
+    fn matches(&self, frame_id: u64, degraded: bool, payload: &[u8]) -> bool {
+        if degraded {
+            payload == expected_coarse(frame_id, self.image_len, self.lens[0]).as_slice()
+        } else {
+            payload == expected_output(frame_id, self.image_len, self.lens).as_slice()
+        }
+    }
+}
+
+/// The consumer's ports (borrowed by the soak's wait set).
+pub struct Ports {
+    labels: TensorSubscriber<LabelsHop>,
+    health: MessageReceiver<Heartbeat>,
+    _service: TensorService<LabelsHop>,
+    node: IpcNode,
+}
+
+impl Ports {
+    /// Subscribes to the pipeline of `config` (before it starts, so nothing is missed).
+    pub fn new(config: &PipelineConfig) -> Result<Self> {
+        let node = create_node(&config.transport, "flowssc-soak-consumer")?;
+        let service = open_tensor_service::<LabelsHop>(&node, &config.transport)?;
+        let labels = service.subscriber()?;
+        let health = open_health(&node, &config.transport)?.receiver()?;
+        Ok(Self {
+            labels,
+            health,
+            _service: service,
+            node,
+        })
+    }
+
+    /// The output's wake-up listener.
+    pub fn labels_listener(&self) -> &Listener<ipc::Service> {
+        self.labels.listener()
+    }
+
+    /// The health service's wake-up listener.
+    pub fn health_listener(&self) -> &Listener<ipc::Service> {
+        self.health.listener()
+    }
+
+    /// The consumer's node (dead-node cleanup at the end).
+    pub fn node(&self) -> &IpcNode {
+        &self.node
+    }
+}
+
+/// The consumer's verdicts and the stages' latest counters.
+pub struct Verifier {
+    expected: Expected,
+    /// Latest heartbeat per (stage, pid).
+    beats: HashMap<(u32, u32), Heartbeat>,
+    /// What was received.
+    pub seen: Seen,
+}
+
+impl Verifier {
+    /// A verifier checking against `expected`.
+    pub fn new(expected: Expected) -> Self {
+        Self {
+            expected,
+            beats: HashMap::new(),
+            seen: Seen::default(),
+        }
+    }
+
+    /// Verifies every queued output and records every queued heartbeat.
+    pub fn drain(&mut self, ports: &Ports) -> Result<()> {
+        ports.labels.clear_events()?;
+        while let Some(sample) = ports.labels.receive()? {
+            let header = *sample.user_header();
+            if header.has_flag(flags::DROPPED) {
+                self.seen.tombstones += 1;
+                continue;
+            }
+            let degraded = header.has_flag(flags::DEGRADED);
+            let payload = sample.payload();
+            let intact = header.verify_checksum(payload) != Some(false)
+                && self.expected.matches(header.frame_id, degraded, payload);
+            if !intact {
+                tracing::error!(
+                    frame_id = header.frame_id,
+                    seq = header.sequence,
+                    degraded,
+                    "soak: corrupted output"
+                );
+                self.seen.corrupted += 1;
+            }
+            self.seen.frames_out += 1;
+            self.seen.degraded += u64::from(degraded);
+            self.seen
+                .deliveries
+                .push((Instant::now(), header.capture_ns));
+        }
+        let beats = &mut self.beats;
+        ports.health.drain(|b| {
+            let key = (b.stage, b.pid);
+            if beats.get(&key).is_none_or(|old| old.beat < b.beat) {
+                beats.insert(key, b);
+            }
+        })?;
+        Ok(())
+    }
+
+    /// The stages' counters summed over every process seen: (frames ingest published,
+    /// drops by reason code).
+    pub fn counters(&self) -> (u64, [u64; DROP_REASONS]) {
+        let mut frames_in = 0;
+        let mut dropped = [0; DROP_REASONS];
+        for b in self.beats.values() {
+            if b.stage == Stage::Ingest as u32 {
+                frames_in += b.frames_out;
+            }
+            for (sum, n) in dropped.iter_mut().zip(b.dropped) {
+                *sum += n;
+            }
+        }
+        (frames_in, dropped)
+    }
+
+    /// Every stage process that sent a heartbeat.
+    pub fn processes(&self) -> impl Iterator<Item = (Stage, i32)> + '_ {
+        self.beats
+            .keys()
+            .filter_map(|&(stage, pid)| Some((Stage::from_code(stage)?, pid as i32)))
+    }
+}
