@@ -4,6 +4,9 @@
 //! FMA peak, the `vdpbf16ps` peak and stream-copy bandwidth, then every kernel case at model
 //! shapes, for each thread count, and reports value, peak and ratio (see
 //! `flowssc_kernels::bench`).
+//!
+//! `flowssc bench pipeline [--frames N] [--json]` compares the pipeline's layouts (see
+//! [`super::bench_pipeline`]).
 
 use std::io::Write;
 
@@ -24,6 +27,12 @@ pub struct BenchArgs {
 pub enum BenchCommand {
     /// Kernels at model shapes against the f32 FMA, dpbf16 and bandwidth peaks of this CPU.
     Kernels(KernelsArgs),
+    /// Latency and throughput of the pipeline: multi-process over shared memory, over copying
+    /// sockets, and sequential in one process, on the same frames and weights.
+    Pipeline(super::bench_pipeline::PipelineArgs),
+    /// One stage of the copying-socket layout (started by `bench pipeline`).
+    #[command(hide = true)]
+    SocketStage(super::bench_pipeline::SocketStageArgs),
 }
 
 /// Arguments of `flowssc bench kernels`.
@@ -47,6 +56,8 @@ pub struct KernelsArgs {
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.command {
         BenchCommand::Kernels(args) => kernels(args),
+        BenchCommand::Pipeline(args) => super::bench_pipeline::run(args),
+        BenchCommand::SocketStage(args) => super::bench_pipeline::run_socket_stage(args),
     }
 }
 
@@ -123,7 +134,10 @@ mod tests {
         let cli = Cli::try_parse_from(args).expect("parses");
         let Top::Bench(BenchArgs {
             command: BenchCommand::Kernels(k),
-        }) = cli.command;
+        }) = cli.command
+        else {
+            panic!("not `bench kernels`");
+        };
         k
     }
 

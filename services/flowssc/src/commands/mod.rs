@@ -1,6 +1,7 @@
 //! One module per subcommand; each has an `Args` struct (clap) and a `run` function.
 
 pub mod bench;
+pub mod bench_pipeline;
 pub mod eval;
 pub mod gen_config;
 pub mod infer;
