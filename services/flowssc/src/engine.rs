@@ -14,7 +14,6 @@ use flowssc_model::nn::Loader;
 use flowssc_model::refiner::Refiner;
 use flowssc_model::vae::Decoder;
 use flowssc_model::{ModelConfig, StoredDtype, WeightFile};
-use flowssc_scene::grid::GridDims;
 use flowssc_scene::image_io::RgbImage;
 use flowssc_scene::{Calib, LabelGrid};
 
@@ -34,23 +33,118 @@ pub enum CoarseInput<'a> {
     External(&'a LabelGrid),
 }
 
-/// Wall-clock milliseconds of each stage of one frame.
+/// Milliseconds of each stage of one frame.
 #[derive(Debug, Clone, Copy, Default)]
-pub struct StageTimes {
-    /// Coarse prediction (or mapping an external prediction to the model grid).
-    pub coarse_ms: f64,
-    /// VAE encoder + DiT sampling.
-    pub refine_ms: f64,
+pub struct StageMs {
+    /// Coarse prediction (or mapping an external prediction to the model grid), plus mapping
+    /// the coarse labels to the dataset grid.
+    pub coarse: f64,
+    /// VAE encoder of the coarse labels (the coarse latent and canvas).
+    pub encode: f64,
+    /// Shortcut sampler: every DiT step (divide by the step count for one step).
+    pub sample: f64,
     /// VAE decoder (+ mapping to the dataset grid).
-    pub decode_ms: f64,
+    pub decode: f64,
 }
 
-/// One frame's outputs.
-pub struct FrameOutput {
+impl StageMs {
+    /// The whole frame.
+    pub fn total(&self) -> f64 {
+        self.coarse + self.encode + self.sample + self.decode
+    }
+
+    /// Adds another frame's times.
+    pub fn add(&mut self, other: &StageMs) {
+        self.coarse += other.coarse;
+        self.encode += other.encode;
+        self.sample += other.sample;
+        self.decode += other.decode;
+    }
+
+    /// Every stage divided by `n` (a mean over `n` frames).
+    pub fn scaled(&self, n: f64) -> StageMs {
+        StageMs {
+            coarse: self.coarse / n,
+            encode: self.encode / n,
+            sample: self.sample / n,
+            decode: self.decode / n,
+        }
+    }
+}
+
+/// Wall-clock and on-CPU milliseconds of each stage of one frame. The on-CPU time is summed over
+/// every thread of the process (Linux `/proc/self/task/*/schedstat`; 0 where unavailable), so
+/// on a loaded machine `cpu / threads` estimates the wall time the stage would take if it had
+/// its cores to itself.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StageTimes {
+    /// Wall clock.
+    pub wall: StageMs,
+    /// On-CPU time of all threads.
+    pub cpu: StageMs,
+}
+
+impl StageTimes {
+    /// Adds another frame's times.
+    pub fn add(&mut self, other: &StageTimes) {
+        self.wall.add(&other.wall);
+        self.cpu.add(&other.cpu);
+    }
+
+    /// A mean over `n` frames.
+    pub fn scaled(&self, n: f64) -> StageTimes {
+        StageTimes {
+            wall: self.wall.scaled(n),
+            cpu: self.cpu.scaled(n),
+        }
+    }
+}
+
+/// A point in time on both clocks.
+#[derive(Clone, Copy)]
+struct Stamp {
+    wall: Instant,
+    cpu_ns: u64,
+}
+
+impl Stamp {
+    fn now() -> Stamp {
+        Stamp {
+            wall: Instant::now(),
+            cpu_ns: process_cpu_ns(),
+        }
+    }
+
+    /// (wall ms, cpu ms) from `self` to `later`.
+    fn until(&self, later: &Stamp) -> (f64, f64) {
+        (
+            (later.wall - self.wall).as_secs_f64() * 1e3,
+            later.cpu_ns.saturating_sub(self.cpu_ns) as f64 / 1e6,
+        )
+    }
+}
+
+/// Nanoseconds on CPU of every live thread of this process (first field of each thread's
+/// `schedstat`), 0 where the kernel does not expose it.
+fn process_cpu_ns() -> u64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return 0;
+    };
+    tasks
+        .filter_map(|task| {
+            let text = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+            text.split_whitespace().next()?.parse::<u64>().ok()
+        })
+        .sum()
+}
+
+/// One frame's outputs, borrowed from the engine's reusable grids (valid until the next
+/// [`Engine::run`]).
+pub struct FrameOutput<'a> {
     /// Coarse labels at the dataset grid.
-    pub coarse: LabelGrid,
+    pub coarse: &'a LabelGrid,
     /// Refined labels at the dataset grid.
-    pub refined: LabelGrid,
+    pub refined: &'a LabelGrid,
     /// Non-empty coarse voxels the encoder attended to.
     pub tokens: usize,
     /// Stage timings.
@@ -64,8 +158,13 @@ pub struct Engine {
     coarse: CoarsePredictor,
     refiner: Refiner,
     decoder: Decoder,
+    /// Model-grid labels; empty when the model grid is the dataset grid (the networks then
+    /// write straight into `coarse` / `refined`).
     model_coarse: Vec<u8>,
     model_refined: Vec<u8>,
+    /// Dataset-grid outputs, reused frame after frame.
+    coarse_labels: LabelGrid,
+    refined_labels: LabelGrid,
     latent: Vec<f32>,
 }
 
@@ -95,7 +194,11 @@ impl Engine {
     pub fn new(cfg: &ModelConfig, weights: &Path) -> anyhow::Result<Self> {
         let file = WeightFile::open_validated(weights, cfg)?;
         let loader = Loader::new(&file, cfg.runtime.dtype);
-        let voxels = cfg.num_voxels();
+        let voxels = if cfg.grid.size == DATASET_GRID {
+            0
+        } else {
+            cfg.num_voxels()
+        };
         Ok(Engine {
             cfg: cfg.clone(),
             isa: Isa::active(),
@@ -104,6 +207,8 @@ impl Engine {
             decoder: Decoder::new(cfg, &loader)?,
             model_coarse: vec![0; voxels],
             model_refined: vec![0; voxels],
+            coarse_labels: LabelGrid::empty_full(),
+            refined_labels: LabelGrid::empty_full(),
             latent: vec![0.0; cfg.num_queries() * cfg.triplane.channels],
         })
     }
@@ -114,16 +219,24 @@ impl Engine {
     }
 
     /// Runs one frame: coarse labels, refinement with `steps` sampler steps from the noise of
-    /// `(seed, frame_id)`, decoding.
+    /// `(seed, frame_id)`, decoding. The networks allocate nothing once the first frame has
+    /// sized their scratch buffers (`shared/model/tests/alloc_tests.rs` counts); the outputs
+    /// live in grids reused frame after frame.
     pub fn run(
         &mut self,
         input: CoarseInput<'_>,
         steps: u32,
         seed: u64,
         frame_id: u64,
-    ) -> anyhow::Result<FrameOutput> {
+    ) -> anyhow::Result<FrameOutput<'_>> {
         let grid = self.cfg.grid.size;
-        let t0 = Instant::now();
+        let direct = self.model_coarse.is_empty();
+        let t0 = Stamp::now();
+        let model_coarse = if direct {
+            self.coarse_labels.as_mut_slice()
+        } else {
+            &mut self.model_coarse[..]
+        };
         match input {
             CoarseInput::Image { image, calib } => {
                 self.coarse.forward(
@@ -133,37 +246,52 @@ impl Engine {
                     image.height as usize,
                     &calib.p2,
                     &calib.tr,
-                    &mut self.model_coarse,
+                    model_coarse,
                 )?;
             }
             CoarseInput::External(labels) => {
-                to_model_grid(labels, grid, &mut self.model_coarse)?;
+                to_model_grid(labels, grid, model_coarse)?;
             }
         }
-        let coarse = to_dataset_grid(&self.model_coarse, grid)?;
-        let t1 = Instant::now();
-        let stats = self.refiner.refine(
-            self.isa,
-            &self.model_coarse,
-            steps,
-            seed,
-            frame_id,
-            &mut self.latent,
-        )?;
-        let t2 = Instant::now();
+        if !direct {
+            to_dataset_grid_into(&self.model_coarse, grid, &mut self.coarse_labels)?;
+        }
+        let t1 = Stamp::now();
+        let model_coarse = if direct {
+            self.coarse_labels.as_slice()
+        } else {
+            &self.model_coarse[..]
+        };
+        let tokens = self.refiner.encode(self.isa, model_coarse)?;
+        let t2 = Stamp::now();
+        self.refiner
+            .sample(self.isa, steps, seed, frame_id, &mut self.latent)?;
+        let t3 = Stamp::now();
+        let model_refined = if direct {
+            self.refined_labels.as_mut_slice()
+        } else {
+            &mut self.model_refined[..]
+        };
         self.decoder
-            .forward(self.isa, &self.latent, &mut self.model_refined)?;
-        let refined = to_dataset_grid(&self.model_refined, grid)?;
-        let t3 = Instant::now();
-        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+            .forward(self.isa, &self.latent, model_refined)?;
+        if !direct {
+            to_dataset_grid_into(&self.model_refined, grid, &mut self.refined_labels)?;
+        }
+        let t4 = Stamp::now();
+        let stages = [t0.until(&t1), t1.until(&t2), t2.until(&t3), t3.until(&t4)];
+        let pick = |clock: fn(&(f64, f64)) -> f64| StageMs {
+            coarse: clock(&stages[0]),
+            encode: clock(&stages[1]),
+            sample: clock(&stages[2]),
+            decode: clock(&stages[3]),
+        };
         Ok(FrameOutput {
-            coarse,
-            refined,
-            tokens: stats.tokens,
+            coarse: &self.coarse_labels,
+            refined: &self.refined_labels,
+            tokens,
             times: StageTimes {
-                coarse_ms: ms(t0, t1),
-                refine_ms: ms(t1, t2),
-                decode_ms: ms(t2, t3),
+                wall: pick(|s| s.0),
+                cpu: pick(|s| s.1),
             },
         })
     }
@@ -183,14 +311,37 @@ pub fn to_model_grid(labels: &LabelGrid, grid: [usize; 3], out: &mut [u8]) -> an
 
 /// Maps model-grid labels to the dataset grid (nearest upsampling when the model is coarser).
 pub fn to_dataset_grid(labels: &[u8], grid: [usize; 3]) -> anyhow::Result<LabelGrid> {
-    let full = GridDims::FULL;
+    let mut out = LabelGrid::empty_full();
+    to_dataset_grid_into(labels, grid, &mut out)?;
+    Ok(out)
+}
+
+/// [`to_dataset_grid`] into a caller-owned dataset grid (the hot path: no allocation).
+pub fn to_dataset_grid_into(
+    labels: &[u8],
+    grid: [usize; 3],
+    out: &mut LabelGrid,
+) -> anyhow::Result<()> {
+    let d = out.dims();
+    if [d.nx, d.ny, d.nz] != DATASET_GRID {
+        bail!(
+            "dataset label grid: expected {DATASET_GRID:?}, found [{}, {}, {}]",
+            d.nx,
+            d.ny,
+            d.nz
+        );
+    }
     if grid == DATASET_GRID {
-        return LabelGrid::from_vec(full, labels.to_vec()).context("label grid size");
+        if labels.len() != out.as_slice().len() {
+            bail!(
+                "label grid size: expected {} labels, found {}",
+                out.as_slice().len(),
+                labels.len()
+            );
+        }
+        out.as_mut_slice().copy_from_slice(labels);
+        return Ok(());
     }
-    let mut out = vec![0u8; full.len()];
-    grid_map::upsample_nearest(labels, grid, &mut out, DATASET_GRID)?;
-    match LabelGrid::from_vec(full, out) {
-        Some(grid) => Ok(grid),
-        None => bail!("label grid size"),
-    }
+    grid_map::upsample_nearest(labels, grid, out.as_mut_slice(), DATASET_GRID)?;
+    Ok(())
 }

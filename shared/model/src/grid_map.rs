@@ -99,9 +99,16 @@ pub fn upsample_nearest(
     }
     let [_, sy, sz] = src_dims;
     let [_, dy, dz] = dst_dims;
-    for (index, out) in dst.iter_mut().enumerate() {
-        let (i, j, k) = (index / (dy * dz), (index / dz) % dy, index % dz);
-        *out = src[((i / f[0]) * sy + j / f[1]) * sz + k / f[2]];
+    if dst.is_empty() {
+        return Ok(());
+    }
+    // One destination z-row at a time: its source row, each label repeated f[2] times.
+    for (row_index, row) in dst.chunks_exact_mut(dz).enumerate() {
+        let (i, j) = (row_index / dy, row_index % dy);
+        let src_row = &src[((i / f[0]) * sy + j / f[1]) * sz..][..sz];
+        for (run, &label) in row.chunks_exact_mut(f[2]).zip(src_row) {
+            run.fill(label);
+        }
     }
     Ok(())
 }

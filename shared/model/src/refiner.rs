@@ -57,7 +57,8 @@ impl Refiner {
     }
 
     /// Refines the coarse labels (`[Gx][Gy][Gz]`) into the normalised latent `z` (`[Nq, C]`),
-    /// starting from the noise of `(seed, frame_id)` and running `steps` sampler steps.
+    /// starting from the noise of `(seed, frame_id)` and running `steps` sampler steps:
+    /// [`Refiner::encode`] then [`Refiner::sample`].
     #[allow(clippy::too_many_arguments)]
     pub fn refine(
         &mut self,
@@ -69,13 +70,15 @@ impl Refiner {
         z: &mut [f32],
     ) -> Result<RefineStats, ForwardError> {
         sampler::check_steps(steps, self.max_log2_steps)?;
-        if z.len() != self.coarse_latent.len() {
-            return Err(ForwardError::Input {
-                what: "refined latent",
-                expected: format!("{} values", self.coarse_latent.len()),
-                found: z.len().to_string(),
-            });
-        }
+        self.check_latent(z)?;
+        let tokens = self.encode(isa, coarse_labels)?;
+        self.sample(isa, steps, seed, frame_id, z)?;
+        Ok(RefineStats { tokens, steps })
+    }
+
+    /// The VAE encoder alone: the coarse latent (and canvas) of `coarse_labels`, kept for the
+    /// next [`Refiner::sample`]. Returns the number of encoder tokens.
+    pub fn encode(&mut self, isa: Isa, coarse_labels: &[u8]) -> Result<usize, ForwardError> {
         let tokens = self
             .encoder
             .forward(isa, coarse_labels, &mut self.coarse_latent)?;
@@ -85,6 +88,21 @@ impl Refiner {
             &self.coarse_latent,
             &mut self.cond,
         );
+        Ok(tokens)
+    }
+
+    /// The sampler alone, conditioned on the last [`Refiner::encode`]: `steps` DiT steps from
+    /// the noise of `(seed, frame_id)`, the refined latent written to `z` (`[Nq, C]`).
+    pub fn sample(
+        &mut self,
+        isa: Isa,
+        steps: u32,
+        seed: u64,
+        frame_id: u64,
+        z: &mut [f32],
+    ) -> Result<(), ForwardError> {
+        sampler::check_steps(steps, self.max_log2_steps)?;
+        self.check_latent(z)?;
         NoiseStream::new(seed, frame_id).fill_normal(&mut self.x);
         sampler::sample(
             &mut self.dit,
@@ -98,7 +116,18 @@ impl Refiner {
             &mut self.velocity,
         )?;
         canvas::decompose(self.triplane, self.channels, &self.x, z);
-        Ok(RefineStats { tokens, steps })
+        Ok(())
+    }
+
+    fn check_latent(&self, z: &[f32]) -> Result<(), ForwardError> {
+        if z.len() != self.coarse_latent.len() {
+            return Err(ForwardError::Input {
+                what: "refined latent",
+                expected: format!("{} values", self.coarse_latent.len()),
+                found: z.len().to_string(),
+            });
+        }
+        Ok(())
     }
 
     /// The refined canvas of the last call (`[H + D, W + D, C]`).

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use flowssc_model::ModelConfig;
+use flowssc_model::config::RuntimeDtype;
 use flowssc_scene::Calib;
 use flowssc_scene::coarse::{LabelEncoding, read_prediction};
 use flowssc_scene::image_io::read_png;
@@ -12,7 +13,7 @@ use flowssc_scene::kitti::{KittiRoot, list_frames};
 use flowssc_scene::npy::{NpyDtype, write_grid};
 use flowssc_scene::voxel_io::write_label;
 
-use crate::engine::{CoarseInput, Engine, StageTimes, resolve_weights};
+use crate::engine::{CoarseInput, Engine, StageMs, StageTimes, resolve_weights};
 
 /// Arguments of `flowssc infer`.
 #[derive(clap::Args)]
@@ -51,6 +52,15 @@ pub struct InferArgs {
     /// Also write the coarse labels to `OUT/sequences/SS/coarse/NNNNNN.label`.
     #[arg(long)]
     pub write_coarse: bool,
+    /// Runtime dtype override (`f32` or `bf16`); default: the config's.
+    #[arg(long, value_parser = ["f32", "bf16"])]
+    pub dtype: Option<String>,
+    /// Run at most this many frames (in sequence and frame order).
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+    /// Print the peak resident set size (`VmHWM` of `/proc/self/status`) at the end.
+    #[arg(long)]
+    pub report_rss: bool,
     /// Also write a picture per frame to `OUT/sequences/SS/render/NNNNNN.png` (camera image,
     /// coarse and refined grids in the isometric view, with a legend).
     #[arg(long)]
@@ -59,8 +69,14 @@ pub struct InferArgs {
 
 /// Runs the subcommand.
 pub fn run(args: InferArgs) -> anyhow::Result<()> {
-    let cfg = ModelConfig::load(&args.model)
+    let mut cfg = ModelConfig::load(&args.model)
         .with_context(|| format!("loading model config `{}`", args.model))?;
+    match args.dtype.as_deref() {
+        Some("f32") => cfg.runtime.dtype = RuntimeDtype::F32,
+        Some("bf16") => cfg.runtime.dtype = RuntimeDtype::Bf16,
+        Some(other) => bail!("--dtype: expected f32 or bf16, found `{other}`"),
+        None => {}
+    }
     let weights = resolve_weights(&cfg, args.weights.as_deref())?;
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(t) = args.threads {
@@ -80,9 +96,12 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
         bail!("{}: no sequences/SS folders found", args.data.display());
     }
     let mut total = StageTimes::default();
+    let mut warm = StageTimes::default();
     let mut frames_done = 0usize;
+    let max_frames = args.max_frames.unwrap_or(usize::MAX);
     for seq in &sequences {
-        let frames = list_frames(&data.sequence_dir(seq).join("image_2"), "png")?;
+        let mut frames = list_frames(&data.sequence_dir(seq).join("image_2"), "png")?;
+        frames.truncate(max_frames - frames_done);
         let calib = match &args.coarse_from {
             None => Some(Calib::read(&data.calib_path(seq))?),
             Some(_) => None,
@@ -111,11 +130,11 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
                 }
             };
             let path = out.prediction_path(seq, frame);
-            write_label(&path, &result.refined)?;
+            write_label(&path, result.refined)?;
             if args.npy {
                 write_grid(
                     &path.with_extension("npy"),
-                    &result.refined,
+                    result.refined,
                     NpyDtype::U8,
                     LabelEncoding::ClassIndices,
                 )?;
@@ -132,8 +151,8 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
                 crate::picture::write_frame_picture(
                     &png_path,
                     image.as_ref(),
-                    &result.coarse,
-                    &result.refined,
+                    result.coarse,
+                    result.refined,
                 )?;
             }
             if args.write_coarse {
@@ -141,22 +160,34 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
                     .sequence_dir(seq)
                     .join("coarse")
                     .join(format!("{frame}.label"));
-                write_label(&coarse_path, &result.coarse)?;
+                write_label(&coarse_path, result.coarse)?;
             }
             let t = result.times;
+            let w = t.wall;
             println!(
-                "{seq}/{frame}: coarse {:7.1} ms  refine {:7.1} ms ({} tokens, {steps} step{})  decode {:7.1} ms  -> {}",
-                t.coarse_ms,
-                t.refine_ms,
+                "{seq}/{frame}: coarse {:7.1} ms  encode {:7.1} ms ({} tokens)  dit {:7.1} ms ({steps} step{}, {:.1} ms/step)  decode {:7.1} ms  total {:7.1} ms (cpu {:.0} ms)  -> {}",
+                w.coarse,
+                w.encode,
                 result.tokens,
+                w.sample,
                 if steps == 1 { "" } else { "s" },
-                t.decode_ms,
+                w.sample / f64::from(steps),
+                w.decode,
+                w.total(),
+                t.cpu.total(),
                 path.display()
             );
-            total.coarse_ms += t.coarse_ms;
-            total.refine_ms += t.refine_ms;
-            total.decode_ms += t.decode_ms;
+            total.add(&t);
+            if frames_done > 0 {
+                warm.add(&t);
+            }
             frames_done += 1;
+            if frames_done >= max_frames {
+                break;
+            }
+        }
+        if frames_done >= max_frames {
+            break;
         }
     }
     if frames_done == 0 {
@@ -165,17 +196,58 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
             args.data.display()
         );
     }
-    let n = frames_done as f64;
     println!(
-        "{frames_done} frames, model {} ({}), mean per frame: coarse {:.1} ms, refine {:.1} ms, decode {:.1} ms, total {:.1} ms",
+        "{frames_done} frames, model {} ({:?}, {} threads, {}), mean per frame: {}",
         cfg.name,
+        cfg.runtime.dtype,
+        rayon::current_num_threads(),
         weights.display(),
-        total.coarse_ms / n,
-        total.refine_ms / n,
-        total.decode_ms / n,
-        (total.coarse_ms + total.refine_ms + total.decode_ms) / n
+        summary(&total.scaled(frames_done as f64), steps)
     );
+    if frames_done > 1 {
+        println!(
+            "mean without the first frame (warm scratch, {} frames): {}",
+            frames_done - 1,
+            summary(&warm.scaled((frames_done - 1) as f64), steps)
+        );
+    }
+    if args.report_rss {
+        match peak_rss_kib() {
+            Some(kib) => println!(
+                "peak RSS {kib} KiB ({:.2} GiB)",
+                kib as f64 / (1024.0 * 1024.0)
+            ),
+            None => println!("peak RSS unavailable (no VmHWM in /proc/self/status)"),
+        }
+    }
     Ok(())
+}
+
+/// Mean stage times: wall clock, then on-CPU time of all threads.
+fn summary(t: &StageTimes, steps: u32) -> String {
+    let line = |m: &StageMs| {
+        format!(
+            "coarse {:.1} ms, encode {:.1} ms, dit {:.1} ms ({:.1} ms/step), decode {:.1} ms, total {:.1} ms",
+            m.coarse,
+            m.encode,
+            m.sample,
+            m.sample / f64::from(steps),
+            m.decode,
+            m.total()
+        )
+    };
+    format!(
+        "wall: {}\n  on-CPU (all threads): {}",
+        line(&t.wall),
+        line(&t.cpu)
+    )
+}
+
+/// Peak resident set size of this process in KiB (`VmHWM`), where the kernel reports it.
+fn peak_rss_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
 }
 
 /// Reads another method's prediction for `seq/frame` (`.label`, else `.npy`).

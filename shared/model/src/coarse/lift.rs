@@ -4,6 +4,7 @@
 use crate::config::{CoarseConfig, GridConfig, Projection};
 
 /// Pixel coordinates `(u, v)` of every lift voxel (Z fastest) and whether it is in the FOV.
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Projected {
     /// `(u, v)` per voxel, (0, 0) outside the FOV.
     pub uv: Vec<[f64; 2]>,
@@ -19,13 +20,29 @@ pub fn project(
     p: &[[f64; 4]; 3],
     tr: &[[f64; 4]; 3],
 ) -> Projected {
+    let mut out = Projected::default();
+    project_into(grid, coarse, p, tr, &mut out);
+    out
+}
+
+/// [`project`] into the buffers of `out` (the per-frame path: no allocation once grown).
+pub fn project_into(
+    grid: &GridConfig,
+    coarse: &CoarseConfig,
+    p: &[[f64; 4]; 3],
+    tr: &[[f64; 4]; 3],
+    out: &mut Projected,
+) {
     let [lx, ly, lz] = coarse.lift_grid;
     let [hi, wi] = coarse.image;
     let axis = |a: usize, i: usize, n: usize| {
         grid.extent_min[a] + (i as f64 + 0.5) * (grid.extent_max[a] - grid.extent_min[a]) / n as f64
     };
-    let mut uv = Vec::with_capacity(lx * ly * lz);
-    let mut fov = Vec::with_capacity(lx * ly * lz);
+    let Projected { uv, fov } = out;
+    uv.clear();
+    fov.clear();
+    uv.reserve(lx * ly * lz);
+    fov.reserve(lx * ly * lz);
     for i in 0..lx {
         for j in 0..ly {
             for k in 0..lz {
@@ -59,25 +76,35 @@ pub fn project(
             }
         }
     }
-    Projected { uv, fov }
 }
 
 /// A feature map `[rows][cols][channels]` and its stride in image pixels.
-pub struct Level<'a> {
-    /// The features.
-    pub data: &'a [f32],
-    /// Rows.
-    pub rows: usize,
-    /// Columns.
-    pub cols: usize,
+struct Level<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
     /// Stride `s_l` in network-image pixels.
-    pub stride: f64,
+    stride: f64,
 }
 
 /// `out[v] = fov[v] * sum_l bilerp(level_l, v_l, u_l)` (`[voxels][channels]`), with the
-/// reference's f32 arithmetic (border clamp, `align_corners=False` pixel coordinates).
-pub fn lift(projected: &Projected, levels: &[Level<'_>], channels: usize, out: &mut [f32]) {
+/// reference's f32 arithmetic (border clamp, `align_corners=False` pixel coordinates). Level l
+/// is `laterals[l]` (`[rows][cols][channels]`, `dims[l] = [1, rows, cols]`) at stride `2^(l+1)`.
+pub fn lift(
+    projected: &Projected,
+    laterals: &[Vec<f32>],
+    dims: &[[usize; 3]],
+    channels: usize,
+    out: &mut [f32],
+) {
     use rayon::prelude::*;
+    let level = |l: usize| Level {
+        data: &laterals[l],
+        rows: dims[l][1],
+        cols: dims[l][2],
+        stride: f64::from(1u32 << (l + 1)),
+    };
+    let levels = dims.len().min(laterals.len());
     out.par_chunks_mut(channels)
         .zip(projected.uv.par_iter().zip(projected.fov.par_iter()))
         .for_each(|(o, (&[u, v], &inside))| {
@@ -85,7 +112,8 @@ pub fn lift(projected: &Projected, levels: &[Level<'_>], channels: usize, out: &
             if !inside {
                 return;
             }
-            for (l, level) in levels.iter().enumerate() {
+            for l in 0..levels {
+                let level = level(l);
                 let col = ((u + 0.5) / level.stride - 0.5) as f32;
                 let row = ((v + 0.5) / level.stride - 0.5) as f32;
                 let taps = bilinear_taps(row, col, level.rows, level.cols);

@@ -8,7 +8,7 @@ mod preprocess;
 use flowssc_kernels::Isa;
 use flowssc_kernels::conv::{Activation, ConvSpec, ConvWorkspace, Residual, ResidualAt};
 
-pub use lift::{Projected, project};
+pub use lift::{Projected, project, project_into};
 pub use preprocess::{IMAGENET_MEAN, IMAGENET_STD, adapt_projection, normalise_image};
 
 use crate::ModelConfig;
@@ -45,6 +45,8 @@ struct Scratch {
     laterals: Vec<Vec<f32>>,
     lifted: Vec<f32>,
     e0: Vec<f32>,
+    projected: Projected,
+    level_dims: Vec<[usize; 3]>,
     tap_labels: Vec<u8>,
     conv: ConvWorkspace,
 }
@@ -178,7 +180,8 @@ impl CoarsePredictor {
         self.stem
             .forward(isa, image, [1, hi, wi], None, x, &mut s.conv)?;
         s.laterals.resize_with(self.levels.len(), Vec::new);
-        let mut level_dims = Vec::with_capacity(self.levels.len());
+        let level_dims = &mut s.level_dims;
+        level_dims.clear();
         for (l, level) in self.levels.iter().enumerate() {
             if let Some(down) = &level.down {
                 let out_dims = down.output_dims(dims);
@@ -206,23 +209,11 @@ impl CoarsePredictor {
             level_dims.push(dims);
         }
         // FLoSP lifting.
-        let projected = project(&self.cfg.grid, c, p, tr);
-        let levels: Vec<lift::Level<'_>> = s
-            .laterals
-            .iter()
-            .zip(&level_dims)
-            .enumerate()
-            .map(|(l, (data, d))| lift::Level {
-                data,
-                rows: d[1],
-                cols: d[2],
-                stride: f64::from(1u32 << (l + 1)),
-            })
-            .collect();
+        project_into(&self.cfg.grid, c, p, tr, &mut s.projected);
         let ldims = c.lift_grid;
         let lvox: usize = ldims.iter().product();
         let lifted = grow(&mut s.lifted, lvox * c.lift_dim);
-        lift::lift(&projected, &levels, c.lift_dim, lifted);
+        lift::lift(&s.projected, &s.laterals, level_dims, c.lift_dim, lifted);
         // 3D encoder-decoder.
         let [u0, u1] = c.unet;
         let e0 = grow(&mut s.e0, lvox * u0);

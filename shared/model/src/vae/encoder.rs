@@ -47,6 +47,8 @@ pub struct Encoder {
 struct Scratch {
     points: Vec<f32>,
     ijk: Vec<[u32; 3]>,
+    /// Class index of every token.
+    classes: Vec<u8>,
     feat: Vec<f32>,
     tokens: Vec<f32>,
     normed: Vec<f32>,
@@ -56,6 +58,8 @@ struct Scratch {
     h1: Vec<f32>,
     ff_in: Vec<f32>,
     hidden: Vec<f32>,
+    /// Token buckets of the local-window attention.
+    windows: local::Windows,
 }
 
 impl Encoder {
@@ -154,9 +158,9 @@ impl Encoder {
                     .map_err(ForwardError::attention("vae.encoder.attn"))?;
             }
             AttentionMode::Local => {
-                let window =
-                    local::Windows::new(self.grid, self.triplane, self.radius, &s.ijk[..nt]);
-                window.attend(isa, self.heads, e, self.precision, &self.q, kv, attn)?;
+                s.windows
+                    .rebuild(self.grid, self.triplane, self.radius, &s.ijk[..nt]);
+                s.windows.attend(self.heads, e, &self.q, kv, attn);
             }
         }
         // h1 = q0 + to_out(attn)
@@ -230,9 +234,9 @@ impl Encoder {
         let s = &mut self.scratch;
         s.points.clear();
         s.ijk.clear();
+        s.classes.clear();
         let e = self.dim;
         // Class rows first: the point embedding is then accumulated onto them in place.
-        let mut class_rows: Vec<u8> = Vec::new();
         for (index, &label) in labels.iter().enumerate() {
             if label == 0 || label == 255 {
                 continue;
@@ -248,15 +252,15 @@ impl Encoder {
             s.points
                 .extend([centre(i, gx), centre(j, gy), centre(k, gz)]);
             s.ijk.push([i as u32, j as u32, k as u32]);
-            class_rows.push(label);
+            s.classes.push(label);
         }
-        let nt = class_rows.len();
+        let nt = s.classes.len();
         let width = ops::fourier_embed_dim(3, self.point_freqs);
         let feat = grow(&mut s.feat, nt * width);
         ops::fourier_embed(&s.points, 3, self.point_freqs, feat)
             .map_err(ForwardError::ops("vae.encoder.point_embed"))?;
         let tokens = grow(&mut s.tokens, nt * e);
-        for (row, &label) in tokens.chunks_exact_mut(e).zip(&class_rows) {
+        for (row, &label) in tokens.chunks_exact_mut(e).zip(&s.classes) {
             let c = usize::from(label);
             row.copy_from_slice(&self.class_embed[c * e..(c + 1) * e]);
         }
