@@ -55,14 +55,13 @@ fn checksums(layout: &Value) -> BTreeMap<u64, String> {
         .collect()
 }
 
-#[test]
-fn bench_pipeline_json_is_complete_and_consistent() {
-    let prefix = format!("fbp{}_", std::process::id());
+/// Runs `flowssc bench pipeline --json` on `data` with its own prefix; returns the report.
+fn bench(data: &str, tag: &str) -> Value {
+    let prefix = format!("fbp{}{tag}_", std::process::id());
     let frames = FRAMES.to_string();
     let out = Command::new(BIN)
         .args(["bench", "pipeline", "--model", "tiny", "--json"])
-        .args(["--frames", &frames, "--prefix", &prefix])
-        .args(["--data", &format!("{ROOT}/data/demo")])
+        .args(["--frames", &frames, "--prefix", &prefix, "--data", data])
         .current_dir(ROOT)
         .env("FLOWSSC_LOG", "warn")
         .output()
@@ -73,13 +72,21 @@ fn bench_pipeline_json_is_complete_and_consistent() {
         "bench failed: {}\n{stderr}",
         out.status
     );
-    let report: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+    assert!(
+        shm_files(&prefix).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_files(&prefix)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
         panic!(
             "stdout is not one JSON document: {e}\n{}",
             String::from_utf8_lossy(&out.stdout)
         )
-    });
+    })
+}
 
+/// Checks the structure and the counts of every layout; returns each layout's checksums.
+fn check(report: &Value) -> Vec<(String, BTreeMap<u64, String>)> {
     assert_eq!(report["frames_requested"].as_u64(), Some(FRAMES));
     let layouts = report["layouts"].as_array().expect("layouts");
     let names: Vec<&str> = layouts
@@ -132,7 +139,7 @@ fn bench_pipeline_json_is_complete_and_consistent() {
         assert!(roles.contains(&"bench"), "{name}: {roles:?}");
         let sums = checksums(l);
         assert_eq!(sums.len() as u64, frames, "{name}: one checksum per frame");
-        outputs.push((name, sums));
+        outputs.push((name.to_owned(), sums));
     }
     let shm = &layouts[0]["shared_memory"];
     assert!(shm["footprint_bytes"].as_u64().unwrap() > 0, "{shm}");
@@ -140,11 +147,7 @@ fn bench_pipeline_json_is_complete_and_consistent() {
     // Same frames and weights: the same labels, frame by frame, whatever the layout.
     let (first, reference) = &outputs[0];
     for (name, sums) in &outputs[1..] {
-        for (seq, sum) in sums {
-            if let Some(want) = reference.get(seq) {
-                assert_eq!(sum, want, "frame {seq}: {name} differs from {first}");
-            }
-        }
+        assert_eq!(sums, reference, "{name} differs from {first}");
     }
     for key in [
         "transport_overhead_over_frame_time",
@@ -153,9 +156,59 @@ fn bench_pipeline_json_is_complete_and_consistent() {
     ] {
         assert!(report["targets"][key].as_f64().is_some(), "targets.{key}");
     }
+    outputs
+}
+
+#[test]
+fn bench_pipeline_json_is_complete_and_consistent() {
+    let report = bench(&format!("{ROOT}/data/demo"), "ok");
+    let outputs = check(&report);
+    for (name, sums) in &outputs {
+        assert_eq!(sums.len() as u64, FRAMES, "{name}: every frame delivered");
+    }
+    // Looped frames have their own frame ids (their own noise), so the grids differ.
+    let distinct: std::collections::BTreeSet<&String> = outputs[0].1.values().collect();
     assert!(
-        shm_files(&prefix).is_empty(),
-        "left in /dev/shm: {:?}",
-        shm_files(&prefix)
+        distinct.len() > 1,
+        "every frame has the same labels: {distinct:?}"
     );
+}
+
+#[test]
+fn an_unreadable_frame_is_dropped_with_its_reason_in_every_layout() {
+    // The demo's three frames with the second one truncated: the loop of 6 holds it twice.
+    let root = std::env::temp_dir().join(format!("flowssc-bp-bad-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let seq = root.join("sequences/08");
+    std::fs::create_dir_all(seq.join("image_2")).unwrap();
+    let demo = format!("{ROOT}/data/demo/sequences/08");
+    std::fs::copy(format!("{demo}/calib.txt"), seq.join("calib.txt")).unwrap();
+    for frame in ["000000", "000001", "000002"] {
+        let png = std::fs::read(format!("{demo}/image_2/{frame}.png")).unwrap();
+        let keep = if frame == "000001" {
+            png.len() / 3
+        } else {
+            png.len()
+        };
+        std::fs::write(seq.join(format!("image_2/{frame}.png")), &png[..keep]).unwrap();
+    }
+    let report = bench(root.to_str().unwrap(), "bad");
+    let outputs = check(&report);
+    for (l, (name, sums)) in report["layouts"].as_array().unwrap().iter().zip(&outputs) {
+        assert_eq!(
+            l["dropped"]["total"].as_u64(),
+            Some(2),
+            "{name}: {}",
+            l["dropped"]
+        );
+        assert_eq!(
+            l["dropped"]["reasons"]["source-read"].as_u64(),
+            Some(2),
+            "{name}: {}",
+            l["dropped"]
+        );
+        let delivered: Vec<u64> = sums.keys().copied().collect();
+        assert_eq!(delivered, [0, 2, 3, 5], "{name}");
+    }
+    let _ = std::fs::remove_dir_all(&root);
 }
