@@ -17,8 +17,8 @@ mod order;
 mod process;
 mod report;
 mod runtime;
-mod supervise;
 pub mod socket_runtime;
+mod supervise;
 pub mod test_transform;
 
 pub use compute::{ComputeError, FrameSource, SetupError, StageCompute};
