@@ -310,7 +310,7 @@ fn build_report(
         dropped: dropped_total,
         dropped_by_reason,
         tombstones: seen.tombstones,
-        unaccounted: frames_in as i64 - seen.frames_out as i64 - dropped_total as i64,
+        missing_at_consumer: frames_in.saturating_sub(seen.frames_out + seen.tombstones),
         corrupted: seen.corrupted,
         kills,
         stalls: chaos.injected.len() as u64 - kills,

@@ -47,14 +47,17 @@ pub struct SoakReport {
     pub frames_out: u64,
     /// Of those, DEGRADED (the coarse fallback).
     pub degraded: u64,
-    /// Frames the stages counted as dropped, all reasons.
+    /// Drops the stages counted, all reasons. In live mode every stage counts the sequence gaps
+    /// it sees, so a frame lost early (superseded, or inside a killed process) can be counted
+    /// by several stages.
     pub dropped: u64,
     /// Dropped frames per reason (reasons with a count only).
     pub dropped_by_reason: std::collections::BTreeMap<&'static str, u64>,
     /// Header-only tombstones the consumer received.
     pub tombstones: u64,
-    /// Frames neither delivered nor counted as dropped (lost inside a killed process).
-    pub unaccounted: i64,
+    /// Frames ingest published that the consumer never saw, as a grid or a tombstone
+    /// (superseded under latest-frame-wins, or lost inside a killed process).
+    pub missing_at_consumer: u64,
     /// Grids that differ from the expected result of their frame id (must be 0).
     pub corrupted: u64,
     /// SIGKILLs injected.
@@ -90,14 +93,14 @@ impl core::fmt::Display for SoakReport {
         writeln!(f, "soak (seed {}): {:.1} s", self.seed, self.duration_s)?;
         writeln!(
             f,
-            "  frames in {}  out {}  degraded {}  dropped {} {:?}  tombstones {}  unaccounted {}",
+            "  frames in {}  out {}  degraded {}  dropped {} {:?}  tombstones {}  missing at consumer {}",
             self.frames_in,
             self.frames_out,
             self.degraded,
             self.dropped,
             self.dropped_by_reason,
             self.tombstones,
-            self.unaccounted
+            self.missing_at_consumer
         )?;
         writeln!(
             f,
