@@ -163,6 +163,26 @@ mod tests {
     }
 
     #[test]
+    fn pipeline_defaults_and_flags_parse() {
+        let pipeline = |args: &[&str]| match Cli::try_parse_from(args).expect("parses").command {
+            Top::Bench(BenchArgs {
+                command: BenchCommand::Pipeline(p),
+            }) => p,
+            Top::Bench(_) => panic!("not `bench pipeline`"),
+        };
+        let p = pipeline(&["flowssc", "bench", "pipeline"]);
+        assert_eq!((p.frames, p.model.as_str(), p.json), (30, "tiny", false));
+        assert!(p.rate.is_none() && p.weights.is_none() && p.config.is_none());
+        let p = pipeline(&[
+            "flowssc", "bench", "pipeline", "--frames", "6", "--json", "--rate", "10", "--model",
+            "edge",
+        ]);
+        assert_eq!((p.frames, p.model.as_str(), p.json), (6, "edge", true));
+        assert_eq!(p.rate, Some(10.0));
+        assert!(Cli::try_parse_from(["flowssc", "bench", "pipeline", "--frames", "x"]).is_err());
+    }
+
+    #[test]
     fn bad_thread_lists_and_missing_subcommands_are_rejected() {
         assert!(Cli::try_parse_from(["flowssc", "bench", "kernels", "--threads", "1,x"]).is_err());
         assert!(Cli::try_parse_from(["flowssc", "bench"]).is_err());

@@ -401,6 +401,9 @@ impl BenchReport {
             }
         }
         for l in &self.layouts {
+            if let Some(run) = &l.run_report {
+                writeln!(s, "\nsupervisor report ({}):\n{run}", l.name)?;
+            }
             if l.dropped.total > 0 {
                 writeln!(s, "dropped ({}): {:?}", l.name, l.dropped.reasons)?;
             }
