@@ -212,3 +212,34 @@ fn an_unreadable_frame_is_dropped_with_its_reason_in_every_layout() {
     }
     let _ = std::fs::remove_dir_all(&root);
 }
+
+#[test]
+fn bad_weights_fail_before_any_process_starts() {
+    let prefix = format!("fbp{}w_", std::process::id());
+    let weights =
+        std::env::temp_dir().join(format!("flowssc-bp-{}.safetensors", std::process::id()));
+    std::fs::write(&weights, b"not a safetensors file").unwrap();
+    let out = Command::new(BIN)
+        .args(["bench", "pipeline", "--frames", "2", "--prefix", &prefix])
+        .arg("--weights")
+        .arg(&weights)
+        .current_dir(ROOT)
+        .output()
+        .expect("spawning flowssc");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "bad weights accepted:\n{stderr}");
+    assert!(
+        stderr.contains(weights.to_str().unwrap()),
+        "error does not name the file:\n{stderr}"
+    );
+    assert!(
+        !stderr.contains("stage spawned"),
+        "a stage started:\n{stderr}"
+    );
+    assert!(
+        shm_files(&prefix).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_files(&prefix)
+    );
+    let _ = std::fs::remove_file(&weights);
+}

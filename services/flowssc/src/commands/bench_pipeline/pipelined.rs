@@ -107,7 +107,9 @@ fn consume(
         .map_err(|e| anyhow::anyhow!("bench wait set: {e:?}"))?;
     match failure {
         Some(e) => Err(e),
-        None if !done() => bail!("pipelined layout did not finish within {PATIENCE:?}"),
+        None if !done() => bail!(
+            "pipelined layout stopped before the pipeline finished (SIGINT/SIGTERM, or more than {PATIENCE:?})"
+        ),
         None => Ok(()),
     }
 }

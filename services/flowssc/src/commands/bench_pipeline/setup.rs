@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use flowssc_ingest::{KittiSource, list_dataset};
-use flowssc_model::ModelConfig;
+use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_scene::kitti::{KittiRoot, frame_name};
 use flowssc_supervisor::{ComputeKind, FrameSource, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop};
@@ -45,7 +45,7 @@ const DEFAULT_CONFIG: &str = "config/pipeline.toml";
 impl BenchSetup {
     /// Builds the set-up from the command line.
     pub fn new(args: &PipelineArgs) -> Result<Self> {
-        let (mut config, origin) = match &args.config {
+        let (config, origin) = match &args.config {
             Some(path) => (PipelineConfig::from_file(path)?, path.clone()),
             None if Path::new(DEFAULT_CONFIG).exists() => {
                 let path = PathBuf::from(DEFAULT_CONFIG);
@@ -58,6 +58,20 @@ impl BenchSetup {
         let _ = std::fs::remove_dir_all(&work);
         std::fs::create_dir_all(&work)
             .with_context(|| format!("creating the scratch folder {}", work.display()))?;
+        let setup = Self::in_folder(args, config, &origin, work.clone());
+        if setup.is_err() {
+            let _ = std::fs::remove_dir_all(&work);
+        }
+        setup
+    }
+
+    fn in_folder(
+        args: &PipelineArgs,
+        mut config: PipelineConfig,
+        origin: &Path,
+        work: PathBuf,
+    ) -> Result<Self> {
+        let pid = std::process::id();
         let data = args
             .data
             .clone()
@@ -79,12 +93,16 @@ impl BenchSetup {
         }
         let cfg = ModelConfig::load(&m.config)
             .with_context(|| format!("loading model config `{}`", m.config))?;
-        m.weights = Some(resolve_weights(&cfg, args.weights.as_deref())?);
+        let weights = resolve_weights(&cfg, args.weights.as_deref())?;
+        // A bad weights file is reported here, before any stage process starts.
+        WeightFile::open_validated(&weights, &cfg)
+            .with_context(|| format!("checking the weights {}", weights.display()))?;
+        m.weights = Some(weights);
         config.transport.prefix = args
             .prefix
             .clone()
             .unwrap_or_else(|| format!("flowssc_bench{pid}_"));
-        config.validate(&origin)?;
+        config.validate(origin)?;
 
         let source = KittiSource::new(&root, 0, config.transport.image.max_len)?;
         let image = source.image_len(0) * size_of::<<ImageHop as Hop>::Elem>();
