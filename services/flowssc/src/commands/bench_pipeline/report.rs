@@ -109,6 +109,9 @@ pub struct LayoutReport {
     pub dropped: Dropped,
     /// `frames` over `measured_s`.
     pub throughput_fps: f64,
+    /// Outputs per second between the first and the last output (`frames - 1` intervals): the
+    /// rate once the pipeline is full.
+    pub steady_fps: f64,
     /// First ingest start to last output received, seconds.
     pub measured_s: f64,
     /// Whole layout including process start-up, seconds.
@@ -181,6 +184,8 @@ impl LayoutReport {
             .min()
             .unwrap_or(0);
         let last = grids.iter().map(|r| r.received_ns).max().unwrap_or(0);
+        let first_out = grids.iter().map(|r| r.received_ns).min().unwrap_or(0);
+        let span_s = last.saturating_sub(first_out) as f64 / 1e9;
         let measured_s = last.saturating_sub(first) as f64 / 1e9;
         let frames = grids.len() as u64;
         let stages = Stage::ALL
@@ -260,6 +265,11 @@ impl LayoutReport {
             } else {
                 0.0
             },
+            steady_fps: if span_s > 0.0 {
+                (frames - 1) as f64 / span_s
+            } else {
+                0.0
+            },
             measured_s,
             wall_s: run.wall_s,
             e2e_ms: col(&|r| r.end_to_end_ms()),
@@ -336,8 +346,8 @@ impl BenchReport {
         )?;
         writeln!(
             s,
-            "\n{:<11} {:>6} {:>5} {:>7}  {:<30} per-stage p50 ms (ingest/coarse/refine/decode)",
-            "layout", "frames", "drops", "fps", "e2e ms p50/p90/p99/max"
+            "\n{:<11} {:>6} {:>5} {:>7} {:>7}  {:<30} per-stage p50 ms (ingest/coarse/refine/decode)",
+            "layout", "frames", "drops", "fps", "steady", "e2e ms p50/p90/p99/max"
         )?;
         for l in &self.layouts {
             let e = &l.e2e_ms;
@@ -347,11 +357,12 @@ impl BenchReport {
                 .collect();
             writeln!(
                 s,
-                "{:<11} {:>6} {:>5} {:>7.2}  {:<30} {}",
+                "{:<11} {:>6} {:>5} {:>7.2} {:>7.2}  {:<30} {}",
                 l.name,
                 l.frames,
                 l.dropped.total,
                 l.throughput_fps,
+                l.steady_fps,
                 format!("{:.1}/{:.1}/{:.1}/{:.1}", e.p50, e.p90, e.p99, e.max),
                 st.join("/")
             )?;
