@@ -90,6 +90,17 @@ impl Decoder {
     /// Decodes the normalised latent `z` (`[Nq, C]`, query order) into class labels
     /// (`[Gx][Gy][Gz]`).
     pub fn forward(&mut self, isa: Isa, z: &[f32], labels: &mut [u8]) -> Result<(), ForwardError> {
+        self.forward_slabbed(isa, z, labels, SLAB_BYTES)
+    }
+
+    /// [`Decoder::forward`] with the fused upsampler + head slabs sized for `slab_bytes`.
+    fn forward_slabbed(
+        &mut self,
+        isa: Isa,
+        z: &[f32],
+        labels: &mut [u8],
+        slab_bytes: usize,
+    ) -> Result<(), ForwardError> {
         let [h, w, d] = self.triplane;
         let c = self.channels;
         let nq = h * w + h * d + w * d;
@@ -172,7 +183,13 @@ impl Decoder {
             std::mem::swap(&mut cur, &mut other);
             width = out_w;
         }
-        for up in &self.ups {
+        let Some((last, earlier)) = self.ups.split_last() else {
+            let voxels: usize = dims.iter().product();
+            return self
+                .head
+                .forward(isa, &cur[..voxels * width], labels, &mut s.conv);
+        };
+        for up in earlier {
             let out_dims = up.output_dims(dims);
             let n_out: usize = out_dims.iter().product();
             let in_len = dims.iter().product::<usize>() * width;
@@ -183,8 +200,82 @@ impl Decoder {
             dims = out_dims;
             width = out_w;
         }
-        let voxels: usize = dims.iter().product();
-        self.head
-            .forward(isa, &cur[..voxels * width], labels, &mut s.conv)
+        // The last upsampler and the head, fused by x-slabs: the full-resolution features
+        // (2M voxels x channels, 134-268 MB) never exist, only a cache-sized slab of them. A
+        // kernel = stride transposed conv has no overlap, so an input x-slab maps to exactly
+        // the output x-rows `[f x0, f x1)`, contiguous in both the features and the labels.
+        let [x, y, z] = dims;
+        let in_plane = y * z * width;
+        let out_plane = last.output_dims([1, y, z]).iter().product::<usize>();
+        let out_w = last.out_channels();
+        let slab = (slab_bytes / (out_plane * out_w * 4).max(1)).clamp(1, x.max(1));
+        for x0 in (0..x).step_by(slab) {
+            let xs = slab.min(x - x0);
+            let features = grow(other, xs * out_plane * out_w);
+            last.forward(
+                isa,
+                &cur[x0 * in_plane..(x0 + xs) * in_plane],
+                [xs, y, z],
+                None,
+                features,
+                &mut s.conv,
+            )?;
+            self.head.forward(
+                isa,
+                features,
+                &mut labels[x0 * out_plane..(x0 + xs) * out_plane],
+                &mut s.conv,
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Bytes of full-resolution features per fused upsampler + head slab (about L2).
+const SLAB_BYTES: usize = 1 << 20;
+
+#[cfg(test)]
+mod tests {
+    use flowssc_kernels::Isa;
+
+    use super::Decoder;
+    use crate::nn::Loader;
+    use crate::{ModelConfig, WeightFile};
+
+    #[test]
+    fn fused_slabs_of_any_size_give_the_same_labels() {
+        let cfg = ModelConfig::preset("tiny").unwrap();
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/data/tiny_seed0.safetensors");
+        let file = WeightFile::open_validated(&path, &cfg).unwrap();
+        let mut decoder = Decoder::new(&cfg, &Loader::new(&file, cfg.runtime.dtype)).unwrap();
+        let n = cfg.num_queries() * cfg.triplane.channels;
+        let z: Vec<f32> = (0..n)
+            .map(|i| ((i * 7919) % 201) as f32 / 50.0 - 2.0)
+            .collect();
+        let isa = Isa::active();
+        let mut whole = vec![0u8; cfg.num_voxels()];
+        decoder
+            .forward_slabbed(isa, &z, &mut whole, usize::MAX)
+            .unwrap();
+        let classes = whole
+            .iter()
+            .collect::<std::collections::BTreeSet<_>>()
+            .len();
+        assert!(
+            classes > 1,
+            "the test latent must decode to several classes"
+        );
+        // One input x-plane per slab, and 3-plane slabs (not a divisor of the 16 planes). An
+        // input x-plane of the last upsampler yields 2 output x-rows of the full grid, 8
+        // channels (`ups = [8, 8]`) of 4 bytes.
+        let plane = 2 * cfg.grid.size[1] * cfg.grid.size[2] * 8 * 4;
+        for slab_bytes in [1, 3 * plane] {
+            let mut slabbed = vec![255u8; cfg.num_voxels()];
+            decoder
+                .forward_slabbed(isa, &z, &mut slabbed, slab_bytes)
+                .unwrap();
+            assert_eq!(slabbed, whole, "slab of {slab_bytes} bytes");
+        }
     }
 }
