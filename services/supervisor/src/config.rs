@@ -99,6 +99,11 @@ pub struct FlowConfig {
     pub heartbeat_interval: Duration,
     /// Seal an FNV-1a checksum of every payload into its header.
     pub checksum: bool,
+    /// Live mode: when a frame's refined labels are not out by capture time + this, decode
+    /// publishes its coarse labels flagged DEGRADED (a late refined result is then dropped,
+    /// reason `late`); "0s" = off. Dataset mode never degrades.
+    #[serde(with = "humantime_serde", default)]
+    pub frame_deadline: Duration,
 }
 
 /// One `[stages.<name>]` section.
@@ -220,6 +225,7 @@ impl Default for PipelineConfig {
                 replay_after: Duration::from_secs(30),
                 heartbeat_interval: Duration::from_millis(500),
                 checksum: false,
+                frame_deadline: Duration::ZERO,
             },
             transport: TransportConfig::default(),
             stages: StagesConfig {

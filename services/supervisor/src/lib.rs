@@ -11,6 +11,7 @@
 
 mod compute;
 mod config;
+mod degrade;
 mod health;
 mod ingest;
 mod order;

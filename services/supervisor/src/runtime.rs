@@ -3,14 +3,17 @@
 //! on an interval; exit on SIGTERM/SIGINT or when the supervisor is gone.
 
 use flowssc_wire::iceoryx2::prelude::*;
+use std::time::Duration;
+
 use flowssc_wire::{
-    DropReason, FrameDone, FrameHeader, Hop, MessageSender, Stage, StageState, TensorPublisher,
-    TensorSubscriber, WireError, create_node, flags, now_ns, open_health, open_progress,
-    open_tensor_service,
+    CoarseHop, DropReason, FrameDone, FrameHeader, Hop, MessageSender, Stage, StageState,
+    TensorPublisher, TensorSample, TensorSubscriber, WireError, create_node, flags, now_ns,
+    open_health, open_progress, open_tensor_service,
 };
 
 use crate::compute::{ComputeError, StageCompute};
 use crate::config::{Mode, PipelineConfig};
+use crate::degrade::Fallback;
 use crate::health::HealthReporter;
 use crate::order::{GapCounter, OrderGate};
 use crate::process::{ProcessError, parent_is, supervisor_pid};
@@ -66,10 +69,15 @@ struct Transform<'a, C: StageCompute> {
     progress: Option<MessageSender<FrameDone>>,
     health: HealthReporter,
     ordered: bool,
-    count_gaps: bool,
+    /// Live mode at the last stage: publish increasing sequence numbers only, count the gaps.
+    live_out: bool,
     checksum: bool,
     gate: OrderGate,
     gaps: GapCounter,
+    /// Last sequence number published (live mode at the last stage).
+    live_last: Option<u64>,
+    /// The deadline fallback (live mode at the last stage with `flow.frame-deadline`).
+    fallback: Option<Fallback<'a>>,
 }
 
 impl<C: StageCompute> Transform<'_, C> {
@@ -86,10 +94,21 @@ impl<C: StageCompute> Transform<'_, C> {
             return Ok(false);
         };
         let input = *sample.user_header();
-        if self.count_gaps {
-            let lost = self.gaps.observe(input.sequence);
-            self.health.count_dropped(DropReason::Overload, lost);
+        if self.live_out && self.live_last.is_some_and(|last| input.sequence <= last) {
+            drop(sample);
+            if let Some(fallback) = &mut self.fallback {
+                // Its DEGRADED fallback already went out (or a newer frame did).
+                tracing::debug!(seq = input.sequence, "late result dropped");
+                fallback.release_through(input.sequence);
+                self.health.dropped(DropReason::Late)?;
+            } else {
+                tracing::debug!(seq = input.sequence, "stale frame refused");
+                self.health.idle()?;
+            }
+            return Ok(true);
         }
+        // Frames refine lost before this one go out DEGRADED first, keeping the order.
+        self.degrade_due(Some(input.sequence))?;
         if self.ordered && !self.gate.admits(input.sequence, input.ack_floor) {
             tracing::debug!(stage = %self.stage, seq = input.sequence, "out-of-order frame refused (awaiting re-send)");
             // An already published frame means the sender lost track (e.g. a restarted ingest
@@ -176,11 +195,89 @@ impl<C: StageCompute> Transform<'_, C> {
         }
     }
 
-    /// Bookkeeping after a frame (grid or tombstone) went out: the order gate and, at the last
-    /// stage, the acknowledgement on the progress service.
+    /// Publishes the DEGRADED fallback of every held frame that is due (deadline passed, or
+    /// overtaken by `overtaken_by`), oldest first.
+    fn degrade_due(&mut self, overtaken_by: Option<u64>) -> Result<(), StageError> {
+        let Some(fallback) = &mut self.fallback else {
+            return Ok(());
+        };
+        fallback.take_in(self.live_last)?;
+        let now = now_ns();
+        while let Some(coarse) = self
+            .fallback
+            .as_mut()
+            .and_then(|f| f.next_due(overtaken_by, now))
+        {
+            self.publish_degraded(&coarse)?;
+        }
+        Ok(())
+    }
+
+    /// Publishes a frame's coarse labels as its output, flagged DEGRADED (the one payload copy
+    /// of the fallback path: the coarse sample stays the coarse publisher's).
+    fn publish_degraded(&mut self, coarse: &TensorSample<CoarseHop>) -> Result<(), StageError> {
+        let input = *coarse.user_header();
+        if self.live_last.is_some_and(|last| input.sequence <= last) {
+            return Ok(());
+        }
+        self.health.begin_frame()?;
+        let index = self.stage.index();
+        let mut header = FrameHeader::derive_from(&input);
+        header.stage_start_ns[index] = now_ns();
+        header.dtype = <C::Out as Hop>::DTYPE as u32;
+        let bytes = coarse.payload();
+        let elem = core::mem::size_of::<<C::Out as Hop>::Elem>();
+        let loaned = if input.is_dropped() || !bytes.len().is_multiple_of(elem) {
+            None
+        } else {
+            self.publisher.loan(bytes.len() / elem).ok()
+        };
+        let Some(mut out) = loaned else {
+            if !input.is_dropped() {
+                header.mark_dropped(DropReason::Transport);
+            }
+            tracing::warn!(seq = input.sequence, reason = %header.reason(), "no degraded fallback");
+            if self.send_tombstone(&mut header)? {
+                self.finish(&header)?;
+            }
+            if input.is_dropped() {
+                return Ok(self.health.forwarded(input.sequence)?);
+            }
+            return Ok(self.health.dropped(DropReason::Transport)?);
+        };
+        bytemuck::cast_slice_mut::<_, u8>(out.payload_mut()).copy_from_slice(bytes);
+        (header.shape, header.rank) = (input.shape, input.rank);
+        header.flags |= flags::DEGRADED;
+        header.stage_end_ns[index] = now_ns();
+        if self.checksum {
+            header.seal_checksum(bytes);
+        }
+        *out.user_header_mut() = header;
+        self.publisher.send(out)?;
+        tracing::info!(
+            seq = input.sequence,
+            "frame deadline missed: coarse labels published DEGRADED"
+        );
+        self.health.published(input.sequence, true)?;
+        self.finish(&header)
+    }
+
+    /// Bookkeeping after a frame (grid, DEGRADED grid or tombstone) went out: the order gate
+    /// (dataset mode), the gap count and fallback release (live mode) and, at the last stage,
+    /// the acknowledgement on the progress service.
     fn finish(&mut self, header: &FrameHeader) -> Result<(), StageError> {
         if self.ordered {
             self.gate.published(header.sequence);
+        }
+        if self.live_out {
+            // Every frame a stage receives goes on (grid or tombstone), so the sequence gaps
+            // of the output are exactly the frames lost to latest-wins overflow on any hop.
+            let lost = self.gaps.observe(header.sequence);
+            self.health.count_dropped(DropReason::Overload, lost);
+            self.live_last = Some(header.sequence);
+            if let Some(fallback) = &mut self.fallback {
+                fallback.release_through(header.sequence);
+            }
         }
         if let Some(progress) = &self.progress {
             progress.send(FrameDone {
@@ -216,6 +313,19 @@ pub fn run_transform<C: StageCompute>(
         None
     };
     let health = HealthReporter::new(open_health(&node, transport)?.sender()?, stage);
+    let deadline = config.flow.frame_deadline;
+    let coarse = if last && config.mode == Mode::Live && !deadline.is_zero() {
+        Some(open_tensor_service::<CoarseHop>(&node, transport)?)
+    } else {
+        None
+    };
+    let coarse_subscriber = match &coarse {
+        Some(service) => Some(service.subscriber()?),
+        None => None,
+    };
+    let fallback = coarse_subscriber
+        .as_ref()
+        .map(|sub| Fallback::new(sub, transport.coarse.max_borrowed, deadline));
     let mut transform = Transform {
         stage,
         compute,
@@ -224,12 +334,12 @@ pub fn run_transform<C: StageCompute>(
         progress,
         health,
         ordered: last && config.mode == Mode::Dataset,
-        // Every frame a stage receives goes on (grid or tombstone), so the sequence gaps the
-        // last stage sees are exactly the frames lost to latest-wins overflow on any hop.
-        count_gaps: last && config.mode == Mode::Live,
+        live_out: last && config.mode == Mode::Live,
         checksum: config.flow.checksum,
         gate: OrderGate::default(),
         gaps: GapCounter::default(),
+        live_last: None,
+        fallback,
     };
 
     let waitset = WaitSetBuilder::new()
@@ -241,6 +351,26 @@ pub fn run_transform<C: StageCompute>(
     let tick_guard = waitset
         .attach_interval(config.flow.heartbeat_interval)
         .map_err(|e| waitset_error(stage, e))?;
+    // The fallback wakes on new coarse samples and, a few times per deadline, to check it.
+    let (coarse_guard, deadline_guard) = match &coarse_subscriber {
+        Some(sub) => (
+            Some(
+                waitset
+                    .attach_notification(sub.listener())
+                    .map_err(|e| waitset_error(stage, e))?,
+            ),
+            Some(
+                waitset
+                    .attach_interval((deadline / 4).max(Duration::from_millis(1)))
+                    .map_err(|e| waitset_error(stage, e))?,
+            ),
+        ),
+        None => (None, None),
+    };
+    let is = |guard: &Option<WaitSetGuard<'_, '_, ipc::Service>>,
+              id: &WaitSetAttachmentId<ipc::Service>| {
+        guard.as_ref().is_some_and(|g| id.has_event_from(g))
+    };
     transform.health.send(StageState::Ready)?;
     tracing::info!(%stage, pid = std::process::id(), "stage ready");
     // Samples sent before the listener existed have no wake-up of their own.
@@ -251,6 +381,8 @@ pub fn run_transform<C: StageCompute>(
     let outcome = waitset.wait_and_process(|id| {
         let step = if id.has_event_from(&input_guard) {
             transform.drain()
+        } else if is(&coarse_guard, &id) || is(&deadline_guard, &id) {
+            transform.degrade_due(None)
         } else if id.has_event_from(&tick_guard) {
             if supervisor.is_some_and(|pid| !parent_is(pid)) {
                 orphaned = true;
