@@ -4,9 +4,12 @@
 //! invariant report (`--json`: one object) and exits non-zero when an output was corrupted,
 //! shared memory leaked, or the supervisor did not shut down cleanly.
 //!
-//! The pipeline runs the TEST ONLY transform (fast, and every output is checkable bit for bit).
+//! The pipeline runs the TEST ONLY transform by default (fast, every output checkable bit for
+//! bit); `--compute model` runs the models over a looped KITTI root and checks every output
+//! against the same stage computes run one after another in this process.
 
 mod chaos;
+mod model;
 mod report;
 mod verify;
 
@@ -17,14 +20,18 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
+use flowssc_model::ModelConfig;
 use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::iceoryx2::waitset::WaitSetRunResult;
 use flowssc_wire::{DropReason, Stage, cleanup_dead_nodes, release_namespace};
 
 use chaos::{Chaos, Fault};
+use model::{ModelChain, MutedStdout};
 use report::{Percentiles, SoakReport};
 use verify::{Expected, Ports, Verifier};
+
+use crate::engine::resolve_weights;
 
 /// What the stages compute during a soak.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -53,7 +60,7 @@ pub struct SoakArgs {
     /// What the stages compute.
     #[arg(long, value_enum, default_value = "test-transform")]
     pub compute: SoakCompute,
-    /// Input frames per second (`source.rate-hz`; default 50).
+    /// Input frames per second (`source.rate-hz`; default 50, or 2 with `--compute model`).
     #[arg(long)]
     pub rate: Option<f64>,
     /// Base pipeline config (mode, source and prefix are set by the soak).
@@ -73,55 +80,25 @@ pub struct SoakArgs {
     pub prefix: Option<String>,
 }
 
-/// The soak's pipeline: live, endless test pattern, short deadlines so stalls are caught.
-fn soak_config(args: &SoakArgs) -> Result<PipelineConfig> {
-    if args.compute == SoakCompute::Model
-        || args.data.is_some()
-        || args.model.is_some()
-        || args.weights.is_some()
-    {
-        bail!(
-            "flowssc soak --compute model is not supported yet: the KITTI source does not loop in live mode, \
-             so a model soak would end after the dataset's frames; use the default test transform"
-        );
-    }
+/// The soak's pipeline: live; the endless test pattern, or (`--compute model`) a looped KITTI
+/// root of enough frames for the duration; short deadlines (without `--config`) so stalls are
+/// caught; never giving up on restarts. `work` holds the looped root.
+fn soak_config(args: &SoakArgs, work: &Path) -> Result<PipelineConfig> {
+    let model = args.compute == SoakCompute::Model;
+    let origin = args
+        .config
+        .as_deref()
+        .unwrap_or(Path::new("<soak defaults>"));
     let mut c = match &args.config {
         Some(path) => PipelineConfig::from_file(path)?,
-        None => {
-            let mut c = PipelineConfig::default();
-            c.source.image_shape = [3, 8, 10];
-            let t = &mut c.transport;
-            t.image.max_len = 240;
-            t.coarse.max_len = 512;
-            t.latent.max_len = 96;
-            t.labels.max_len = 1000;
-            t.labels.buffer_size = 512;
-            for stage in [
-                &mut c.stages.ingest,
-                &mut c.stages.coarse,
-                &mut c.stages.refine,
-                &mut c.stages.decode,
-            ] {
-                stage.threads = 1;
-                stage.deadline = Duration::from_secs(1);
-            }
-            c.flow.heartbeat_interval = Duration::from_millis(100);
-            c.flow.checksum = true;
-            c.supervisor.restart_backoff = Duration::from_millis(50);
-            c.supervisor.restart_backoff_max = Duration::from_millis(500);
-            c.supervisor.ready_timeout = Duration::from_secs(30);
-            c.supervisor.shutdown_grace = Duration::from_secs(5);
-            c
-        }
+        None => soak_defaults(model),
     };
-    c.compute = ComputeKind::TestTransform;
     c.mode = Mode::Live;
-    c.source.kind = SourceKind::TestPattern;
-    c.source.frames = 0;
+    let default_rate = if model { 2.0 } else { 50.0 };
     c.source.rate_hz = args.rate.unwrap_or(if c.source.rate_hz > 0.0 {
         c.source.rate_hz
     } else {
-        50.0
+        default_rate
     });
     // A soak restarts stages hundreds of times: never give up.
     c.supervisor.max_restarts = u32::MAX / 2;
@@ -129,12 +106,69 @@ fn soak_config(args: &SoakArgs) -> Result<PipelineConfig> {
         .prefix
         .clone()
         .unwrap_or_else(|| format!("flowssc_soak{}_", std::process::id()));
-    c.validate(
-        args.config
-            .as_deref()
-            .unwrap_or(Path::new("<soak defaults>")),
-    )?;
+    if model {
+        c.compute = ComputeKind::Model;
+        c.source.kind = SourceKind::Kitti;
+        if let Some(data) = &args.data {
+            c.source.root = data.clone();
+        }
+        if let Some(name) = &args.model {
+            c.model.config = name.clone();
+        }
+        let cfg = ModelConfig::load(&c.model.config)
+            .with_context(|| format!("model.config: loading `{}`", c.model.config))?;
+        let weights =
+            resolve_weights(&cfg, args.weights.as_deref().or(c.model.weights.as_deref()))?;
+        c.model.weights = Some(weights);
+        c.model.out = None;
+        let frames = (args.duration.as_secs_f64() * c.source.rate_hz).ceil() as u64 + 100;
+        let looped = work.join("data");
+        model::loop_root(&c.source.root, &looped, frames)
+            .with_context(|| format!("looping the dataset {}", c.source.root.display()))?;
+        c.source.root = looped;
+        c.source.frames = frames;
+    } else {
+        if args.data.is_some() || args.model.is_some() || args.weights.is_some() {
+            bail!("--data, --model and --weights need --compute model");
+        }
+        c.compute = ComputeKind::TestTransform;
+        c.source.kind = SourceKind::TestPattern;
+        c.source.frames = 0;
+    }
+    c.validate(origin)?;
     Ok(c)
+}
+
+/// Defaults without `--config`: fast heartbeats and restarts, 1 s (test transform) or 5 s
+/// (model) stage deadlines, small hops for the test transform.
+fn soak_defaults(model: bool) -> PipelineConfig {
+    let mut c = PipelineConfig::default();
+    if !model {
+        c.source.image_shape = [3, 8, 10];
+        let t = &mut c.transport;
+        t.image.max_len = 240;
+        t.coarse.max_len = 512;
+        t.latent.max_len = 96;
+        t.labels.max_len = 1000;
+        t.labels.buffer_size = 512;
+        c.flow.checksum = true;
+    }
+    let deadline = Duration::from_secs(if model { 5 } else { 1 });
+    for stage in [
+        &mut c.stages.ingest,
+        &mut c.stages.coarse,
+        &mut c.stages.refine,
+        &mut c.stages.decode,
+    ] {
+        stage.threads = 1;
+        stage.deadline = deadline;
+    }
+    c.flow.heartbeat_interval = Duration::from_millis(100);
+    c.supervisor.restart_backoff = Duration::from_millis(50);
+    c.supervisor.restart_backoff_max = Duration::from_millis(500);
+    c.supervisor.ready_timeout = Duration::from_secs(30);
+    c.supervisor.shutdown_grace = Duration::from_secs(5);
+    c
 }
 
 fn shm_files(prefix: &str) -> BTreeSet<String> {
@@ -166,17 +200,25 @@ fn stop(child: &mut Child, grace: Duration) -> bool {
 
 /// Runs the subcommand.
 pub fn run(args: SoakArgs) -> Result<()> {
-    let config = soak_config(&args)?;
+    let dir = std::env::temp_dir().join(format!("flowssc-soak-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let config = soak_config(&args, &dir)?;
     let prefix = config.transport.prefix.clone();
     let shm_before = shm_files(&prefix).len();
-    let dir = std::env::temp_dir().join(format!("flowssc-soak-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let config_path = dir.join("pipeline.toml");
     std::fs::write(&config_path, config.to_toml())?;
     let log_path = dir.join("supervisor.log");
 
     let ports = Ports::new(&config)?;
-    let mut verifier = Verifier::new(Expected::test_transform(&config));
+    let (expected, muted) = match config.compute {
+        ComputeKind::Model => (
+            Expected::Model(Box::new(ModelChain::new(&config)?)),
+            MutedStdout::new(),
+        ),
+        ComputeKind::TestTransform => (Expected::test_transform(&config), None),
+    };
+    let mut verifier = Verifier::new(expected);
     let exe = std::env::current_exe().context("cannot find the flowssc executable")?;
     let mut supervisor = Command::new(exe)
         .args(["stage", "supervisor", "--config"])
@@ -187,11 +229,15 @@ pub fn run(args: SoakArgs) -> Result<()> {
         .context("spawning the supervisor")?;
     tracing::info!(pid = supervisor.id(), log = %log_path.display(), seed = args.seed, "soak started");
 
-    let max_stall = 2 * config.stages.coarse.deadline;
+    let max_stall = 2 * Stage::ALL
+        .iter()
+        .map(|s| config.stages.get(*s).deadline)
+        .max()
+        .unwrap_or_default();
     let mut chaos = Chaos::new(args.seed, args.kill_every, max_stall);
     let start = Instant::now();
     let end = start + args.duration;
-    let supervisor_died = {
+    let early_exit = {
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
             .map_err(|e| anyhow::anyhow!("wait set: {e:?}"))?;
@@ -206,11 +252,12 @@ pub fn run(args: SoakArgs) -> Result<()> {
             chaos.step(&config.transport);
             let now = Instant::now();
             if now >= end {
-                break false;
+                break None;
             }
-            if supervisor.try_wait()?.is_some() {
-                tracing::error!("soak: the supervisor exited early");
-                break true;
+            if let Some(status) = supervisor.try_wait()? {
+                // A model soak's looped dataset can run out when the pipeline outpaces the rate.
+                tracing::warn!(%status, "soak: the supervisor exited before the end");
+                break Some(status.success());
             }
             let timeout = chaos
                 .next_wake()
@@ -224,14 +271,14 @@ pub fn run(args: SoakArgs) -> Result<()> {
                 WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
             ) {
                 tracing::warn!("soak interrupted; shutting down");
-                break false;
+                break None;
             }
         }
     };
     let ran = start.elapsed();
     chaos.resume_all();
     let grace = config.supervisor.shutdown_grace + Duration::from_secs(30);
-    let clean_exit = !supervisor_died && stop(&mut supervisor, grace);
+    let clean_exit = early_exit.unwrap_or_else(|| stop(&mut supervisor, grace));
     verifier.drain(&ports)?;
 
     let report = build_report(&args, ran, &verifier, &chaos, shm_before, clean_exit);
@@ -244,6 +291,7 @@ pub fn run(args: SoakArgs) -> Result<()> {
         shm_files_after: shm_files(&prefix).len(),
         ..report
     };
+    drop(muted);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -6,6 +6,8 @@ use std::collections::HashMap;
 use std::time::Instant;
 
 use anyhow::Result;
+
+use super::model::ModelChain;
 use flowssc_supervisor::PipelineConfig;
 use flowssc_supervisor::test_transform::{expected_coarse, expected_output};
 use flowssc_wire::iceoryx2::port::listener::Listener;
@@ -31,26 +33,44 @@ pub struct Seen {
 }
 
 /// The expected output of a frame id (refined, and the coarse fallback for DEGRADED).
-pub struct Expected {
-    image_len: usize,
-    lens: [usize; 3],
+pub enum Expected {
+    /// The TEST ONLY transform's chain.
+    TestTransform {
+        /// Image elements.
+        image_len: usize,
+        /// Coarse, latent and labels elements.
+        lens: [usize; 3],
+    },
+    /// The model stages run one after another in this process.
+    Model(Box<ModelChain>),
 }
 
 impl Expected {
     /// The TEST ONLY transform's chain for `config`.
     pub fn test_transform(config: &PipelineConfig) -> Self {
         let t = &config.transport;
-        Self {
+        Self::TestTransform {
             image_len: config.source.image_shape.iter().product(),
             lens: [t.coarse.max_len, t.latent.max_len, t.labels.max_len],
         }
     }
 
-    fn matches(&self, frame_id: u64, degraded: bool, payload: &[u8]) -> bool {
-        if degraded {
-            payload == expected_coarse(frame_id, self.image_len, self.lens[0]).as_slice()
-        } else {
-            payload == expected_output(frame_id, self.image_len, self.lens).as_slice()
+    fn matches(&mut self, frame_id: u64, degraded: bool, payload: &[u8]) -> bool {
+        match self {
+            Self::TestTransform { image_len, lens } => {
+                let expected = if degraded {
+                    expected_coarse(frame_id, *image_len, lens[0])
+                } else {
+                    expected_output(frame_id, *image_len, *lens)
+                };
+                payload == expected.as_slice()
+            }
+            Self::Model(chain) => chain
+                .matches(frame_id, degraded, payload)
+                .unwrap_or_else(|e| {
+                    tracing::error!(frame_id, "soak: cannot compute the expected result: {e:#}");
+                    false
+                }),
         }
     }
 }
