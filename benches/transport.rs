@@ -4,6 +4,10 @@
 //! * `iceoryx2/loan_write`: loan and write every byte (what a producing kernel does anyway);
 //! * `iceoryx2/send_receive`: loan, send (with the wake-up notify), receive, release;
 //! * `iceoryx2/loan_write_send_receive`: the whole hop;
+//! * `iceoryx2/cross_thread_round_trip`: loan + send to another thread (its own node and ports,
+//!   as another process would have) that blocks on the event wake-up, receives, and answers
+//!   with a one-element sample the sender blocks on: two event wake-ups per iteration, the cost
+//!   a pipeline hop pays on top of the in-process numbers;
 //! * `unix_socket/write_read`: the copying baseline, header + payload written into a Unix
 //!   socket pair and read into the consumer's buffer by another thread (which acknowledges with
 //!   one byte, so an iteration is one complete one-way transfer).
@@ -19,7 +23,8 @@ use std::time::Duration;
 use criterion::{BenchmarkGroup, Criterion, Throughput, measurement::WallTime};
 use flowssc_supervisor::socket_runtime::{read_frame, write_frame};
 use flowssc_wire::{
-    FrameHeader, LabelsHop, TransportConfig, create_node, open_tensor_service, release_namespace,
+    CoarseHop, FrameHeader, LabelsHop, LatentHop, TransportConfig, create_node,
+    open_tensor_service, release_namespace,
 };
 
 /// Tensor sizes in bytes: 1 MB, 2.6 MB (about a KITTI f32 image crop or a 2 MB label grid plus
@@ -33,6 +38,7 @@ fn main() {
         .measurement_time(Duration::from_secs(2))
         .configure_from_args();
     iceoryx2_hops(&mut criterion);
+    iceoryx2_round_trip(&mut criterion);
     unix_socket(&mut criterion);
     criterion.final_summary();
 }
@@ -86,9 +92,85 @@ fn iceoryx2_hops(c: &mut Criterion) {
         g.finish();
         let _ = subscriber.clear_events();
     }
-    match release_namespace(&transport) {
-        Ok(_) => {}
-        Err(e) => eprintln!("cannot release {}: {e}", transport.prefix),
+    if let Err(e) = release_namespace(&transport) {
+        eprintln!("cannot release {}: {e}", transport.prefix);
+    }
+}
+
+fn round_trip_transport() -> TransportConfig {
+    let mut transport = TransportConfig {
+        prefix: format!("flowssc_tbenchrt{}_", std::process::id()),
+        ..TransportConfig::default()
+    };
+    transport.coarse.max_len = SIZES.iter().map(|s| s.1).max().unwrap_or(0);
+    transport.latent.max_len = 1;
+    transport
+}
+
+/// The answering side: receives every `coarse` sample and answers each on `latent`; a sample
+/// of length 0 ends it.
+fn echo(transport: TransportConfig, ready: std::sync::mpsc::Sender<()>) {
+    let node = create_node(&transport, "flowssc-transport-echo").expect("echo node");
+    let data = open_tensor_service::<CoarseHop>(&node, &transport).expect("data service");
+    let acks = open_tensor_service::<LatentHop>(&node, &transport).expect("ack service");
+    let subscriber = data.subscriber().expect("echo subscriber");
+    let publisher = acks.publisher().expect("echo publisher");
+    ready.send(()).expect("bench alive");
+    loop {
+        while let Some(sample) = subscriber.receive().expect("echo receive") {
+            if sample.payload().is_empty() {
+                return;
+            }
+            black_box(sample.payload()[sample.payload().len() - 1]);
+            drop(sample);
+            let mut ack = publisher.loan(1).expect("ack loan");
+            ack.payload_mut()[0] = 1.0;
+            publisher.send(ack).expect("ack send");
+        }
+        subscriber
+            .listener()
+            .blocking_wait(|_| {})
+            .expect("echo wait");
+    }
+}
+
+fn iceoryx2_round_trip(c: &mut Criterion) {
+    let transport = round_trip_transport();
+    {
+        let node = create_node(&transport, "flowssc-transport-bench").expect("iceoryx2 node");
+        let data = open_tensor_service::<CoarseHop>(&node, &transport).expect("data service");
+        let acks = open_tensor_service::<LatentHop>(&node, &transport).expect("ack service");
+        let publisher = data.publisher().expect("publisher");
+        let subscriber = acks.subscriber().expect("ack subscriber");
+        let (ready_tx, ready) = std::sync::mpsc::channel();
+        let t = transport.clone();
+        let thread = std::thread::spawn(move || echo(t, ready_tx));
+        ready.recv().expect("echo thread started");
+        let mut g = group(c, "iceoryx2");
+        for (name, bytes) in SIZES {
+            g.throughput(Throughput::Bytes(bytes as u64));
+            g.bench_function(format!("cross_thread_round_trip/{name}"), |b| {
+                b.iter(|| {
+                    let mut s = publisher.loan(bytes).expect("loan");
+                    s.payload_mut()[0] = 7;
+                    publisher.send(s).expect("send");
+                    loop {
+                        if let Some(ack) = subscriber.receive().expect("receive") {
+                            break black_box(ack.payload()[0]);
+                        }
+                        subscriber.listener().blocking_wait(|_| {}).expect("wait");
+                    }
+                })
+            });
+        }
+        g.finish();
+        publisher
+            .send(publisher.loan(0).expect("loan"))
+            .expect("stop the echo");
+        thread.join().expect("echo thread");
+    }
+    if let Err(e) = release_namespace(&transport) {
+        eprintln!("cannot release {}: {e}", transport.prefix);
     }
 }
 
