@@ -260,10 +260,11 @@ fn children(parent: u32) -> Vec<ProcessUsage> {
         let Some((cpu_s, ppid)) = cpu_seconds(&name) else {
             continue;
         };
-        let Some(peak_rss_mib) = peak_rss_mib(&name) else {
+        if ppid != parent {
             continue;
-        };
-        if ppid == parent {
+        }
+        // A zombie (exited, not yet reaped) has no VmHWM: its last living sample stands.
+        if let Some(peak_rss_mib) = peak_rss_mib(&name) {
             out.push(ProcessUsage {
                 role: role_of(&name),
                 pid,
