@@ -73,7 +73,7 @@ fn a_stalled_refine_yields_degraded_coarse_frames_then_refined_ones_again() {
     let node = create_node(&config.transport, "flowssc-test-degraded").unwrap();
     let service = open_tensor_service::<LabelsHop>(&node, &config.transport).unwrap();
     let sub = service.subscriber().unwrap();
-    let pipeline = Pipeline::start(&config);
+    let mut pipeline = Pipeline::start(&config);
     let mut outs: Vec<Out> = Vec::new();
     // Blocks on the output's wake-up until `done(outs)` or PATIENCE.
     let wait = |outs: &mut Vec<Out>, done: &dyn Fn(&[Out]) -> bool| -> bool {
@@ -128,6 +128,35 @@ fn a_stalled_refine_yields_degraded_coarse_frames_then_refined_ones_again() {
         log.lines()
             .any(|l| l.contains("stalled") && l.contains("refine")),
         "the supervisor saw no stall of refine:\n{log}"
+    );
+
+    // The supervisor's run report (logged when it stops) sums each stage over its processes.
+    pipeline.signal(libc::SIGTERM);
+    assert!(pipeline.wait().is_some(), "the supervisor did not stop");
+    outs.extend(drain(&sub, &config));
+    let log = pipeline.log();
+    let row = |stage: &str| -> Vec<u64> {
+        let line = log
+            .lines()
+            .find(|l| l.trim_start().starts_with(stage) && l.starts_with("  "))
+            .unwrap_or_else(|| panic!("no {stage} row in the run report:\n{log}"));
+        line.split_whitespace()
+            .skip(1)
+            .take(4)
+            .map(|v| v.parse().unwrap())
+            .collect()
+    };
+    let (refine, decode) = (row("refine"), row("decode"));
+    assert!(refine[3] >= 1, "refine restarts {refine:?}\n{log}");
+    let seen = |kind| outs.iter().filter(|o| o.kind == kind).count() as u64;
+    // [out, degraded, dropped, restarts]; the consumer may miss the last frames, never more.
+    assert!(
+        decode[1] >= seen(Kind::Degraded),
+        "decode {decode:?}\n{log}"
+    );
+    assert!(
+        decode[0] >= seen(Kind::Degraded) + seen(Kind::Refined),
+        "decode {decode:?}\n{log}"
     );
 
     for o in &outs {

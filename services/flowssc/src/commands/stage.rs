@@ -52,7 +52,9 @@ pub fn run(args: StageArgs) -> Result<()> {
     let config = PipelineConfig::from_file(&args.config)?;
     let stage = match args.role {
         Role::Supervisor => {
-            print!("{}", supervise(config, args.config)?);
+            let report = supervise(config, args.config)?;
+            tracing::info!("run report:\n{report}");
+            print!("{report}");
             return Ok(());
         }
         Role::Ingest => Stage::Ingest,
