@@ -15,6 +15,7 @@ mod pipelined;
 mod report;
 mod sequential;
 mod setup;
+mod table;
 
 use std::io::Write;
 use std::path::PathBuf;
