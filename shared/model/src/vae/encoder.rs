@@ -130,15 +130,23 @@ impl Encoder {
         let nq = self.num_queries();
         check("labels", labels.len(), voxels)?;
         check("latent", z.len(), nq * self.channels)?;
-        let nt = self.tokens(isa, labels)?;
+        self.forward_chunked(isa, labels, z, TOKEN_CHUNK)
+    }
+
+    /// [`Encoder::forward`] with the token pipeline run `chunk` tokens at a time.
+    fn forward_chunked(
+        &mut self,
+        isa: Isa,
+        labels: &[u8],
+        z: &mut [f32],
+        chunk: usize,
+    ) -> Result<usize, ForwardError> {
+        let nq = self.num_queries();
+        let nt = self.collect_tokens(labels)?;
+        self.token_kv(isa, nt, chunk.max(1))?;
         let e = self.dim;
         let s = &mut self.scratch;
-        // K and V of the normalised tokens, one GEMM: [Nt, 2E] = [k | v].
-        let normed = grow(&mut s.normed, nt * e);
-        self.norm_kv.forward(isa, &s.tokens[..nt * e], normed, nt)?;
-        let kv = grow(&mut s.kv, nt * 2 * e);
-        self.to_kv
-            .forward(isa, nt, normed, e, kv, 2 * e, Epilogue::default())?;
+        let kv = &s.kv[..nt * 2 * e];
         let attn = grow(&mut s.attn, nq * e);
         match self.mode {
             AttentionMode::Global => {
@@ -228,15 +236,13 @@ impl Encoder {
         Ok(nt)
     }
 
-    /// Fills `scratch.tokens` (`[Nt, E]`) and `scratch.ijk` from the non-empty voxels.
-    fn tokens(&mut self, isa: Isa, labels: &[u8]) -> Result<usize, ForwardError> {
+    /// Collects the non-empty voxels (`scratch.points`, `ijk`, `classes`); returns `Nt`.
+    fn collect_tokens(&mut self, labels: &[u8]) -> Result<usize, ForwardError> {
         let [gx, gy, gz] = self.grid;
         let s = &mut self.scratch;
         s.points.clear();
         s.ijk.clear();
         s.classes.clear();
-        let e = self.dim;
-        // Class rows first: the point embedding is then accumulated onto them in place.
         for (index, &label) in labels.iter().enumerate() {
             if label == 0 || label == 255 {
                 continue;
@@ -254,28 +260,65 @@ impl Encoder {
             s.ijk.push([i as u32, j as u32, k as u32]);
             s.classes.push(label);
         }
-        let nt = s.classes.len();
+        Ok(s.classes.len())
+    }
+
+    /// `scratch.kv` (`[Nt, 2E]` = `[k | v]`) of the `nt` collected tokens:
+    /// `to_kv(norm_kv(point_embed(fourier(p)) + class_embed[label]))`, computed
+    /// `chunk` ([`TOKEN_CHUNK`]) tokens at a time so that only `kv` is ever token-sized (the Fourier
+    /// features, embeddings and normalised rows live in chunk-sized buffers: 1.2 GB less at
+    /// paper sizes and 5e5 tokens). Every step is per row, so chunking changes no value.
+    fn token_kv(&mut self, isa: Isa, nt: usize, chunk: usize) -> Result<(), ForwardError> {
+        let e = self.dim;
+        let s = &mut self.scratch;
         let width = ops::fourier_embed_dim(3, self.point_freqs);
-        let feat = grow(&mut s.feat, nt * width);
-        ops::fourier_embed(&s.points, 3, self.point_freqs, feat)
+        let kv = grow(&mut s.kv, nt * 2 * e);
+        for start in (0..nt).step_by(chunk) {
+            let rows = chunk.min(nt - start);
+            let feat = grow(&mut s.feat, rows * width);
+            ops::fourier_embed(
+                &s.points[start * 3..(start + rows) * 3],
+                3,
+                self.point_freqs,
+                feat,
+            )
             .map_err(ForwardError::ops("vae.encoder.point_embed"))?;
-        let tokens = grow(&mut s.tokens, nt * e);
-        for (row, &label) in tokens.chunks_exact_mut(e).zip(&s.classes) {
-            let c = usize::from(label);
-            row.copy_from_slice(&self.class_embed[c * e..(c + 1) * e]);
+            // Class rows first: the point embedding is accumulated onto them in place.
+            let tokens = grow(&mut s.tokens, rows * e);
+            for (row, &label) in tokens
+                .chunks_exact_mut(e)
+                .zip(&s.classes[start..start + rows])
+            {
+                let c = usize::from(label);
+                row.copy_from_slice(&self.class_embed[c * e..(c + 1) * e]);
+            }
+            self.point_embed.forward(
+                isa,
+                rows,
+                feat,
+                width,
+                tokens,
+                e,
+                Epilogue::default().with_residual(Residual::InPlace),
+            )?;
+            let normed = grow(&mut s.normed, rows * e);
+            self.norm_kv.forward(isa, tokens, normed, rows)?;
+            self.to_kv.forward(
+                isa,
+                rows,
+                normed,
+                e,
+                &mut kv[start * 2 * e..(start + rows) * 2 * e],
+                2 * e,
+                Epilogue::default(),
+            )?;
         }
-        self.point_embed.forward(
-            isa,
-            nt,
-            feat,
-            width,
-            tokens,
-            e,
-            Epilogue::default().with_residual(Residual::InPlace),
-        )?;
-        Ok(nt)
+        Ok(())
     }
 }
+
+/// Tokens per chunk of the token pipeline (embedding, LayerNorm, K/V projection).
+const TOKEN_CHUNK: usize = 16384;
 
 /// `q0 [Nq, E]`: per plane, the 2D Fourier features of the cell centres through `query_embed`,
 /// plus the plane's embedding row.
@@ -328,4 +371,44 @@ fn check(what: &'static str, found: usize, expected: usize) -> Result<(), Forwar
         });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use flowssc_kernels::Isa;
+
+    use super::Encoder;
+    use crate::config::AttentionMode;
+    use crate::nn::Loader;
+    use crate::{ModelConfig, WeightFile};
+
+    #[test]
+    fn token_chunks_of_any_size_give_the_same_latent() {
+        for mode in [AttentionMode::Global, AttentionMode::Local] {
+            let mut cfg = ModelConfig::preset("tiny").unwrap();
+            cfg.vae.encoder.attention = mode;
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("tests/data/tiny_seed0.safetensors");
+            let file = WeightFile::open_validated(&path, &cfg).unwrap();
+            let mut encoder = Encoder::new(&cfg, &Loader::new(&file, cfg.runtime.dtype)).unwrap();
+            // Every 3rd voxel occupied, classes cycling: 2731 tokens.
+            let labels: Vec<u8> = (0..cfg.num_voxels())
+                .map(|v| if v % 3 == 0 { (v % 19 + 1) as u8 } else { 0 })
+                .collect();
+            let n = cfg.num_queries() * cfg.triplane.channels;
+            let isa = Isa::active();
+            let mut whole = vec![0.0f32; n];
+            let tokens = encoder
+                .forward_chunked(isa, &labels, &mut whole, usize::MAX)
+                .unwrap();
+            assert_eq!(tokens, cfg.num_voxels().div_ceil(3));
+            for chunk in [1, 7, 1000] {
+                let mut chunked = vec![f32::NAN; n];
+                encoder
+                    .forward_chunked(isa, &labels, &mut chunked, chunk)
+                    .unwrap();
+                assert_eq!(chunked, whole, "{mode:?}, chunks of {chunk} tokens");
+            }
+        }
+    }
 }
