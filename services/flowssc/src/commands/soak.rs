@@ -78,6 +78,10 @@ pub struct SoakArgs {
     /// iceoryx2 prefix (default: one of this process's own).
     #[arg(long)]
     pub prefix: Option<String>,
+    /// Keep the supervisor's and stages' log here (default: a temporary file, removed when
+    /// the invariants hold).
+    #[arg(long)]
+    pub log_file: Option<PathBuf>,
 }
 
 /// The soak's pipeline: live; the endless test pattern, or (`--compute model`) a looped KITTI
@@ -208,7 +212,10 @@ pub fn run(args: SoakArgs) -> Result<()> {
     let shm_before = shm_files(&prefix).len();
     let config_path = dir.join("pipeline.toml");
     std::fs::write(&config_path, config.to_toml())?;
-    let log_path = dir.join("supervisor.log");
+    let log_path = args
+        .log_file
+        .clone()
+        .unwrap_or_else(|| dir.join("supervisor.log"));
 
     let ports = Ports::new(&config)?;
     let (expected, muted) = match config.compute {
