@@ -363,6 +363,15 @@ impl PipelineConfig {
                 }
             }
             Mode::Live => {
+                if !self.flow.frame_deadline.is_zero() && t.coarse.max_borrowed < 2 {
+                    return Err(invalid(
+                        "transport.coarse.max-borrowed",
+                        format!(
+                            "flow.frame-deadline holds coarse samples for the DEGRADED fallback: expected >= 2, found {}",
+                            t.coarse.max_borrowed
+                        ),
+                    ));
+                }
                 if !(self.source.rate_hz > 0.0 && self.source.rate_hz.is_finite()) {
                     return Err(invalid(
                         "source.rate-hz",

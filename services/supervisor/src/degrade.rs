@@ -1,6 +1,7 @@
 //! Live-mode deadline fallback at the last stage (`flow.frame-deadline`): decode also
 //! subscribes to the coarse service and holds the coarse samples of the frames in flight,
-//! borrowed in place (at most `transport.coarse.max-borrowed`, no copies). A frame whose refined
+//! borrowed in place (at most `transport.coarse.max-borrowed` - 1 between wake-ups, so a borrow
+//! is always free to receive the next one; no copies). A frame whose refined
 //! labels are not out by capture time + deadline, or that a newer refined frame overtook (so
 //! refine lost it, e.g. when it was stalled or restarted), goes out as its coarse labels flagged
 //! DEGRADED: a consumer always gets a grid.
@@ -19,40 +20,42 @@ pub(crate) struct Fallback<'a> {
 }
 
 impl<'a> Fallback<'a> {
-    /// Holds at most `capacity` samples of `subscriber` (its service's max-borrowed); a frame
-    /// is due `deadline` after its capture.
+    /// Holds samples of `subscriber`, whose service allows `max_borrowed` (>= 2) borrows per
+    /// subscriber: at most `max_borrowed - 1` between calls. A frame is due `deadline` after
+    /// its capture.
     pub(crate) fn new(
         subscriber: &'a TensorSubscriber<CoarseHop>,
-        capacity: usize,
+        max_borrowed: usize,
         deadline: Duration,
     ) -> Self {
+        let capacity = max_borrowed.saturating_sub(1).max(1);
         Self {
             subscriber,
-            held: VecDeque::with_capacity(capacity),
-            capacity: capacity.max(1),
+            held: VecDeque::with_capacity(capacity + 1),
+            capacity,
             deadline_ns: u64::try_from(deadline.as_nanos()).unwrap_or(u64::MAX),
         }
     }
 
     /// The coarse service's wake-up listener.
     /// Takes the queued coarse samples in. Frames at or before `published` are released at
-    /// once; when `capacity` samples are held, the oldest is released first (that frame loses
-    /// its fallback, not its refined result).
+    /// once; beyond the capacity the oldest is released (that frame loses its fallback, not its
+    /// refined result).
     pub(crate) fn take_in(&mut self, published: Option<u64>) -> Result<(), WireError> {
         self.subscriber.clear_events()?;
         while let Some(sample) = self.subscriber.receive()? {
             if published.is_some_and(|p| sample.user_header().sequence <= p) {
                 continue;
             }
-            if self.held.len() == self.capacity
+            self.held.push_back(sample);
+            if self.held.len() > self.capacity
                 && let Some(old) = self.held.pop_front()
             {
                 tracing::debug!(
                     seq = old.user_header().sequence,
-                    "coarse fallback released unused (transport.coarse.max-borrowed held)"
+                    "coarse fallback released unused (transport.coarse.max-borrowed - 1 held)"
                 );
             }
-            self.held.push_back(sample);
         }
         Ok(())
     }
@@ -83,5 +86,67 @@ impl<'a> Fallback<'a> {
         {
             self.held.pop_front();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use flowssc_wire::{
+        FrameHeader, TensorPublisher, TransportConfig, create_node, open_tensor_service,
+        release_namespace,
+    };
+
+    use super::*;
+
+    fn send(publisher: &TensorPublisher<CoarseHop>, sequence: u64, capture_ns: u64) {
+        let mut sample = publisher.loan(4).unwrap();
+        sample.payload_mut().fill(sequence as u8);
+        *sample.user_header_mut() = FrameHeader {
+            sequence,
+            capture_ns,
+            ..FrameHeader::default()
+        };
+        publisher.send(sample).unwrap();
+    }
+
+    #[test]
+    fn due_frames_come_out_oldest_first_and_published_ones_are_released() {
+        let mut transport = TransportConfig {
+            prefix: format!("fsd{}_", std::process::id()),
+            ..TransportConfig::default()
+        };
+        transport.coarse.max_len = 4;
+        transport.coarse.buffer_size = 8;
+        transport.coarse.max_borrowed = 3;
+        {
+            let node = create_node(&transport, "degrade-test").unwrap();
+            let service = open_tensor_service::<CoarseHop>(&node, &transport).unwrap();
+            let publisher = service.publisher().unwrap();
+            let subscriber = service.subscriber().unwrap();
+            let mut fallback = Fallback::new(&subscriber, 3, Duration::from_nanos(100));
+            let seq = |s: Option<TensorSample<CoarseHop>>| s.map(|s| s.user_header().sequence);
+            // Captured at 1000, 1010, ...; 0 and 1 are already out; two are held, so 4 pushes
+            // 2 out and 5 pushes 3 out.
+            for seq in 0..6 {
+                send(&publisher, seq, 1000 + 10 * seq);
+            }
+            fallback.take_in(Some(1)).unwrap();
+            assert_eq!(seq(fallback.next_due(None, 1135)), None, "4 is due at 1140");
+            assert_eq!(seq(fallback.next_due(Some(5), 0)), Some(4), "overtaken");
+            assert_eq!(seq(fallback.next_due(Some(5), 0)), None);
+            assert_eq!(seq(fallback.next_due(None, 1150)), Some(5));
+            send(&publisher, 6, 1060);
+            send(&publisher, 7, 1070);
+            fallback.take_in(None).unwrap();
+            fallback.release_through(6);
+            assert_eq!(seq(fallback.next_due(None, u64::MAX)), Some(7));
+            assert_eq!(seq(fallback.next_due(None, u64::MAX)), None);
+            // The held sample is the coarse payload itself.
+            send(&publisher, 8, 0);
+            fallback.take_in(Some(7)).unwrap();
+            let eight = fallback.next_due(None, 100).unwrap();
+            assert_eq!(eight.payload(), &[8; 4]);
+        }
+        release_namespace(&transport).unwrap();
     }
 }
