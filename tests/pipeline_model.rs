@@ -139,3 +139,99 @@ fn run_with_external_coarse_predictions_equals_infer() {
     run_matches_infer("ext", &["--coarse-from", from.to_str().unwrap()]);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+mod pipeline_support;
+
+/// Every output header of `flowssc run` carries the model identity `flowssc model-info
+/// --weights` computes for the same config and weights, and `--png` writes one picture per
+/// frame beside the `.label` files.
+#[test]
+fn run_headers_carry_the_model_identity_and_png_renders_are_written() {
+    let dir = scratch("id");
+    let weights = dir.join("w.safetensors");
+    let w = weights.to_str().unwrap();
+    flowssc(&[
+        "init-weights",
+        "--config",
+        "tiny",
+        "--seed",
+        "5",
+        "--out",
+        w,
+    ]);
+    let info = flowssc(&["model-info", "--config", "tiny", "--json", "--weights", w]);
+    let json_start = info.find('{').expect("a JSON object");
+    let report: serde_json::Value = serde_json::Deserializer::from_str(&info[json_start..])
+        .into_iter()
+        .next()
+        .expect("a JSON object")
+        .unwrap();
+    let expected = report["model_id"].as_str().expect("model_id").to_owned();
+    assert_eq!(expected.len(), 64);
+
+    let prefix = format!("fpm{}id_", std::process::id());
+    let config_path = format!("{ROOT}/config/pipeline.toml");
+    let mut config =
+        flowssc_supervisor::PipelineConfig::from_file(Path::new(&config_path)).unwrap();
+    config.transport.prefix = prefix.clone();
+    let mut consumer = pipeline_support::Consumer::new(&config);
+    let out = dir.join("out");
+    let data = format!("{ROOT}/data/demo");
+    let mut run = Command::new(BIN)
+        .args([
+            "run",
+            "--config",
+            &config_path,
+            "--data",
+            &data,
+            "--model",
+            "tiny",
+        ])
+        .args([
+            "--steps",
+            "2",
+            "--weights",
+            w,
+            "--prefix",
+            &prefix,
+            "--png",
+            "--out",
+        ])
+        .arg(&out)
+        .current_dir(ROOT)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let all = consumer.wait_until(|got| got.len() >= 3);
+    let status = run.wait().unwrap();
+    assert!(
+        all && status.success(),
+        "frames {:?}, {status}",
+        consumer.sequences()
+    );
+    for f in &consumer.frames {
+        let hex: String = f
+            .header
+            .model_id
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        assert_eq!(hex, expected, "frame {}", f.header.frame_id);
+        assert!(!f.header.is_dropped());
+    }
+    for frame in ["000000", "000001", "000002"] {
+        let png = out.join(format!("sequences/08/render/{frame}.png"));
+        let picture = flowssc_scene::image_io::read_png(&png)
+            .unwrap_or_else(|e| panic!("{}: {e}", png.display()));
+        assert!(picture.width > 0 && picture.height > 0);
+    }
+    drop(consumer);
+    let _ = flowssc_wire::release_namespace(&config.transport);
+    assert!(
+        shm_files(&prefix).is_empty(),
+        "left: {:?}",
+        shm_files(&prefix)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

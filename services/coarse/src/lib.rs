@@ -1,5 +1,6 @@
-//! The coarse stage for `compute = "model"`: the camera image (as ingest publishes it, `f32` RGB
-//! 0..=255 `[height, width, 3]`) through [`CoarsePredictor`] with the sequence's calibration, or
+//! The coarse stage for `compute = "model"`: the camera image (as ingest publishes it, `u8` RGB
+//! `[height, width, 3]`, read in place from the received sample) through [`CoarsePredictor`]
+//! with the sequence's calibration (or the `source.camera` calibration of a camera source), or
 //! another method's prediction for the same frame (`model.coarse-from`, the "universal" mode),
 //! into model-grid coarse labels written straight into the loaned sample.
 
@@ -11,17 +12,31 @@ use flowssc_kernels::Isa;
 use flowssc_model::coarse::CoarsePredictor;
 use flowssc_model::nn::Loader;
 use flowssc_model::{ModelConfig, WeightFile, grid_map};
+use flowssc_scene::camera::Camera;
 use flowssc_scene::coarse::{LabelEncoding, read_prediction};
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
 use flowssc_scene::{Calib, LabelGrid};
-use flowssc_supervisor::{ComputeError, ModelSection, PipelineConfig, SetupError, StageCompute};
-use flowssc_wire::{CoarseHop, DropReason, FrameHeader, ImageHop, Stage};
+use flowssc_supervisor::{
+    ComputeError, ModelSection, PipelineConfig, SetupError, SourceKind, StageCompute,
+};
+use flowssc_wire::{CoarseHop, DropReason, FrameHeader, ImageHop, MODEL_ID_LEN, Stage};
 
-/// Loads the model config and validated weights of `model` for `stage`.
-pub fn load_model(
-    model: &ModelSection,
-    stage: Stage,
-) -> Result<(ModelConfig, WeightFile), SetupError> {
+mod identity;
+
+pub use identity::{model_id_hex, model_identity};
+
+/// A stage's model: config, validated (memory-mapped) weights and their identity.
+pub struct LoadedModel {
+    /// The model config.
+    pub cfg: ModelConfig,
+    /// The validated weights.
+    pub file: WeightFile,
+    /// [`model_identity`] of the config and weights (the headers' `model_id`).
+    pub id: [u8; MODEL_ID_LEN],
+}
+
+/// Loads the model config and validated weights of `model` for `stage`, and their identity.
+pub fn load_model(model: &ModelSection, stage: Stage) -> Result<LoadedModel, SetupError> {
     let fail = |message: String| SetupError { stage, message };
     let cfg = ModelConfig::load(&model.config)
         .map_err(|e| fail(format!("model config `{}`: {e}", model.config)))?;
@@ -32,17 +47,104 @@ pub fn load_model(
         ));
     };
     let file = WeightFile::open_validated(path, &cfg).map_err(|e| fail(e.to_string()))?;
-    Ok((cfg, file))
+    let id = model_identity(&cfg, path).map_err(fail)?;
+    Ok(LoadedModel { cfg, file, id })
+}
+
+/// Where the built-in predictor's camera calibration comes from.
+enum Calibration {
+    /// A KITTI root's `sequences/SS/calib.txt`, read once per sequence.
+    PerSequence {
+        data: KittiRoot,
+        calibs: HashMap<u32, Calib>,
+    },
+    /// One camera (`source.camera`) for every frame, which must have its image size.
+    Camera {
+        calib: Calib,
+        width: usize,
+        height: usize,
+        origin: PathBuf,
+    },
+}
+
+impl Calibration {
+    /// The calibration for the source of `config` (a camera TOML is read and validated here).
+    fn for_source(config: &PipelineConfig) -> Result<Self, SetupError> {
+        let source = &config.source;
+        let Some(path) = source
+            .camera
+            .as_ref()
+            .filter(|_| source.kind == SourceKind::Camera)
+        else {
+            return Ok(Self::PerSequence {
+                data: KittiRoot::new(&source.root),
+                calibs: HashMap::new(),
+            });
+        };
+        let camera = Camera::read_toml(path).map_err(|e| SetupError {
+            stage: Stage::Coarse,
+            message: format!("source.camera: {e}"),
+        })?;
+        let c = camera.config();
+        let k = &c.intrinsics;
+        Ok(Self::Camera {
+            calib: Calib {
+                p2: [
+                    [k.fx, 0.0, k.cx, 0.0],
+                    [0.0, k.fy, k.cy, 0.0],
+                    [0.0, 0.0, 1.0, 0.0],
+                ],
+                tr: c.lidar_to_camera,
+            },
+            width: c.width as usize,
+            height: c.height as usize,
+            origin: path.clone(),
+        })
+    }
+
+    /// The calibration of a frame of `width x height` pixels.
+    fn get(
+        &mut self,
+        header: &FrameHeader,
+        width: usize,
+        height: usize,
+    ) -> Result<&Calib, ComputeError> {
+        match self {
+            Self::PerSequence { data, calibs } => Ok(match calibs.entry(header.scene) {
+                Entry::Occupied(known) => known.into_mut(),
+                Entry::Vacant(slot) => slot.insert(
+                    Calib::read(&data.calib_path(&sequence_name(header.scene)))
+                        .map_err(|e| fail(header, DropReason::Calibration, e))?,
+                ),
+            }),
+            Self::Camera {
+                calib,
+                width: w,
+                height: h,
+                origin,
+            } => {
+                if (width, height) != (*w, *h) {
+                    return Err(fail(
+                        header,
+                        DropReason::ImageShape,
+                        format!(
+                            "image of {width}x{height}, expected {w}x{h} (the camera of {})",
+                            origin.display()
+                        ),
+                    ));
+                }
+                Ok(calib)
+            }
+        }
+    }
 }
 
 /// Where the coarse labels come from.
 enum Source {
-    /// The built-in predictor, with the data root for the per-sequence calibration.
+    /// The built-in predictor with the camera calibration.
     Predictor {
         net: Box<CoarsePredictor>,
-        data: KittiRoot,
-        calibs: HashMap<u32, Calib>,
-        rgb: Vec<u8>,
+        calibration: Box<Calibration>,
     },
     /// Another method's predictions.
     External { dir: PathBuf, class_indices: bool },
@@ -51,6 +153,7 @@ enum Source {
 /// The coarse stage compute.
 pub struct ModelCoarse {
     grid: [usize; 3],
+    model_id: [u8; MODEL_ID_LEN],
     isa: Isa,
     source: Source,
 }
@@ -58,7 +161,7 @@ pub struct ModelCoarse {
 impl ModelCoarse {
     /// Builds the stage from the pipeline config (loads the weights unless `coarse-from`).
     pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
-        let (cfg, file) = load_model(&config.model, Stage::Coarse)?;
+        let LoadedModel { cfg, file, id } = load_model(&config.model, Stage::Coarse)?;
         let source = match &config.model.coarse_from {
             Some(dir) => Source::External {
                 dir: dir.clone(),
@@ -72,14 +175,13 @@ impl ModelCoarse {
                 })?;
                 Source::Predictor {
                     net: Box::new(net),
-                    data: KittiRoot::new(&config.source.root),
-                    calibs: HashMap::new(),
-                    rgb: Vec::new(),
+                    calibration: Box::new(Calibration::for_source(config)?),
                 }
             }
         };
         Ok(Self {
             grid: cfg.grid.size,
+            model_id: id,
             isa: Isa::active(),
             source,
         })
@@ -141,7 +243,7 @@ impl StageCompute for ModelCoarse {
     fn compute(
         &mut self,
         in_header: &FrameHeader,
-        input: &[f32],
+        input: &[u8],
         out_header: &mut FrameHeader,
         output: &mut [u8],
     ) -> Result<(), ComputeError> {
@@ -161,12 +263,7 @@ impl StageCompute for ModelCoarse {
                         .map_err(|e| fail(in_header, DropReason::CoarseInput, e))?;
                 }
             }
-            Source::Predictor {
-                net,
-                data,
-                calibs,
-                rgb,
-            } => {
+            Source::Predictor { net, calibration } => {
                 let &[height, width, 3] = in_header.dims() else {
                     return Err(fail(
                         in_header,
@@ -189,21 +286,13 @@ impl StageCompute for ModelCoarse {
                         ),
                     ));
                 }
-                let calib = match calibs.entry(in_header.scene) {
-                    Entry::Occupied(known) => known.into_mut(),
-                    Entry::Vacant(slot) => slot.insert(
-                        Calib::read(&data.calib_path(&seq))
-                            .map_err(|e| fail(in_header, DropReason::Calibration, e))?,
-                    ),
-                };
-                // The predictor takes u8 RGB; the wire carries f32 (one reused buffer, no allocation).
-                rgb.clear();
-                rgb.extend(input.iter().map(|&v| v.clamp(0.0, 255.0) as u8));
-                net.forward(self.isa, rgb, width, height, &calib.p2, &calib.tr, output)
+                let calib = calibration.get(in_header, width, height)?;
+                net.forward(self.isa, input, width, height, &calib.p2, &calib.tr, output)
                     .map_err(|e| fail(in_header, DropReason::Compute, e))?;
             }
         }
         out_header.set_shape(&self.grid);
+        out_header.model_id = self.model_id;
         Ok(())
     }
 }

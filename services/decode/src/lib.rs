@@ -1,39 +1,25 @@
 //! The decode stage for `compute = "model"`: refined latent -> VAE decoder -> model-grid labels
-//! written straight into the loaned output sample; with `model.out` it also writes
-//! `OUT/sequences/SS/predictions/NNNNNN.label` (mapped to the 256 x 256 x 32 dataset grid,
-//! exactly as `flowssc infer` does) and prints each frame's stage latencies (the run's
-//! summary is the supervisor's `RunReport`).
+//! written straight into the loaned output sample, with the model identity in the header; with
+//! `model.out` it also writes `OUT/sequences/SS/predictions/NNNNNN.label` (mapped to the
+//! 256 x 256 x 32 dataset grid, exactly as `flowssc infer` does) and, with `model.png`,
+//! `OUT/sequences/SS/render/NNNNNN.png` on a render thread off the publish path; it prints each
+//! frame's stage latencies (the run's summary is the supervisor's `RunReport`).
+
+mod files;
+mod render;
+
+pub use files::{DATASET_GRID, LabelWriter, to_dataset_grid, to_dataset_grid_into};
+pub use render::Renderer;
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use flowssc_kernels::Isa;
-use flowssc_model::grid_map;
 use flowssc_model::nn::Loader;
 use flowssc_model::vae::Decoder;
-use flowssc_scene::LabelGrid;
-use flowssc_scene::grid::GridDims;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
-use flowssc_scene::voxel_io::write_label;
-use flowssc_supervisor::{ComputeError, PipelineConfig, SetupError, StageCompute};
-use flowssc_wire::{DropReason, FrameHeader, LabelsHop, LatentHop, Stage, now_ns};
-
-/// The dataset grid every file format uses (SemanticKITTI 256 x 256 x 32).
-pub const DATASET_GRID: [usize; 3] = [256, 256, 32];
-
-/// Model-grid labels at the dataset grid (nearest upsampling when the model is coarser).
-pub fn to_dataset_grid(labels: &[u8], grid: [usize; 3]) -> Result<LabelGrid, String> {
-    let full = GridDims::FULL;
-    let data = if grid == DATASET_GRID {
-        labels.to_vec()
-    } else {
-        let mut out = vec![0u8; full.len()];
-        grid_map::upsample_nearest(labels, grid, &mut out, DATASET_GRID)
-            .map_err(|e| e.to_string())?;
-        out
-    };
-    LabelGrid::from_vec(full, data).ok_or_else(|| format!("labels for grid {grid:?}: wrong size"))
-}
+use flowssc_supervisor::{ComputeError, PipelineConfig, SetupError, SourceKind, StageCompute};
+use flowssc_wire::{DropReason, FrameHeader, LabelsHop, LatentHop, MODEL_ID_LEN, Stage, now_ns};
 
 /// The decode stage compute.
 pub struct ModelDecode {
@@ -41,13 +27,20 @@ pub struct ModelDecode {
     isa: Isa,
     grid: [usize; 3],
     latent_len: usize,
+    model_id: [u8; MODEL_ID_LEN],
     out: Option<KittiRoot>,
+    labels: LabelWriter,
+    /// Pictures (`model.png` with `model.out`).
+    renderer: Option<Renderer>,
+    /// Camera images for the pictures (a KITTI source with the built-in coarse predictor).
+    camera_root: Option<KittiRoot>,
 }
 
 impl ModelDecode {
     /// Builds the stage from the pipeline config (loads the weights).
     pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
-        let (cfg, file) = flowssc_coarse::load_model(&config.model, Stage::Decode)?;
+        let flowssc_coarse::LoadedModel { cfg, file, id } =
+            flowssc_coarse::load_model(&config.model, Stage::Decode)?;
         let loader = Loader::new(&file, cfg.runtime.dtype);
         let decoder = Decoder::new(&cfg, &loader).map_err(|e| SetupError {
             stage: Stage::Decode,
@@ -58,11 +51,17 @@ impl ModelDecode {
             isa: Isa::active(),
             grid: cfg.grid.size,
             latent_len: cfg.num_queries() * cfg.triplane.channels,
+            model_id: id,
             out: config
                 .model
                 .out
                 .as_ref()
                 .map(|p: &PathBuf| KittiRoot::new(p)),
+            labels: LabelWriter::new(cfg.grid.size),
+            renderer: (config.model.png && config.model.out.is_some()).then(Renderer::new),
+            camera_root: (config.source.kind == SourceKind::Kitti
+                && config.model.coarse_from.is_none())
+            .then(|| KittiRoot::new(&config.source.root)),
         })
     }
 
@@ -125,14 +124,26 @@ impl StageCompute for ModelDecode {
             .forward(self.isa, input, output)
             .map_err(|e| fail(e.to_string()))?;
         out_header.set_shape(&self.grid);
+        out_header.model_id = self.model_id;
         let mut written = String::from("(not written)");
         if let Some(out) = &self.out {
             let frame = u32::try_from(in_header.frame_id)
                 .map_err(|_| fail("frame id exceeds u32".into()))?;
-            let path = out.prediction_path(&sequence_name(in_header.scene), &frame_name(frame));
-            let grid = to_dataset_grid(output, self.grid).map_err(fail)?;
-            write_label(&path, &grid).map_err(|e| fail(e.to_string()))?;
+            let (seq, frame) = (sequence_name(in_header.scene), frame_name(frame));
+            let path = out.prediction_path(&seq, &frame);
+            self.labels.write(&path, output).map_err(fail)?;
             written = path.display().to_string();
+            if let Some(renderer) = &self.renderer {
+                let camera = self
+                    .camera_root
+                    .as_ref()
+                    .map(|r| r.image_path(&seq, &frame));
+                let picture = out
+                    .sequence_dir(&seq)
+                    .join("render")
+                    .join(format!("{frame}.png"));
+                renderer.submit(self.labels.dataset_grid(), camera, picture);
+            }
         }
         let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
         self.report(in_header, decode_ms, &written);

@@ -1,15 +1,21 @@
 //! The ingest stage's frame source for `compute = "model"`: every frame of a KITTI-layout root
 //! (`ROOT/sequences/SS/image_2/NNNNNN.png`), in sequence then frame order.
 //!
-//! Each image goes onto the wire as `f32` RGB values 0..=255, interleaved (`[height, width, 3]`,
-//! rows top to bottom), in the header's shape; the header's `scene` is the sequence number and
-//! `frame_id` the frame number. The coarse stage reads the sequence's `calib.txt` itself (the
-//! calibration is per sequence, so the file is its side channel).
+//! Each image is decoded straight into the loaned sample as `u8` RGB, interleaved
+//! (`[height, width, 3]`, rows top to bottom), in the header's shape; the header's `scene` is
+//! the sequence number and `frame_id` the frame number. The coarse stage reads the sequence's
+//! `calib.txt` itself (the calibration is per sequence, so the file is its side channel).
+//! [`CameraSource`] plays a folder of images as a live camera.
+
+mod camera;
+mod png_frame;
+
+pub use camera::CameraSource;
+pub use png_frame::PngFrame;
 
 use std::cell::RefCell;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use flowssc_scene::image_io::{RgbImage, read_png};
 use flowssc_scene::kitti::{KittiRoot, frame_name, list_frames, sequence_name};
 use flowssc_supervisor::{ComputeError, FrameSource, SetupError};
 use flowssc_wire::{DropReason, FrameHeader, Stage, now_ns};
@@ -72,13 +78,66 @@ pub fn list_dataset(root: &Path, limit: u64) -> Result<Vec<FrameRef>, String> {
     Ok(frames)
 }
 
-/// The KITTI frame source: decodes each PNG and writes it into the loaned image.
+/// A frame's PNG, opened when its size was asked for (`image_len`) and decoded by `fill`.
+type Pending = RefCell<Option<(u64, Result<PngFrame, String>)>>;
+
+/// Opens frame `index`'s PNG into `pending` unless it is already there.
+fn open_pending(pending: &Pending, index: u64, path: impl FnOnce() -> PathBuf) {
+    let mut slot = pending.borrow_mut();
+    if slot.as_ref().is_none_or(|(i, _)| *i != index) {
+        *slot = Some((index, PngFrame::open(&path())));
+    }
+}
+
+/// The loan size for the pending frame: its RGB bytes, within `1..=max_len` (a frame of the
+/// wrong size gets a small loan and `fill` refuses it).
+fn pending_len(pending: &Pending, max_len: usize) -> usize {
+    match &*pending.borrow() {
+        Some((_, Ok(frame))) => frame.rgb_len().clamp(1, max_len),
+        _ => 1,
+    }
+}
+
+/// Decodes the pending frame `index` straight into the loaned `image`; returns its
+/// `(height, width)`, or why the frame is dropped.
+fn decode_pending(
+    pending: &Pending,
+    index: u64,
+    max_len: usize,
+    image: &mut [u8],
+    staging: &mut Vec<u8>,
+) -> Result<(usize, usize), (DropReason, String)> {
+    let unreadable = |e: String| (DropReason::SourceRead, e);
+    let frame = match pending.borrow_mut().take() {
+        Some((i, frame)) if i == index => frame.map_err(unreadable)?,
+        _ => return Err(unreadable("image not opened".into())),
+    };
+    if frame.rgb_len() != image.len() {
+        return Err((
+            DropReason::ImageShape,
+            format!(
+                "{}: image of {}x{} = {} values, expected at most {max_len} (transport.image.max-len)",
+                frame.path().display(),
+                frame.width(),
+                frame.height(),
+                frame.rgb_len(),
+            ),
+        ));
+    }
+    let dims = (frame.height() as usize, frame.width() as usize);
+    frame.decode_into(image, staging).map_err(unreadable)?;
+    Ok(dims)
+}
+
+/// The KITTI frame source: decodes each PNG straight into the loaned image.
 pub struct KittiSource {
     data: KittiRoot,
     frames: Vec<FrameRef>,
     max_len: usize,
-    /// The image of the frame `image_len` was last asked about (decoded once per frame).
-    decoded: RefCell<Option<(u64, Result<RgbImage, String>)>>,
+    /// The PNG of the frame `image_len` was last asked about (opened once per frame).
+    pending: Pending,
+    /// Reused for PNGs with an alpha channel only.
+    staging: Vec<u8>,
 }
 
 impl KittiSource {
@@ -93,19 +152,16 @@ impl KittiSource {
             data: KittiRoot::new(root),
             frames,
             max_len,
-            decoded: RefCell::new(None),
+            pending: RefCell::new(None),
+            staging: Vec::new(),
         })
     }
 
-    fn decode(&self, index: u64) {
-        let mut cache = self.decoded.borrow_mut();
-        if cache.as_ref().is_some_and(|(i, _)| *i == index) {
-            return;
-        }
+    fn open(&self, index: u64) {
         let f = &self.frames[index as usize];
-        let image =
-            read_png(&self.data.image_path(&f.sequence, &f.frame)).map_err(|e| e.to_string());
-        *cache = Some((index, image));
+        open_pending(&self.pending, index, || {
+            self.data.image_path(&f.sequence, &f.frame)
+        });
     }
 }
 
@@ -115,53 +171,32 @@ impl FrameSource for KittiSource {
     }
 
     fn image_len(&self, index: u64) -> usize {
-        self.decode(index);
-        match &*self.decoded.borrow() {
-            Some((_, Ok(image))) => image.pixels.len().clamp(1, self.max_len),
-            _ => 1,
-        }
+        self.open(index);
+        pending_len(&self.pending, self.max_len)
     }
 
     fn fill(
         &mut self,
         index: u64,
         header: &mut FrameHeader,
-        image: &mut [f32],
+        image: &mut [u8],
     ) -> Result<(), ComputeError> {
-        let f = self.frames[index as usize].clone();
-        let fail = |reason, message: String| {
-            ComputeError::new(
-                f.frame_id,
-                reason,
-                format!("{}/{}: {message}", f.sequence, f.frame),
-            )
-        };
-        self.decode(index);
-        let decoded = self.decoded.borrow_mut().take();
-        let rgb = match decoded {
-            Some((_, Ok(rgb))) => rgb,
-            Some((_, Err(e))) => return Err(fail(DropReason::SourceRead, e)),
-            None => return Err(fail(DropReason::SourceRead, "image not decoded".into())),
-        };
-        if rgb.pixels.len() != image.len() {
-            return Err(fail(
-                DropReason::ImageShape,
-                format!(
-                    "image of {}x{} = {} values, expected at most {} (transport.image.max-len)",
-                    rgb.width,
-                    rgb.height,
-                    rgb.pixels.len(),
-                    self.max_len
-                ),
-            ));
-        }
-        for (dst, &src) in image.iter_mut().zip(&rgb.pixels) {
-            *dst = f32::from(src);
-        }
+        let f = &self.frames[index as usize];
+        self.open(index);
+        let (height, width) =
+            decode_pending(&self.pending, index, self.max_len, image, &mut self.staging).map_err(
+                |(reason, message)| {
+                    ComputeError::new(
+                        f.frame_id,
+                        reason,
+                        format!("{}/{}: {message}", f.sequence, f.frame),
+                    )
+                },
+            )?;
         header.frame_id = f.frame_id;
         header.scene = f.scene;
         header.capture_ns = now_ns();
-        header.set_shape(&[rgb.height as usize, rgb.width as usize, 3]);
+        header.set_shape(&[height, width, 3]);
         Ok(())
     }
 }

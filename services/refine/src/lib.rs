@@ -6,7 +6,7 @@ use flowssc_kernels::Isa;
 use flowssc_model::nn::Loader;
 use flowssc_model::refiner::Refiner;
 use flowssc_supervisor::{ComputeError, PipelineConfig, SetupError, StageCompute};
-use flowssc_wire::{CoarseHop, DropReason, FrameHeader, LatentHop, Stage};
+use flowssc_wire::{CoarseHop, DropReason, FrameHeader, LatentHop, MODEL_ID_LEN, Stage};
 
 /// The refine stage compute.
 pub struct ModelRefine {
@@ -16,12 +16,14 @@ pub struct ModelRefine {
     shape: [usize; 2],
     steps: u32,
     seed: u64,
+    model_id: [u8; MODEL_ID_LEN],
 }
 
 impl ModelRefine {
     /// Builds the stage from the pipeline config (loads the weights).
     pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
-        let (cfg, file) = flowssc_coarse::load_model(&config.model, Stage::Refine)?;
+        let flowssc_coarse::LoadedModel { cfg, file, id } =
+            flowssc_coarse::load_model(&config.model, Stage::Refine)?;
         let loader = Loader::new(&file, cfg.runtime.dtype);
         let refiner = Refiner::new(&cfg, &loader).map_err(|e| SetupError {
             stage: Stage::Refine,
@@ -38,6 +40,7 @@ impl ModelRefine {
             shape: [cfg.num_queries(), cfg.triplane.channels],
             steps,
             seed: config.model.seed,
+            model_id: id,
         })
     }
 }
@@ -85,6 +88,7 @@ impl StageCompute for ModelRefine {
             )
             .map_err(|e| fail(e.to_string()))?;
         out_header.set_shape(&self.shape);
+        out_header.model_id = self.model_id;
         Ok(())
     }
 }

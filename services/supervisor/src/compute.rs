@@ -63,7 +63,7 @@ pub trait FrameSource {
         &mut self,
         index: u64,
         header: &mut FrameHeader,
-        image: &mut [f32],
+        image: &mut [u8],
     ) -> Result<(), ComputeError>;
 }
 

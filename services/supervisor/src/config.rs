@@ -40,6 +40,9 @@ pub enum SourceKind {
     TestPattern,
     /// Every frame of a KITTI-layout root (`ROOT/sequences/SS/image_2/*.png` + `calib.txt`).
     Kitti,
+    /// A live camera: the images of a folder (`ROOT/*.png`, in name order), once or looping
+    /// (`source.loop`), with the calibration of `source.camera` (a camera TOML).
+    Camera,
 }
 
 /// The `[source]` section.
@@ -55,8 +58,15 @@ pub struct SourceConfig {
     /// Image shape `[channels, height, width]` (for `kitti`: the largest accepted image);
     /// must fit `transport.image.max-len`.
     pub image_shape: [usize; 3],
-    /// KITTI-layout root (`kind = "kitti"`).
+    /// KITTI-layout root (`kind = "kitti"`), or the folder of images (`kind = "camera"`).
     pub root: PathBuf,
+    /// Camera calibration TOML (`kind = "camera"`): width, height, intrinsics and the
+    /// lidar-to-camera transform (`flowssc_scene::camera::CameraConfig`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<PathBuf>,
+    /// `kind = "camera"`: start again after the last image (endless unless `frames` is set).
+    #[serde(default, rename = "loop")]
+    pub repeat: bool,
 }
 
 /// The `[model]` section: what `compute = "model"` runs.
@@ -82,6 +92,10 @@ pub struct ModelSection {
     /// Output root: decode writes `OUT/sequences/SS/predictions/NNNNNN.label`; absent = none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub out: Option<PathBuf>,
+    /// With `out`: also draw `OUT/sequences/SS/render/NNNNNN.png` per frame (camera image and
+    /// refined grid, as `flowssc infer --png`), off the publish path.
+    #[serde(default)]
+    pub png: bool,
 }
 
 /// The `[flow]` section: credits, replays, heartbeats.
@@ -210,6 +224,8 @@ impl Default for PipelineConfig {
                 rate_hz: 0.0,
                 image_shape: [3, 376, 1241],
                 root: PathBuf::from("data/demo"),
+                camera: None,
+                repeat: false,
             },
             model: ModelSection {
                 config: "tiny".into(),
@@ -219,6 +235,7 @@ impl Default for PipelineConfig {
                 coarse_from: None,
                 coarse_class_indices: false,
                 out: None,
+                png: false,
             },
             flow: FlowConfig {
                 window: 4,
@@ -393,6 +410,12 @@ impl PipelineConfig {
                     format!("stages.{stage}.threads: expected >= 1, found 0"),
                 ));
             }
+        }
+        if self.source.kind == SourceKind::Camera && self.source.camera.is_none() {
+            return Err(invalid(
+                "source.camera",
+                "source.kind = \"camera\" needs a camera calibration TOML, found none".into(),
+            ));
         }
         if let Err((field, message)) = self.test_faults.validate() {
             return Err(invalid(field, message));

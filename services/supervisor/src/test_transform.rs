@@ -45,20 +45,20 @@ pub fn transform_into<T: FromHash>(stage: Stage, input: &[u8], output: &mut [T])
 }
 
 /// Writes the test-pattern image of frame `index` into `image`.
-pub fn pattern_into(index: u64, image: &mut [f32]) {
+pub fn pattern_into(index: u64, image: &mut [u8]) {
     let seed = mix(index.wrapping_add(0x5eed));
     for (j, px) in image.iter_mut().enumerate() {
-        *px = f32::from_hash(mix(seed ^ j as u64));
+        *px = u8::from_hash(mix(seed ^ j as u64));
     }
 }
 
 /// The output labels the test pipeline must deliver for frame `index`, given the element
 /// counts of the image, coarse and latent hops and of the output.
 pub fn expected_output(index: u64, image_len: usize, lens: [usize; 3]) -> Vec<u8> {
-    let mut image = vec![0f32; image_len];
+    let mut image = vec![0u8; image_len];
     pattern_into(index, &mut image);
     let mut coarse = vec![0u8; lens[0]];
-    transform_into(Stage::Coarse, bytemuck::cast_slice(&image), &mut coarse);
+    transform_into(Stage::Coarse, &image, &mut coarse);
     let mut latent = vec![0f32; lens[1]];
     transform_into(Stage::Refine, &coarse, &mut latent);
     let mut labels = vec![0u8; lens[2]];
@@ -102,7 +102,7 @@ impl FrameSource for TestPatternSource {
         &mut self,
         index: u64,
         header: &mut FrameHeader,
-        image: &mut [f32],
+        image: &mut [u8],
     ) -> Result<(), ComputeError> {
         pattern_into(index, image);
         header.frame_id = index;

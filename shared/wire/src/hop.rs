@@ -20,7 +20,7 @@ pub trait Hop: 'static {
     fn qos(transport: &TransportConfig) -> &HopQos;
 }
 
-/// Normalised camera images (f32, channels x height x width): ingest -> coarse.
+/// Camera images (u8 RGB interleaved, `[height, width, 3]`): ingest -> coarse.
 pub struct ImageHop;
 /// Coarse label grids (u8): coarse -> refine.
 pub struct CoarseHop;
@@ -30,9 +30,9 @@ pub struct LatentHop;
 pub struct LabelsHop;
 
 impl Hop for ImageHop {
-    type Elem = f32;
+    type Elem = u8;
     const NAME: &'static str = "image";
-    const DTYPE: DType = DType::F32;
+    const DTYPE: DType = DType::U8;
     fn qos(transport: &TransportConfig) -> &HopQos {
         &transport.image
     }

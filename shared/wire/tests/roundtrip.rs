@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
-    FrameHeader, ImageHop, LabelsHop, TransportConfig, create_node, flags, open_tensor_service,
+    FrameHeader, LabelsHop, LatentHop, TransportConfig, create_node, flags, open_tensor_service,
 };
 
 fn shm_files(prefix: &str) -> BTreeSet<String> {
@@ -25,7 +25,7 @@ fn test_transport(tag: &str) -> TransportConfig {
         prefix: format!("fwt{}{tag}_", std::process::id()),
         ..TransportConfig::default()
     };
-    t.image.max_len = 3 * 8 * 10;
+    t.latent.max_len = 3 * 8 * 10;
     t.labels.max_len = 1000;
     t
 }
@@ -36,7 +36,7 @@ fn a_written_loan_arrives_intact_and_leaves_no_files() {
     assert!(shm_files(&transport.prefix).is_empty());
     {
         let node = create_node(&transport, "wire-test").unwrap();
-        let service = open_tensor_service::<ImageHop>(&node, &transport).unwrap();
+        let service = open_tensor_service::<LatentHop>(&node, &transport).unwrap();
         let publisher = service.publisher().unwrap();
         let subscriber = service.subscriber().unwrap();
 

@@ -14,6 +14,10 @@ pub struct ModelInfoArgs {
     /// Print one JSON object (`params`, `gflops`, `activation_mib`, each keyed by stage).
     #[arg(long)]
     pub json: bool,
+    /// Weights file: also print the model identity (`model_id`, 64 hex digits) that the
+    /// pipeline writes into every frame header for this config and these weights.
+    #[arg(long)]
+    pub weights: Option<std::path::PathBuf>,
 }
 
 /// Runs the subcommand.
@@ -21,13 +25,23 @@ pub fn run(args: ModelInfoArgs) -> anyhow::Result<()> {
     let cfg = ModelConfig::load(&args.config)
         .with_context(|| format!("loading model config `{}`", args.config))?;
     let cost = model_cost(&cfg);
+    let model_id = match &args.weights {
+        Some(w) => Some(flowssc_coarse::model_id_hex(
+            &flowssc_coarse::model_identity(&cfg, w).map_err(anyhow::Error::msg)?,
+        )),
+        None => None,
+    };
     if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&json_report(&cfg, &cost))?
-        );
+        let mut report = json_report(&cfg, &cost);
+        if let Some(id) = &model_id {
+            report["model_id"] = id.as_str().into();
+        }
+        println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print!("{}", text_report(&cfg, &cost));
+        if let Some(id) = &model_id {
+            println!("model_id {id}");
+        }
     }
     Ok(())
 }

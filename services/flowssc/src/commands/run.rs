@@ -44,6 +44,9 @@ pub struct RunArgs {
     /// iceoryx2 service prefix (`transport.prefix`), so several pipelines never collide.
     #[arg(long)]
     pub prefix: Option<String>,
+    /// Also write a picture per frame to `OUT/sequences/SS/render/NNNNNN.png` (`model.png`).
+    #[arg(long)]
+    pub png: bool,
 }
 
 const DEFAULT_CONFIG: &str = "config/pipeline.toml";
@@ -76,6 +79,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         m.coarse_from = Some(dir);
     }
     m.coarse_class_indices |= args.coarse_class_indices;
+    m.png |= args.png;
     if let Some(steps) = args.steps {
         m.steps = steps;
     }
@@ -88,6 +92,12 @@ pub fn run(args: RunArgs) -> Result<()> {
     if config.compute != ComputeKind::Model {
         bail!(
             "{}: flowssc run needs compute = \"model\"",
+            origin.display()
+        );
+    }
+    if config.model.png && config.model.out.is_none() {
+        bail!(
+            "{}: --png (model.png) needs an output root (--out, model.out)",
             origin.display()
         );
     }

@@ -8,12 +8,12 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use flowssc_coarse::ModelCoarse;
 use flowssc_decode::ModelDecode;
-use flowssc_ingest::KittiSource;
+use flowssc_ingest::{CameraSource, KittiSource};
 use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_refine::ModelRefine;
 use flowssc_supervisor::{
-    ComputeKind, Launcher, PipelineConfig, RunOutcome, RunReport, SourceKind, StageExit,
-    Supervisor, apply_stage_resources, exit_with_parent, run_ingest, run_test_stage, run_transform,
+    ComputeKind, Launcher, PipelineConfig, RunOutcome, RunReport, SourceKind, StageExit, Supervisor,
+    apply_stage_resources, exit_with_parent, run_ingest, run_test_stage, run_transform,
     supervisor_pid,
 };
 
@@ -80,13 +80,23 @@ pub fn run(args: StageArgs) -> Result<()> {
 
 /// Runs `stage` with the FlowSSC models (`compute = "model"`).
 fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
-    if config.source.kind != SourceKind::Kitti {
-        bail!("compute = \"model\" needs source.kind = \"kitti\" (camera frames with calibration)");
+    if config.source.kind == SourceKind::TestPattern {
+        bail!(
+            "compute = \"model\" needs source.kind = \"kitti\" or \"camera\" (camera frames with calibration)"
+        );
     }
     let t = &config.transport;
     // TEST ONLY hooks; no-ops unless the config has a `[test-faults]` section.
     let f = &config.test_faults;
+    let s = &config.source;
     Ok(match stage {
+        Stage::Ingest if s.kind == SourceKind::Camera => run_ingest(
+            config,
+            FaultySource::new(
+                f,
+                CameraSource::new(&s.root, s.repeat, s.frames, t.image.max_len)?,
+            ),
+        )?,
         Stage::Ingest => run_ingest(
             config,
             FaultySource::new(
