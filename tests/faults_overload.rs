@@ -1,7 +1,8 @@
 //! Fault injection, scenario 6: live mode with input at about three times the sustainable rate
 //! (refine made slow by a TEST ONLY hook). Latest frame wins: the pipeline keeps delivering
-//! current frames, drops are counted with reason Overload, no stage crashes, and the stages'
-//! memory stays bounded (RSS compared before/after with a generous factor, never a timing).
+//! current frames, drops are counted with reason Overload (every input frame is delivered,
+//! counted as dropped, or in flight), no stage crashes, and the stages' memory stays bounded
+//! (RSS compared before/after with a generous factor, never a timing).
 
 mod pipeline_support;
 
@@ -11,7 +12,7 @@ use std::time::Duration;
 use flowssc_supervisor::Mode;
 use flowssc_supervisor::test_transform::faults::Slow;
 use flowssc_wire::iceoryx2::prelude::*;
-use flowssc_wire::{DropReason, Heartbeat, create_node, open_health};
+use flowssc_wire::{DropReason, Heartbeat, Stage, create_node, open_health};
 use pipeline_support::*;
 
 #[test]
@@ -94,6 +95,30 @@ fn overload_drops_are_counted_and_memory_stays_bounded() {
     assert!(
         overloaded(&latest) > 0,
         "no Overload drop counted: {latest:?}"
+    );
+
+    // Every input frame is accounted for: delivered, counted as dropped, or still in flight
+    // (at most what the hops' queues and the stages hold, plus a few heartbeats of lag).
+    health
+        .drain(|b| {
+            latest.insert((b.pid, b.stage), b);
+        })
+        .unwrap();
+    let frames_in: u64 = latest
+        .values()
+        .filter(|b| b.stage == Stage::Ingest as u32)
+        .map(|b| b.frames_out)
+        .sum();
+    let dropped: u64 = latest.values().map(|b| b.frames_dropped()).sum();
+    assert!(consumer.wait_until(|_| true));
+    let delivered = consumer.frames.len() as u64;
+    let t = &config.transport;
+    let in_flight = (t.image.buffer_size + t.coarse.buffer_size + t.latent.buffer_size + 3) as u64;
+    let lag = 8;
+    assert!(
+        delivered + dropped <= frames_in + lag
+            && frames_in <= delivered + dropped + in_flight + lag,
+        "in {frames_in}, delivered {delivered}, dropped {dropped}: {latest:?}"
     );
 
     pipeline.signal(libc::SIGTERM);
