@@ -9,9 +9,9 @@ use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use flowssc_supervisor::test_transform::expected_output;
 use flowssc_supervisor::test_transform::faults::release_path;
 pub use flowssc_supervisor::test_transform::faults::{Hold, HoldPoint};
+use flowssc_supervisor::test_transform::{expected_coarse, expected_output};
 use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
@@ -73,7 +73,8 @@ pub fn test_config(tag: &str, frames: u64) -> PipelineConfig {
 pub struct Received {
     /// Its header.
     pub header: FrameHeader,
-    /// Whether the payload equals the test transform's expected output for its frame id.
+    /// Whether the payload equals the test transform's expected output for its frame id (for
+    /// a DEGRADED grid: its coarse labels), with an intact checksum.
     pub correct: bool,
 }
 
@@ -112,14 +113,17 @@ impl Consumer {
         let image_len = config.source.image_shape.iter().product();
         while let Some(sample) = subscriber.receive().unwrap() {
             let header = *sample.user_header();
-            let expected = expected_output(
-                header.frame_id,
-                image_len,
-                [t.coarse.max_len, t.latent.max_len, t.labels.max_len],
-            );
-            let correct = sample.payload() == expected.as_slice()
-                && header.verify_checksum(sample.payload()) == Some(true)
-                && header.dims() == [t.labels.max_len as u32];
+            // A DEGRADED grid must be the frame's coarse labels (the deadline fallback).
+            let payload = sample.payload();
+            let correct = if header.has_flag(flags::DEGRADED) {
+                let expected = expected_coarse(header.frame_id, image_len, t.coarse.max_len);
+                payload == expected.as_slice() && header.verify_checksum(payload) != Some(false)
+            } else {
+                let lens = [t.coarse.max_len, t.latent.max_len, t.labels.max_len];
+                payload == expected_output(header.frame_id, image_len, lens).as_slice()
+                    && header.verify_checksum(payload) == Some(true)
+                    && header.dims() == [t.labels.max_len as u32]
+            };
             frames.push(Received { header, correct });
         }
     }
