@@ -9,7 +9,17 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use flowssc_wire::{CoarseHop, TensorSample, TensorSubscriber, WireError};
+use flowssc_wire::{
+    CoarseHop, DropReason, FrameHeader, Hop, TensorSample, TensorSubscriber, WireError, flags,
+    now_ns,
+};
+
+use crate::compute::StageCompute;
+use crate::runtime::{StageError, Transform};
+
+/// How many recently degraded sequence numbers are remembered (a refined result of one that
+/// arrives later is dropped as `late`; an older one was counted as a gap already).
+const DEGRADED_MEMORY: usize = 64;
 
 /// The held coarse samples of the frames decode has not published yet.
 pub(crate) struct Fallback<'a> {
@@ -17,6 +27,8 @@ pub(crate) struct Fallback<'a> {
     held: VecDeque<TensorSample<CoarseHop>>,
     capacity: usize,
     deadline_ns: u64,
+    /// Sequence numbers recently published DEGRADED, oldest first.
+    degraded: VecDeque<u64>,
 }
 
 impl<'a> Fallback<'a> {
@@ -34,6 +46,7 @@ impl<'a> Fallback<'a> {
             held: VecDeque::with_capacity(capacity + 1),
             capacity,
             deadline_ns: u64::try_from(deadline.as_nanos()).unwrap_or(u64::MAX),
+            degraded: VecDeque::with_capacity(DEGRADED_MEMORY),
         }
     }
 
@@ -77,6 +90,19 @@ impl<'a> Fallback<'a> {
         }
     }
 
+    /// Records that `sequence` went out DEGRADED.
+    pub(crate) fn mark_degraded(&mut self, sequence: u64) {
+        if self.degraded.len() == DEGRADED_MEMORY {
+            self.degraded.pop_front();
+        }
+        self.degraded.push_back(sequence);
+    }
+
+    /// Whether `sequence` recently went out DEGRADED.
+    pub(crate) fn was_degraded(&self, sequence: u64) -> bool {
+        self.degraded.contains(&sequence)
+    }
+
     /// Releases the held samples of `sequence` and earlier (their frame went out).
     pub(crate) fn release_through(&mut self, sequence: u64) {
         while self
@@ -86,6 +112,78 @@ impl<'a> Fallback<'a> {
         {
             self.held.pop_front();
         }
+    }
+}
+
+impl<C: StageCompute> Transform<'_, C> {
+    /// Publishes the DEGRADED fallback of every held frame that is due (deadline passed, or
+    /// overtaken by `overtaken_by`), oldest first.
+    pub(crate) fn degrade_due(&mut self, overtaken_by: Option<u64>) -> Result<(), StageError> {
+        let Some(fallback) = &mut self.fallback else {
+            return Ok(());
+        };
+        fallback.take_in(self.live_last)?;
+        let now = now_ns();
+        while let Some(coarse) = self
+            .fallback
+            .as_mut()
+            .and_then(|f| f.next_due(overtaken_by, now))
+        {
+            self.publish_degraded(&coarse)?;
+        }
+        Ok(())
+    }
+
+    /// Publishes a frame's coarse labels as its output, flagged DEGRADED (the one payload copy
+    /// of the fallback path: the coarse sample stays the coarse publisher's).
+    fn publish_degraded(&mut self, coarse: &TensorSample<CoarseHop>) -> Result<(), StageError> {
+        let input = *coarse.user_header();
+        if self.live_last.is_some_and(|last| input.sequence <= last) {
+            return Ok(());
+        }
+        self.health.begin_frame()?;
+        let index = self.stage.index();
+        let mut header = FrameHeader::derive_from(&input);
+        header.stage_start_ns[index] = now_ns();
+        header.dtype = <C::Out as Hop>::DTYPE as u32;
+        let bytes = coarse.payload();
+        let elem = core::mem::size_of::<<C::Out as Hop>::Elem>();
+        let loaned = if input.is_dropped() || !bytes.len().is_multiple_of(elem) {
+            None
+        } else {
+            self.publisher.loan(bytes.len() / elem).ok()
+        };
+        let Some(mut out) = loaned else {
+            if !input.is_dropped() {
+                header.mark_dropped(DropReason::Transport);
+            }
+            tracing::warn!(seq = input.sequence, reason = %header.reason(), "no degraded fallback");
+            if self.send_tombstone(&mut header)? {
+                self.finish(&header)?;
+            }
+            if input.is_dropped() {
+                return Ok(self.health.forwarded(input.sequence)?);
+            }
+            return Ok(self.health.dropped(DropReason::Transport)?);
+        };
+        bytemuck::cast_slice_mut::<_, u8>(out.payload_mut()).copy_from_slice(bytes);
+        (header.shape, header.rank) = (input.shape, input.rank);
+        header.flags |= flags::DEGRADED;
+        header.stage_end_ns[index] = now_ns();
+        if self.checksum {
+            header.seal_checksum(bytes);
+        }
+        *out.user_header_mut() = header;
+        self.publisher.send(out)?;
+        if let Some(fallback) = &mut self.fallback {
+            fallback.mark_degraded(input.sequence);
+        }
+        tracing::info!(
+            seq = input.sequence,
+            "frame deadline missed: coarse labels published DEGRADED"
+        );
+        self.health.published(input.sequence, true)?;
+        self.finish(&header)
     }
 }
 

@@ -7,8 +7,8 @@ use std::time::Duration;
 
 use flowssc_wire::{
     CoarseHop, DropReason, FrameDone, FrameHeader, Hop, MessageSender, Stage, StageState,
-    TensorPublisher, TensorSample, TensorSubscriber, WireError, create_node, flags, now_ns,
-    open_health, open_progress, open_tensor_service,
+    TensorPublisher, TensorSubscriber, WireError, create_node, flags, now_ns, open_health,
+    open_progress, open_tensor_service,
 };
 
 use crate::compute::{ComputeError, StageCompute};
@@ -61,23 +61,23 @@ pub(crate) fn waitset_error(stage: Stage, e: impl core::fmt::Debug) -> StageErro
 }
 
 /// Per-frame state of a transform stage.
-struct Transform<'a, C: StageCompute> {
-    stage: Stage,
-    compute: C,
-    subscriber: &'a TensorSubscriber<C::In>,
-    publisher: &'a TensorPublisher<C::Out>,
-    progress: Option<MessageSender<FrameDone>>,
-    health: HealthReporter,
-    ordered: bool,
+pub(crate) struct Transform<'a, C: StageCompute> {
+    pub(crate) stage: Stage,
+    pub(crate) compute: C,
+    pub(crate) subscriber: &'a TensorSubscriber<C::In>,
+    pub(crate) publisher: &'a TensorPublisher<C::Out>,
+    pub(crate) progress: Option<MessageSender<FrameDone>>,
+    pub(crate) health: HealthReporter,
+    pub(crate) ordered: bool,
     /// Live mode at the last stage: publish increasing sequence numbers only, count the gaps.
-    live_out: bool,
-    checksum: bool,
-    gate: OrderGate,
-    gaps: GapCounter,
+    pub(crate) live_out: bool,
+    pub(crate) checksum: bool,
+    pub(crate) gate: OrderGate,
+    pub(crate) gaps: GapCounter,
     /// Last sequence number published (live mode at the last stage).
-    live_last: Option<u64>,
+    pub(crate) live_last: Option<u64>,
     /// The deadline fallback (live mode at the last stage with `flow.frame-deadline`).
-    fallback: Option<Fallback<'a>>,
+    pub(crate) fallback: Option<Fallback<'a>>,
 }
 
 impl<C: StageCompute> Transform<'_, C> {
@@ -96,12 +96,19 @@ impl<C: StageCompute> Transform<'_, C> {
         let input = *sample.user_header();
         if self.live_out && self.live_last.is_some_and(|last| input.sequence <= last) {
             drop(sample);
-            if let Some(fallback) = &mut self.fallback {
-                // Its DEGRADED fallback already went out (or a newer frame did).
+            let late = match &mut self.fallback {
+                Some(fallback) => {
+                    fallback.release_through(input.sequence);
+                    !input.is_dropped() && fallback.was_degraded(input.sequence)
+                }
+                None => false,
+            };
+            if late {
+                // Its DEGRADED fallback already went out.
                 tracing::debug!(seq = input.sequence, "late result dropped");
-                fallback.release_through(input.sequence);
                 self.health.dropped(DropReason::Late)?;
             } else {
+                // A newer frame went out first (this one is counted as a gap) or a duplicate.
                 tracing::debug!(seq = input.sequence, "stale frame refused");
                 self.health.idle()?;
             }
@@ -178,7 +185,7 @@ impl<C: StageCompute> Transform<'_, C> {
     /// Publishes the header-only tombstone of a dropped frame (payload length 0), so later
     /// stages and the output's consumers still see its sequence number; `false` when no
     /// sample could be loaned (counted as a transport drop).
-    fn send_tombstone(&mut self, header: &mut FrameHeader) -> Result<bool, StageError> {
+    pub(crate) fn send_tombstone(&mut self, header: &mut FrameHeader) -> Result<bool, StageError> {
         header.stage_end_ns[self.stage.index()] = now_ns();
         match self.publisher.loan(0) {
             Ok(mut out) => {
@@ -195,77 +202,10 @@ impl<C: StageCompute> Transform<'_, C> {
         }
     }
 
-    /// Publishes the DEGRADED fallback of every held frame that is due (deadline passed, or
-    /// overtaken by `overtaken_by`), oldest first.
-    fn degrade_due(&mut self, overtaken_by: Option<u64>) -> Result<(), StageError> {
-        let Some(fallback) = &mut self.fallback else {
-            return Ok(());
-        };
-        fallback.take_in(self.live_last)?;
-        let now = now_ns();
-        while let Some(coarse) = self
-            .fallback
-            .as_mut()
-            .and_then(|f| f.next_due(overtaken_by, now))
-        {
-            self.publish_degraded(&coarse)?;
-        }
-        Ok(())
-    }
-
-    /// Publishes a frame's coarse labels as its output, flagged DEGRADED (the one payload copy
-    /// of the fallback path: the coarse sample stays the coarse publisher's).
-    fn publish_degraded(&mut self, coarse: &TensorSample<CoarseHop>) -> Result<(), StageError> {
-        let input = *coarse.user_header();
-        if self.live_last.is_some_and(|last| input.sequence <= last) {
-            return Ok(());
-        }
-        self.health.begin_frame()?;
-        let index = self.stage.index();
-        let mut header = FrameHeader::derive_from(&input);
-        header.stage_start_ns[index] = now_ns();
-        header.dtype = <C::Out as Hop>::DTYPE as u32;
-        let bytes = coarse.payload();
-        let elem = core::mem::size_of::<<C::Out as Hop>::Elem>();
-        let loaned = if input.is_dropped() || !bytes.len().is_multiple_of(elem) {
-            None
-        } else {
-            self.publisher.loan(bytes.len() / elem).ok()
-        };
-        let Some(mut out) = loaned else {
-            if !input.is_dropped() {
-                header.mark_dropped(DropReason::Transport);
-            }
-            tracing::warn!(seq = input.sequence, reason = %header.reason(), "no degraded fallback");
-            if self.send_tombstone(&mut header)? {
-                self.finish(&header)?;
-            }
-            if input.is_dropped() {
-                return Ok(self.health.forwarded(input.sequence)?);
-            }
-            return Ok(self.health.dropped(DropReason::Transport)?);
-        };
-        bytemuck::cast_slice_mut::<_, u8>(out.payload_mut()).copy_from_slice(bytes);
-        (header.shape, header.rank) = (input.shape, input.rank);
-        header.flags |= flags::DEGRADED;
-        header.stage_end_ns[index] = now_ns();
-        if self.checksum {
-            header.seal_checksum(bytes);
-        }
-        *out.user_header_mut() = header;
-        self.publisher.send(out)?;
-        tracing::info!(
-            seq = input.sequence,
-            "frame deadline missed: coarse labels published DEGRADED"
-        );
-        self.health.published(input.sequence, true)?;
-        self.finish(&header)
-    }
-
     /// Bookkeeping after a frame (grid, DEGRADED grid or tombstone) went out: the order gate
     /// (dataset mode), the gap count and fallback release (live mode) and, at the last stage,
     /// the acknowledgement on the progress service.
-    fn finish(&mut self, header: &FrameHeader) -> Result<(), StageError> {
+    pub(crate) fn finish(&mut self, header: &FrameHeader) -> Result<(), StageError> {
         if self.ordered {
             self.gate.published(header.sequence);
         }
