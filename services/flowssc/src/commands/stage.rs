@@ -12,8 +12,8 @@ use flowssc_ingest::{CameraSource, KittiSource};
 use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_refine::ModelRefine;
 use flowssc_supervisor::{
-    ComputeKind, Launcher, PipelineConfig, RunOutcome, RunReport, SourceKind, StageExit, Supervisor,
-    apply_stage_resources, exit_with_parent, run_ingest, run_test_stage, run_transform,
+    ComputeKind, Launcher, PipelineConfig, RunOutcome, RunReport, SourceKind, StageExit,
+    Supervisor, apply_stage_resources, exit_with_parent, run_ingest, run_test_stage, run_transform,
     supervisor_pid,
 };
 
