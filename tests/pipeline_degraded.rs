@@ -1,17 +1,22 @@
 //! Live-mode deadline fallback across the real processes (TEST ONLY transform): while refine is
 //! stopped (SIGSTOP) past its frame deadline, decode publishes each frame's coarse labels
 //! flagged DEGRADED; the supervisor detects the stall and restarts refine, after which refined
-//! frames flow again. Every output equals its frame's expected refined (or, when DEGRADED,
-//! coarse) labels, no sequence number comes out twice, and /dev/shm is clean afterwards.
+//! frames flow again; a refine slower than the deadline gets every frame degraded and its late
+//! results dropped as `late`. Every output equals its frame's expected refined (or, when
+//! DEGRADED, coarse) labels, no sequence number comes out twice, and /dev/shm is clean
+//! afterwards.
 
 mod pipeline_support;
 
 use std::time::{Duration, Instant};
 
-use flowssc_supervisor::Mode;
+use flowssc_supervisor::test_transform::faults::Slow;
 use flowssc_supervisor::test_transform::{expected_coarse, expected_output};
+use flowssc_supervisor::{Mode, PipelineConfig};
 use flowssc_wire::iceoryx2::prelude::*;
-use flowssc_wire::{LabelsHop, TensorSubscriber, create_node, flags, open_tensor_service};
+use flowssc_wire::{
+    IpcNode, LabelsHop, TensorService, TensorSubscriber, create_node, flags, open_tensor_service,
+};
 use pipeline_support::*;
 
 /// What an output frame was.
@@ -60,29 +65,49 @@ fn drain(
     got
 }
 
-#[test]
-fn a_stalled_refine_yields_degraded_coarse_frames_then_refined_ones_again() {
-    let mut config = test_config("degr", 0);
-    config.mode = Mode::Live;
-    config.source.rate_hz = 20.0;
-    config.flow.frame_deadline = Duration::from_millis(300);
-    config.transport.coarse.max_borrowed = 8;
-    config.stages.refine.deadline = Duration::from_secs(3);
-    let prefix = config.transport.prefix.clone();
-    assert!(shm_files(&prefix).is_empty());
-    let node = create_node(&config.transport, "flowssc-test-degraded").unwrap();
-    let service = open_tensor_service::<LabelsHop>(&node, &config.transport).unwrap();
-    let sub = service.subscriber().unwrap();
-    let mut pipeline = Pipeline::start(&config);
-    let mut outs: Vec<Out> = Vec::new();
-    // Blocks on the output's wake-up until `done(outs)` or PATIENCE.
-    let wait = |outs: &mut Vec<Out>, done: &dyn Fn(&[Out]) -> bool| -> bool {
+/// A live test pipeline with a frame deadline and an output consumer in the test process.
+struct Live {
+    config: PipelineConfig,
+    pipeline: Pipeline,
+    sub: TensorSubscriber<LabelsHop>,
+    _service: TensorService<LabelsHop>,
+    _node: IpcNode,
+    outs: Vec<Out>,
+}
+
+impl Live {
+    fn start(tag: &str, configure: impl FnOnce(&mut PipelineConfig)) -> Self {
+        let mut config = test_config(tag, 0);
+        config.mode = Mode::Live;
+        config.source.rate_hz = 20.0;
+        config.flow.frame_deadline = Duration::from_millis(300);
+        config.transport.coarse.max_borrowed = 8;
+        configure(&mut config);
+        assert!(shm_files(&config.transport.prefix).is_empty());
+        let node = create_node(&config.transport, "flowssc-test-degraded").unwrap();
+        let service = open_tensor_service::<LabelsHop>(&node, &config.transport).unwrap();
+        let sub = service.subscriber().unwrap();
+        let pipeline = Pipeline::start(&config);
+        Self {
+            config,
+            pipeline,
+            sub,
+            _service: service,
+            _node: node,
+            outs: Vec::new(),
+        }
+    }
+
+    /// Blocks on the output's wake-up until `n` more frames of `kind` arrived (bounded by
+    /// PATIENCE); returns whether they did.
+    fn wait_for(&mut self, n: usize, kind: Kind) -> bool {
+        let from = self.outs.len();
         let waitset = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
-        let _guard = waitset.attach_notification(sub.listener()).unwrap();
+        let _guard = waitset.attach_notification(self.sub.listener()).unwrap();
         let give_up = Instant::now() + PATIENCE;
         loop {
-            outs.extend(drain(&sub, &config));
-            if done(outs) {
+            self.outs.extend(drain(&self.sub, &self.config));
+            if self.outs[from..].iter().filter(|o| o.kind == kind).count() >= n {
                 return true;
             }
             if Instant::now() > give_up {
@@ -95,90 +120,142 @@ fn a_stalled_refine_yields_degraded_coarse_frames_then_refined_ones_again() {
                 )
                 .unwrap();
         }
-    };
-    let count = |outs: &[Out], from: usize, kind: Kind| {
-        outs[from.min(outs.len())..]
-            .iter()
-            .filter(|o| o.kind == kind)
-            .count()
-    };
+    }
 
+    fn seen(&self, kind: Kind) -> u64 {
+        self.outs.iter().filter(|o| o.kind == kind).count() as u64
+    }
+
+    /// Stops the pipeline; returns its log (with the supervisor's run report at the end).
+    fn stop(&mut self) -> String {
+        self.pipeline.signal(libc::SIGTERM);
+        assert!(
+            self.pipeline.wait().is_some(),
+            "the supervisor did not stop"
+        );
+        self.outs.extend(drain(&self.sub, &self.config));
+        self.pipeline.log()
+    }
+
+    /// Every output had the expected payload, and sequence numbers only increased.
+    fn assert_outputs_sound(&self) {
+        for o in &self.outs {
+            assert!(
+                o.correct,
+                "frame {} ({:?}): wrong payload",
+                o.sequence, o.kind
+            );
+        }
+        for pair in self.outs.windows(2) {
+            assert!(
+                pair[0].sequence < pair[1].sequence,
+                "sequence {} after {}: published twice or out of order",
+                pair[1].sequence,
+                pair[0].sequence
+            );
+        }
+    }
+
+    /// Drops everything and asserts that /dev/shm holds nothing of the prefix.
+    fn assert_clean(self) {
+        let transport = self.config.transport.clone();
+        drop(self);
+        let _ = flowssc_wire::release_namespace(&transport);
+        let left = shm_files(&transport.prefix);
+        assert!(left.is_empty(), "shared memory left behind: {left:?}");
+    }
+}
+
+/// `[out, degraded, dropped, restarts]` and the reasons text of a stage's run-report row.
+fn report_row(log: &str, stage: &str) -> (Vec<u64>, String) {
+    let line = log
+        .lines()
+        .find(|l| l.starts_with("  ") && l.trim_start().starts_with(stage))
+        .unwrap_or_else(|| panic!("no {stage} row in the run report:\n{log}"));
+    let mut fields = line.split_whitespace().skip(1);
+    let counts = fields
+        .by_ref()
+        .take(4)
+        .map(|v| v.parse().unwrap())
+        .collect();
+    (counts, fields.collect::<Vec<_>>().join(" "))
+}
+
+#[test]
+fn a_stalled_refine_yields_degraded_coarse_frames_then_refined_ones_again() {
+    let mut live = Live::start("degr", |c| {
+        c.stages.refine.deadline = Duration::from_secs(3)
+    });
     assert!(
-        wait(&mut outs, &|o| count(o, 0, Kind::Refined) >= 5),
-        "no refined frames: {outs:?}\n{}",
-        pipeline.log()
+        live.wait_for(5, Kind::Refined),
+        "no refined frames: {:?}\n{}",
+        live.outs,
+        live.pipeline.log()
     );
-    let refine = pipeline.stage_pid("refine").expect("refine node");
+    let refine = live.pipeline.stage_pid("refine").expect("refine node");
     send_signal(refine, libc::SIGSTOP);
-    let stopped_at = outs.len();
     assert!(
-        wait(&mut outs, &|o| count(o, stopped_at, Kind::Degraded) >= 3),
-        "no DEGRADED frames while refine is stopped: {outs:?}\n{}",
-        pipeline.log()
+        live.wait_for(3, Kind::Degraded),
+        "no DEGRADED frames while refine is stopped: {:?}\n{}",
+        live.outs,
+        live.pipeline.log()
     );
     // The supervisor kills and restarts the stopped refine; refined frames flow again.
-    let degraded_at = outs.len();
     assert!(
-        wait(&mut outs, &|o| count(o, degraded_at, Kind::Refined) >= 5),
-        "no refined frames after the stall: {outs:?}\n{}",
-        pipeline.log()
+        live.wait_for(5, Kind::Refined),
+        "no refined frames after the stall: {:?}\n{}",
+        live.outs,
+        live.pipeline.log()
     );
-    let log = pipeline.log();
+    let log = live.stop();
     assert!(
         log.lines()
             .any(|l| l.contains("stalled") && l.contains("refine")),
         "the supervisor saw no stall of refine:\n{log}"
     );
-
-    // The supervisor's run report (logged when it stops) sums each stage over its processes.
-    pipeline.signal(libc::SIGTERM);
-    assert!(pipeline.wait().is_some(), "the supervisor did not stop");
-    outs.extend(drain(&sub, &config));
-    let log = pipeline.log();
-    let row = |stage: &str| -> Vec<u64> {
-        let line = log
-            .lines()
-            .find(|l| l.trim_start().starts_with(stage) && l.starts_with("  "))
-            .unwrap_or_else(|| panic!("no {stage} row in the run report:\n{log}"));
-        line.split_whitespace()
-            .skip(1)
-            .take(4)
-            .map(|v| v.parse().unwrap())
-            .collect()
-    };
-    let (refine, decode) = (row("refine"), row("decode"));
+    // The run report sums each stage over its processes; the consumer may miss the last
+    // frames, never see more than decode published.
+    let (refine, _) = report_row(&log, "refine");
     assert!(refine[3] >= 1, "refine restarts {refine:?}\n{log}");
-    let seen = |kind| outs.iter().filter(|o| o.kind == kind).count() as u64;
-    // [out, degraded, dropped, restarts]; the consumer may miss the last frames, never more.
+    let (decode, _) = report_row(&log, "decode");
     assert!(
-        decode[1] >= seen(Kind::Degraded),
+        decode[1] >= live.seen(Kind::Degraded),
         "decode {decode:?}\n{log}"
     );
-    assert!(
-        decode[0] >= seen(Kind::Degraded) + seen(Kind::Refined),
-        "decode {decode:?}\n{log}"
-    );
+    let delivered = live.seen(Kind::Degraded) + live.seen(Kind::Refined);
+    assert!(decode[0] >= delivered, "decode {decode:?}\n{log}");
+    live.assert_outputs_sound();
+    live.assert_clean();
+}
 
-    for o in &outs {
-        assert!(
-            o.correct,
-            "frame {} ({:?}) has the wrong payload",
-            o.sequence, o.kind
-        );
-    }
-    for pair in outs.windows(2) {
-        assert!(
-            pair[0].sequence < pair[1].sequence,
-            "sequence {} after {}: published twice or out of order",
-            pair[1].sequence,
-            pair[0].sequence
-        );
-    }
-    drop(pipeline);
-    drop(sub);
-    drop(service);
-    drop(node);
-    let _ = flowssc_wire::release_namespace(&config.transport);
-    let left = shm_files(&prefix);
-    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+#[test]
+fn a_refine_slower_than_the_deadline_gets_its_late_results_dropped() {
+    let mut live = Live::start("late", |c| {
+        c.source.rate_hz = 10.0;
+        c.flow.frame_deadline = Duration::from_millis(100);
+        c.test_faults.slow.push(Slow {
+            stage: "refine".into(),
+            per_frame: Duration::from_millis(400),
+        });
+    });
+    assert!(
+        live.wait_for(8, Kind::Degraded),
+        "no DEGRADED frames: {:?}\n{}",
+        live.outs,
+        live.pipeline.log()
+    );
+    let log = live.stop();
+    let (decode, reasons) = report_row(&log, "decode");
+    assert!(
+        reasons.contains("late"),
+        "decode {decode:?} {reasons}\n{log}"
+    );
+    assert_eq!(
+        live.seen(Kind::Refined),
+        0,
+        "every refined result is late: {:?}",
+        live.outs
+    );
+    live.assert_outputs_sound();
+    live.assert_clean();
 }

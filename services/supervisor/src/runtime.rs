@@ -94,6 +94,9 @@ impl<C: StageCompute> Transform<'_, C> {
             return Ok(false);
         };
         let input = *sample.user_header();
+        // Frames refine lost before this one go out DEGRADED first, keeping the order (this
+        // one too, when its own deadline has passed).
+        self.degrade_due(Some(input.sequence))?;
         if self.live_out && self.live_last.is_some_and(|last| input.sequence <= last) {
             drop(sample);
             let late = match &mut self.fallback {
@@ -114,8 +117,6 @@ impl<C: StageCompute> Transform<'_, C> {
             }
             return Ok(true);
         }
-        // Frames refine lost before this one go out DEGRADED first, keeping the order.
-        self.degrade_due(Some(input.sequence))?;
         if self.ordered && !self.gate.admits(input.sequence, input.ack_floor) {
             tracing::debug!(stage = %self.stage, seq = input.sequence, "out-of-order frame refused (awaiting re-send)");
             // An already published frame means the sender lost track (e.g. a restarted ingest
