@@ -259,3 +259,24 @@ fn a_refine_slower_than_the_deadline_gets_its_late_results_dropped() {
     live.assert_outputs_sound();
     live.assert_clean();
 }
+
+#[test]
+fn after_an_ingest_restart_live_sequence_numbers_keep_increasing() {
+    let mut live = Live::start("ingr", |_| {});
+    assert!(live.wait_for(5, Kind::Refined), "{}", live.pipeline.log());
+    let ingest = live.pipeline.stage_pid("ingest").expect("ingest node");
+    send_signal(ingest, libc::SIGKILL);
+    // The restarted ingest resumes after the last published frame (the supervisor tells it),
+    // so decode, which publishes increasing sequence numbers only, does not wait for it.
+    assert!(
+        live.wait_for(5, Kind::Refined),
+        "no frames after the ingest restart: {:?}\n{}",
+        live.outs,
+        live.pipeline.log()
+    );
+    let log = live.stop();
+    let (ingest, _) = report_row(&log, "ingest");
+    assert!(ingest[3] >= 1, "ingest restarts {ingest:?}\n{log}");
+    live.assert_outputs_sound();
+    live.assert_clean();
+}

@@ -20,6 +20,17 @@ use crate::health::HealthReporter;
 use crate::process::{parent_is, supervisor_pid};
 use crate::runtime::{StageError, StageExit, node_name, waitset_error};
 
+/// Environment variable the supervisor sets for a restarted ingest: the first sequence number
+/// decode has not published (what the progress service would say, were its history at hand).
+/// Live mode resumes there, so sequence numbers keep increasing (decode publishes increasing
+/// sequence numbers only).
+pub const RESUME_AT_ENV: &str = "FLOWSSC_RESUME_AT";
+
+/// The resume point the supervisor passed, if any.
+fn resume_hint() -> Option<u64> {
+    std::env::var(RESUME_AT_ENV).ok()?.parse().ok()
+}
+
 /// Credit and replay bookkeeping of the ingest stage.
 struct Ingest<'a, S: FrameSource> {
     source: S,
@@ -202,6 +213,11 @@ pub fn run_ingest<S: FrameSource>(
         last_progress: Instant::now(),
     };
     ingest.read_progress()?;
+    // Live mode only: dataset mode re-sends from the progress service's acknowledgements.
+    if let Some(seq) = resume_hint().filter(|&s| !ingest.dataset && s > ingest.acked) {
+        ingest.acked = seq;
+        ingest.next = ingest.next.max(seq);
+    }
     ingest.sent_high = ingest.next;
 
     let waitset = WaitSetBuilder::new()

@@ -28,7 +28,7 @@ pub use config::{
     SourceKind, StageConfig, StagesConfig, SupervisorConfig, default_config_text,
 };
 pub use health::HealthReporter;
-pub use ingest::run_ingest;
+pub use ingest::{RESUME_AT_ENV, run_ingest};
 pub use order::{GapCounter, OrderGate};
 pub use process::{
     ProcessError, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,

@@ -178,6 +178,16 @@ impl Ledger {
         }
     }
 
+    /// The highest sequence number any process of `stage` reported as published.
+    pub(crate) fn last_sequence(&self, stage: Stage) -> Option<u64> {
+        let code = stage as u32;
+        self.latest
+            .range((code, 0)..=(code, u32::MAX))
+            .map(|(_, beat)| beat.last_sequence)
+            .filter(|&s| s != u64::MAX)
+            .max()
+    }
+
     /// Adds the counters of every recorded process of `report.stage` to `report`.
     pub(crate) fn add_to(&self, report: &mut StageReport) {
         let code = report.stage as u32;

@@ -15,6 +15,7 @@ use flowssc_wire::{
 };
 
 use crate::config::PipelineConfig;
+use crate::ingest::RESUME_AT_ENV;
 use crate::process::SUPERVISOR_PID_ENV;
 use crate::report::{Ledger, RunReport, StageReport};
 use crate::runtime::{StageError, waitset_error};
@@ -73,19 +74,22 @@ pub struct Launcher {
 }
 
 impl Launcher {
-    fn spawn(&self, stage: Stage) -> Result<Child, SuperviseError> {
-        Command::new(&self.exe)
+    fn spawn(&self, stage: Stage, resume_at: Option<u64>) -> Result<Child, SuperviseError> {
+        let mut command = Command::new(&self.exe);
+        command
             .args(&self.args)
             .arg(stage.name())
             .arg("--config")
             .arg(&self.config_path)
-            .env(SUPERVISOR_PID_ENV, std::process::id().to_string())
-            .spawn()
-            .map_err(|source| SuperviseError::Spawn {
-                stage,
-                exe: self.exe.clone(),
-                source,
-            })
+            .env(SUPERVISOR_PID_ENV, std::process::id().to_string());
+        if let Some(seq) = resume_at {
+            command.env(RESUME_AT_ENV, seq.to_string());
+        }
+        command.spawn().map_err(|source| SuperviseError::Spawn {
+            stage,
+            exe: self.exe.clone(),
+            source,
+        })
     }
 }
 
@@ -157,7 +161,13 @@ impl Supervisor {
     }
 
     fn start(&mut self, index: usize) -> Result<(), SuperviseError> {
-        let child = self.launcher.spawn(self.slots[index].stage)?;
+        let stage = self.slots[index].stage;
+        // A restarted ingest resumes after the last frame decode published (the progress
+        // service's history died with a restarted decode, or is not handed over yet).
+        let resume_at = (stage == Stage::Ingest && !self.slots[index].pids.is_empty())
+            .then(|| self.ledger.last_sequence(Stage::Decode).map(|s| s + 1))
+            .flatten();
+        let child = self.launcher.spawn(stage, resume_at)?;
         let slot = &mut self.slots[index];
         tracing::info!(stage = %slot.stage, pid = child.id(), "stage spawned");
         let now = Instant::now();
