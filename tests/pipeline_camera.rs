@@ -6,7 +6,7 @@
 
 mod pipeline_support;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use flowssc_scene::Calib;
@@ -20,7 +20,7 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
 /// A camera folder: the three demo frames and one image of the wrong size (sorted last), and
 /// the demo calibration as a camera TOML.
-fn camera_folder(dir: &PathBuf) -> PathBuf {
+fn camera_folder(dir: &Path) -> PathBuf {
     let images = dir.join("images");
     std::fs::create_dir_all(&images).unwrap();
     let demo = PathBuf::from(ROOT).join("data/demo/sequences/08");
@@ -37,7 +37,7 @@ fn camera_folder(dir: &PathBuf) -> PathBuf {
     images
 }
 
-fn camera_config(tag: &str, dir: &PathBuf) -> PipelineConfig {
+fn camera_config(tag: &str, dir: &Path) -> PipelineConfig {
     let images = camera_folder(dir);
     let mut c = test_config(tag, 0);
     c.compute = ComputeKind::Model;
@@ -66,9 +66,7 @@ fn a_looping_camera_folder_flows_and_a_wrong_sized_image_is_dropped_and_counted(
     let dir = std::env::temp_dir().join(format!("flowssc-camera-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let config = camera_config("cam", &dir);
-    config
-        .validate(std::path::Path::new("camera test"))
-        .unwrap();
+    config.validate(Path::new("camera test")).unwrap();
     let mut consumer = Consumer::new(&config);
     let pipeline = Pipeline::start(&config);
 
