@@ -14,6 +14,7 @@ mod config;
 mod degrade;
 mod health;
 mod ingest;
+mod launch;
 mod order;
 mod process;
 mod report;
@@ -29,13 +30,14 @@ pub use config::{
 };
 pub use health::HealthReporter;
 pub use ingest::{RESUME_AT_ENV, run_ingest};
+pub use launch::Launcher;
 pub use order::{GapCounter, OrderGate};
 pub use process::{
     ProcessError, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,
 };
 pub use report::{RunReport, StageReport};
 pub use runtime::{StageError, StageExit, node_name, run_transform};
-pub use supervise::{Launcher, RunOutcome, SuperviseError, Supervisor};
+pub use supervise::{RunOutcome, SuperviseError, Supervisor};
 
 use flowssc_wire::{CoarseHop, ImageHop, LabelsHop, LatentHop, Stage};
 

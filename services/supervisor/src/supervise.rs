@@ -5,7 +5,7 @@
 
 use std::os::unix::process::ExitStatusExt;
 use std::path::PathBuf;
-use std::process::{Child, Command};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
 use flowssc_wire::iceoryx2::prelude::*;
@@ -15,8 +15,7 @@ use flowssc_wire::{
 };
 
 use crate::config::PipelineConfig;
-use crate::ingest::RESUME_AT_ENV;
-use crate::process::SUPERVISOR_PID_ENV;
+use crate::launch::{Launcher, signal};
 use crate::report::{Ledger, RunReport, StageReport};
 use crate::runtime::{StageError, waitset_error};
 
@@ -59,37 +58,6 @@ pub enum SuperviseError {
 impl From<flowssc_wire::WireError> for SuperviseError {
     fn from(e: flowssc_wire::WireError) -> Self {
         Self::Stage(e.into())
-    }
-}
-
-/// How to start a stage process: `<exe> <args...> <stage-name> --config <path>`.
-#[derive(Debug, Clone)]
-pub struct Launcher {
-    /// The executable (normally `std::env::current_exe()`, the `flowssc` binary).
-    pub exe: PathBuf,
-    /// Arguments before the stage name (`["stage"]` for `flowssc stage <name>`).
-    pub args: Vec<String>,
-    /// The config file every stage reads.
-    pub config_path: PathBuf,
-}
-
-impl Launcher {
-    fn spawn(&self, stage: Stage, resume_at: Option<u64>) -> Result<Child, SuperviseError> {
-        let mut command = Command::new(&self.exe);
-        command
-            .args(&self.args)
-            .arg(stage.name())
-            .arg("--config")
-            .arg(&self.config_path)
-            .env(SUPERVISOR_PID_ENV, std::process::id().to_string());
-        if let Some(seq) = resume_at {
-            command.env(RESUME_AT_ENV, seq.to_string());
-        }
-        command.spawn().map_err(|source| SuperviseError::Spawn {
-            stage,
-            exe: self.exe.clone(),
-            source,
-        })
     }
 }
 
@@ -136,12 +104,6 @@ pub struct Supervisor {
     launcher: Launcher,
     slots: Vec<Slot>,
     ledger: Ledger,
-}
-
-fn signal(child: &Child, sig: libc::c_int) {
-    // SAFETY: kill() only takes a pid and a signal number; the pid is our own unreaped child, so
-    // it cannot have been recycled for another process.
-    unsafe { libc::kill(child.id() as libc::pid_t, sig) };
 }
 
 impl Supervisor {
