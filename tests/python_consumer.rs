@@ -122,7 +122,12 @@ fn the_python_consumer_sees_every_frame_of_a_live_pipeline() {
         .map(|l| serde_json::from_str(&l.unwrap()).expect("one JSON object per line"))
         .collect();
     let status = child.wait().unwrap();
-    assert!(rust.wait_until(|got| got.len() as u64 >= frames));
+    assert!(
+        rust.wait_until(|got| got.len() as u64 >= frames),
+        "the Rust consumer got {:?}; Python printed {records:?}\n{}",
+        rust.sequences(),
+        pipeline.log()
+    );
     assert!(
         pipeline.wait().is_some_and(|s| s.success()),
         "{}",
