@@ -232,6 +232,25 @@ mod tests {
     }
 
     #[test]
+    fn the_last_sequence_is_the_highest_over_processes_and_ignores_silent_ones() {
+        let mut ledger = Ledger::default();
+        assert_eq!(ledger.last_sequence(Stage::Decode), None);
+        let mut fresh = beat(Stage::Decode, 20, 1, 0, 0);
+        fresh.last_sequence = u64::MAX; // nothing published yet
+        ledger.record(fresh);
+        assert_eq!(ledger.last_sequence(Stage::Decode), None);
+        for (pid, seq) in [(21, 41), (22, 17)] {
+            let mut b = beat(Stage::Decode, pid, 1, 1, 0);
+            b.last_sequence = seq;
+            ledger.record(b);
+        }
+        let mut other = beat(Stage::Refine, 23, 1, 1, 0);
+        other.last_sequence = 99;
+        ledger.record(other);
+        assert_eq!(ledger.last_sequence(Stage::Decode), Some(41));
+    }
+
+    #[test]
     fn the_summary_names_every_count() {
         let mut ingest = StageReport::new(Stage::Ingest);
         ingest.frames_out = 4;
