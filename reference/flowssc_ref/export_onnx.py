@@ -178,7 +178,14 @@ def main() -> None:
     trt = torch.from_numpy(TR.copy())
     with torch.no_grad():
         labels = model.coarse.predict(pre[0][0], pre[0][1], TR)
-        z = model.vae.encode(labels)
+        if "vae_encoder" in stages:
+            z = model.vae.encode(labels)
+        else:
+            # The reference encoder's dense local-window mask needs ~20 GB at edge sizes: without
+            # the encoder stage, the DiT and decoder get a seeded random latent instead.
+            gen = torch.Generator().manual_seed(0)
+            h, w, d = cfg.triplane_size
+            z = torch.randn(h * w + h * d + w * d, cfg.channels, generator=gen)
     # A second label grid: every 7th voxel of a shifted copy relabelled (other tokens, other count).
     labels2 = labels.roll(shifts=1, dims=0).clone()
     flat = labels2.reshape(-1)
