@@ -129,10 +129,14 @@ fn reasons_text(dropped: &[u64; DROP_REASONS]) -> String {
 impl core::fmt::Display for RunReport {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         let dropped = self.dropped();
+        let outcome = match self.outcome {
+            RunOutcome::Finished => "finished",
+            RunOutcome::Stopped => "stopped",
+        };
         writeln!(
             f,
-            "run {:?}: {} frames in, {} out ({} degraded), {} dropped ({}), {} restarts",
-            self.outcome,
+            "run {}: {} frames in, {} out ({} degraded), {} dropped ({}), {} restarts",
+            outcome,
             self.frames_in(),
             self.frames_out(),
             self.frames_degraded(),
