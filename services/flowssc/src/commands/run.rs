@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Args;
-use flowssc_supervisor::{ComputeKind, PipelineConfig, RunOutcome, SourceKind};
+use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, RunOutcome, SourceKind};
 
 use super::stage::supervise;
 
@@ -105,6 +105,8 @@ pub fn run(args: RunArgs) -> Result<()> {
     // The stages read the effective config from a file of this run's own.
     let path = std::env::temp_dir().join(format!("flowssc-run-{}.toml", std::process::id()));
     std::fs::write(&path, config.to_toml())?;
+    // A live pipeline (e.g. a looping camera) runs until SIGINT/SIGTERM: that is its normal end.
+    let live = config.mode == Mode::Live;
     let report = supervise(config, path.clone());
     let _ = std::fs::remove_file(&path);
     let report = report?;
@@ -112,6 +114,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     print!("{report}");
     match report.outcome {
         RunOutcome::Finished => Ok(()),
+        RunOutcome::Stopped if live => Ok(()),
         RunOutcome::Stopped => bail!("pipeline stopped before every frame was written"),
     }
 }
