@@ -411,6 +411,12 @@ impl PipelineConfig {
                 ));
             }
         }
+        if self.model.png && self.model.out.is_none() {
+            return Err(invalid(
+                "model.png",
+                "pictures need an output root (model.out), found none".into(),
+            ));
+        }
         if self.source.kind == SourceKind::Camera && self.source.camera.is_none() {
             return Err(invalid(
                 "source.camera",
@@ -476,6 +482,27 @@ mod tests {
         c.source.image_shape = [3, 377, 1241];
         let err = c.validate(Path::new("p.toml")).unwrap_err().to_string();
         assert!(err.contains("source.image-shape"), "{err}");
+    }
+
+    #[test]
+    fn a_camera_needs_its_calibration_and_pictures_need_an_output() {
+        let mut c = PipelineConfig::default();
+        c.source.kind = SourceKind::Camera;
+        let err = c.validate(Path::new("p.toml")).unwrap_err().to_string();
+        assert!(err.contains("source.camera"), "{err}");
+        c.source.camera = Some(PathBuf::from("cam.toml"));
+        c.validate(Path::new("p.toml")).unwrap();
+        c.model.png = true;
+        let err = c.validate(Path::new("p.toml")).unwrap_err().to_string();
+        assert!(err.contains("model.png"), "{err}");
+        c.model.out = Some(PathBuf::from("out"));
+        c.validate(Path::new("p.toml")).unwrap();
+        let text = c.to_toml();
+        assert!(text.contains("loop = false") && text.contains("camera = \"cam.toml\""));
+        assert_eq!(
+            PipelineConfig::from_toml(&text, Path::new("p.toml")).unwrap(),
+            c
+        );
     }
 
     #[test]
