@@ -2,8 +2,8 @@
 //! while idle, while holding a received sample, and while holding a half-written loaned
 //! sample, in repeated cycles. Each kill lands deterministically (the stage holds the frame
 //! after touching a marker file; the test kills the pid the marker names). The run still
-//! delivers every frame exactly as the single-process chain computes it, in order, finishes,
-//! and leaves nothing in /dev/shm.
+//! delivers every frame exactly once, as the single-process chain computes it, in order,
+//! finishes, and leaves nothing in /dev/shm.
 
 mod pipeline_support;
 
@@ -99,6 +99,7 @@ fn stages_killed_idle_holding_input_and_mid_write_lose_no_frame() {
             );
             for victim in &kill.idle_victims {
                 let pid = pipeline.stage_pid(victim).expect("stage node");
+                receive_before_a_kill(&mut consumer);
                 send_signal(pid, libc::SIGKILL);
                 killed += 1;
                 // Next victim only once this one is back, so each kill hits a served pipeline.
@@ -109,6 +110,7 @@ fn stages_killed_idle_holding_input_and_mid_write_lose_no_frame() {
                 );
             }
         }
+        receive_before_a_kill(&mut consumer);
         send_signal(holder, libc::SIGKILL);
         killed += 1;
     }
@@ -123,18 +125,13 @@ fn stages_killed_idle_holding_input_and_mid_write_lose_no_frame() {
         "supervisor: {status:?}\n{log}"
     );
     assert_eq!(log.matches("stage failed").count(), killed, "{log}");
-    // Every frame at least once, each run of re-sent frames in order. Duplicates are allowed
-    // here: see the ignored test below for the known case that re-sends the whole prefix.
-    let delivered: std::collections::BTreeSet<u64> = consumer.sequences().into_iter().collect();
+    // Every frame exactly once, in order: the consumer connected to every decode process
+    // before it was killed, and each restarted ingest resumes after the last frame decode
+    // published, also where decode was restarted just before.
     assert_eq!(
-        delivered.into_iter().collect::<Vec<_>>(),
+        consumer.sequences(),
         (0..frames).collect::<Vec<_>>(),
-        "{log}"
-    );
-    let (_, duplicates) = consumer.deduplicated();
-    assert!(
-        duplicates <= decode_kills,
-        "{duplicates} re-sent duplicates\n{log}"
+        "{decode_kills} decode kills\n{log}"
     );
     for f in &consumer.frames {
         assert!(
@@ -145,6 +142,15 @@ fn stages_killed_idle_holding_input_and_mid_write_lose_no_frame() {
     }
     assert_clean(&config, consumer);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Receives what the output holds so far, as a consumer that keeps receiving would have: it
+/// connects the consumer to the current decode process, whose queued samples it then keeps
+/// even if that process dies (iceoryx2 connects a subscriber only when it receives; the
+/// samples of a decode it never connected to are lost with it, see
+/// shared/wire/tests/vanished_publisher.rs).
+fn receive_before_a_kill(consumer: &mut Consumer) {
+    consumer.wait_until(|_| true);
 }
 
 /// Waits (bounded) until a process other than `old` serves `stage`.
@@ -162,12 +168,11 @@ fn wait_for_restart(pipeline: &Pipeline, stage: &str, old: i32) -> bool {
     false
 }
 
-/// KNOWN BUG (ignored until fixed in the ingest/progress design): the progress service's history
-/// lives in decode's publisher, so after decode restarts and before it acknowledges a frame, a
-/// restarted ingest finds no history and starts again from frame 0: every frame is delivered
-/// again (correct bits, but duplicates, not flagged REPLAYED). Found by the test above.
+/// The progress service's history lives in decode's publisher and reaches a new subscriber
+/// only when that publisher next sends, so after decode restarts and before it acknowledges a
+/// frame, a restarted ingest finds no history; it resumes at the supervisor's hint (the last
+/// frame decode published, from the heartbeats) instead of re-sending from frame 0.
 #[test]
-#[ignore = "known bug: a restarted ingest re-sends from frame 0 when decode restarted first"]
 fn ingest_restarted_after_decode_resumes_after_the_last_acknowledged_frame() {
     let frames = 30;
     let mut config = test_config("kill2", frames);

@@ -22,8 +22,11 @@ use crate::runtime::{StageError, StageExit, node_name, waitset_error};
 
 /// Environment variable the supervisor sets for a restarted ingest: the first sequence number
 /// decode has not published (what the progress service would say, were its history at hand).
-/// Live mode resumes there, so sequence numbers keep increasing (decode publishes increasing
-/// sequence numbers only).
+/// Both modes resume there: live mode so sequence numbers keep increasing (decode publishes
+/// increasing sequence numbers only), dataset mode so frames decode already published are not
+/// sent again (iceoryx2 0.10 hands the progress history to a new subscriber only once decode's
+/// publisher next sends or updates its connections, so a restarted ingest whose decode was
+/// restarted too, and has acknowledged nothing yet, would otherwise start again at frame 0).
 pub const RESUME_AT_ENV: &str = "FLOWSSC_RESUME_AT";
 
 /// The resume point the supervisor passed, if any.
@@ -176,7 +179,8 @@ impl<S: FrameSource> Ingest<'_, S> {
 
 /// Runs the ingest stage until the source is exhausted (and, in dataset mode, every frame is
 /// acknowledged), SIGTERM/SIGINT, or the supervisor's death. A restarted ingest resumes after
-/// the last acknowledged frame (the progress service keeps it as history).
+/// the last acknowledged frame: the later of the progress service's history and the
+/// supervisor's [`RESUME_AT_ENV`] hint.
 pub fn run_ingest<S: FrameSource>(
     config: &PipelineConfig,
     source: S,
@@ -213,8 +217,8 @@ pub fn run_ingest<S: FrameSource>(
         last_progress: Instant::now(),
     };
     ingest.read_progress()?;
-    // Live mode only: dataset mode re-sends from the progress service's acknowledgements.
-    if let Some(seq) = resume_hint().filter(|&s| !ingest.dataset && s > ingest.acked) {
+    // The progress history may not be handed over yet (see RESUME_AT_ENV).
+    if let Some(seq) = resume_hint().filter(|&s| s > ingest.acked) {
         ingest.acked = seq;
         ingest.next = ingest.next.max(seq);
     }

@@ -204,6 +204,12 @@ pub(crate) fn notify(notifier: &Notifier<ipc::Service>, name: &str) -> Result<()
 
 /// Receives tensors in place from shared memory; attach [`TensorSubscriber::listener`] to a
 /// `WaitSet` to block until one arrives.
+///
+/// Keep receiving: iceoryx2 0.10 connects a subscriber to a new publisher (e.g. a restarted
+/// stage's) only in `receive()`. Samples a publisher sent before this subscriber's first
+/// `receive()` after the publisher appeared are lost once that publisher is gone (its process
+/// died and was cleaned up), although its `send()` counted this subscriber; once connected, the
+/// subscriber keeps every queued sample of a publisher that dies.
 pub struct TensorSubscriber<H: Hop> {
     name: String,
     subscriber: Subscriber<ipc::Service, [H::Elem], FrameHeader>,
