@@ -280,3 +280,24 @@ fn after_an_ingest_restart_live_sequence_numbers_keep_increasing() {
     live.assert_outputs_sound();
     live.assert_clean();
 }
+
+#[test]
+fn after_a_decode_restart_live_sequence_numbers_keep_increasing() {
+    let mut live = Live::start("decr", |_| {});
+    assert!(live.wait_for(5, Kind::Refined), "{}", live.pipeline.log());
+    let decode = live.pipeline.stage_pid("decode").expect("decode node");
+    send_signal(decode, libc::SIGKILL);
+    // The restarted decode continues after the last frame its predecessor published (the
+    // supervisor tells it), so no sequence number goes out twice.
+    assert!(
+        live.wait_for(5, Kind::Refined),
+        "no frames after the decode restart: {:?}\n{}",
+        live.outs,
+        live.pipeline.log()
+    );
+    let log = live.stop();
+    let (decode, _) = report_row(&log, "decode");
+    assert!(decode[3] >= 1, "decode restarts {decode:?}\n{log}");
+    live.assert_outputs_sound();
+    live.assert_clean();
+}

@@ -27,10 +27,11 @@ use crate::runtime::{StageError, StageExit, node_name, waitset_error};
 /// sent again (iceoryx2 0.10 hands the progress history to a new subscriber only once decode's
 /// publisher next sends or updates its connections, so a restarted ingest whose decode was
 /// restarted too, and has acknowledged nothing yet, would otherwise start again at frame 0).
+/// A restarted decode gets it too: in live mode it publishes only later sequence numbers.
 pub const RESUME_AT_ENV: &str = "FLOWSSC_RESUME_AT";
 
 /// The resume point the supervisor passed, if any.
-fn resume_hint() -> Option<u64> {
+pub(crate) fn resume_hint() -> Option<u64> {
     std::env::var(RESUME_AT_ENV).ok()?.parse().ok()
 }
 

@@ -279,7 +279,11 @@ pub fn run_transform<C: StageCompute>(
         checksum: config.flow.checksum,
         gate: OrderGate::default(),
         gaps: GapCounter::default(),
-        live_last: None,
+        // A restarted decode in live mode continues after its predecessor's last frame.
+        live_last: (last && config.mode == Mode::Live)
+            .then(crate::ingest::resume_hint)
+            .flatten()
+            .and_then(|next| next.checked_sub(1)),
         fallback,
     };
 

@@ -125,8 +125,11 @@ impl Supervisor {
     fn start(&mut self, index: usize) -> Result<(), SuperviseError> {
         let stage = self.slots[index].stage;
         // A restarted ingest resumes after the last frame decode published (the progress
-        // service's history died with a restarted decode, or is not handed over yet).
-        let resume_at = (stage == Stage::Ingest && !self.slots[index].pids.is_empty())
+        // service's history died with a restarted decode, or is not handed over yet); a
+        // restarted decode learns it too, so in live mode it never publishes a sequence
+        // number its predecessor already published (e.g. a late result of a DEGRADED frame).
+        let restarted = !self.slots[index].pids.is_empty();
+        let resume_at = (restarted && matches!(stage, Stage::Ingest | Stage::Decode))
             .then(|| self.ledger.last_sequence(Stage::Decode).map(|s| s + 1))
             .flatten();
         let child = self.launcher.spawn(stage, resume_at)?;
