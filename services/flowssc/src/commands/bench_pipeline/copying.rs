@@ -23,7 +23,7 @@ use flowssc_supervisor::{
 };
 use flowssc_wire::{FrameHeader, Hop, LabelsHop, Stage};
 
-use super::measurement::{FrameRecord, ProcSampler, cpu_seconds};
+use super::measurement::{FrameRecord, ProcSampler, cpu_seconds, reap};
 use super::pipelined::PATIENCE;
 use super::report::LayoutRun;
 use super::setup::{BenchSetup, HOPS};
@@ -76,18 +76,30 @@ pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
         Ok(records)
     })();
     let mut failed = Vec::new();
+    let mut reaped = Vec::new();
     for (stage, mut child) in children {
         if outcome.is_err() {
             let _ = child.kill();
         }
-        match child.wait() {
-            Ok(status) if status.success() => {}
-            Ok(status) => failed.push(format!("{stage} {status}")),
+        match reap(&mut child, stage.name()) {
+            Ok((status, usage)) => {
+                reaped.push(usage);
+                if !status.success() {
+                    failed.push(format!("{stage} {status}"));
+                }
+            }
             Err(e) => failed.push(format!("{stage} {e}")),
         }
     }
     let wall_s = start.elapsed().as_secs_f64();
-    let (processes, _) = sampler.finish();
+    // The kernel's final figures for every stage; the sampler for anything else it saw.
+    let (sampled, _) = sampler.finish();
+    let others: Vec<_> = sampled
+        .into_iter()
+        .filter(|s| !reaped.iter().any(|p| p.pid == s.pid))
+        .collect();
+    let mut processes = reaped;
+    processes.extend(others);
     let records = outcome?;
     if !failed.is_empty() {
         bail!("copying layout: stages failed: {}", failed.join(", "));

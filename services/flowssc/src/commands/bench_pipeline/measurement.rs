@@ -246,6 +246,42 @@ pub fn peak_rss_mib(pid: &str) -> Option<f64> {
     Some(kib / 1024.0)
 }
 
+/// Waits for `child` and returns its exit status with its final usage from the kernel
+/// (`wait4`'s rusage): exact even for a child that lived shorter than one sampling period.
+pub fn reap(
+    child: &mut std::process::Child,
+    role: &str,
+) -> std::io::Result<(std::process::ExitStatus, ProcessUsage)> {
+    use std::os::unix::process::ExitStatusExt;
+    let pid = child.id();
+    let mut status: libc::c_int = 0;
+    // SAFETY: rusage is plain old data that wait4 fills in; zeroed is a valid value.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    loop {
+        // SAFETY: `pid` is our own unreaped child (std's `Child` has not waited for it), and
+        // both out-pointers point at live locals of the right types.
+        let got = unsafe { libc::wait4(pid as libc::pid_t, &mut status, 0, &mut usage) };
+        if got == pid as libc::pid_t {
+            break;
+        }
+        let err = std::io::Error::last_os_error();
+        if err.kind() != std::io::ErrorKind::Interrupted {
+            return Err(err);
+        }
+    }
+    let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    Ok((
+        std::process::ExitStatus::from_raw(status),
+        ProcessUsage {
+            role: role.to_owned(),
+            pid,
+            cpu_s: seconds(usage.ru_utime) + seconds(usage.ru_stime),
+            // Linux reports ru_maxrss in KiB.
+            peak_rss_mib: usage.ru_maxrss as f64 / 1024.0,
+        },
+    ))
+}
+
 /// The living children of process `parent`.
 fn children(parent: u32) -> Vec<ProcessUsage> {
     let Ok(dir) = std::fs::read_dir("/proc") else {
