@@ -55,13 +55,15 @@ fn checksums(layout: &Value) -> BTreeMap<u64, String> {
         .collect()
 }
 
-/// Runs `flowssc bench pipeline --json` on `data` with its own prefix; returns the report.
-fn bench(data: &str, tag: &str) -> Value {
+/// Runs `flowssc bench pipeline --json` on `data` with its own prefix and `warmup` warm-up
+/// frames; returns the report.
+fn bench(data: &str, tag: &str, warmup: u64) -> Value {
     let prefix = format!("fbp{}{tag}_", std::process::id());
     let frames = FRAMES.to_string();
     let out = Command::new(BIN)
         .args(["bench", "pipeline", "--model", "tiny", "--json"])
         .args(["--frames", &frames, "--prefix", &prefix, "--data", data])
+        .args(["--warmup", &warmup.to_string()])
         .current_dir(ROOT)
         .env("FLOWSSC_LOG", "warn")
         .output()
@@ -161,10 +163,16 @@ fn check(report: &Value) -> Vec<(String, BTreeMap<u64, String>)> {
 
 #[test]
 fn bench_pipeline_json_is_complete_and_consistent() {
-    let report = bench(&format!("{ROOT}/data/demo"), "ok");
+    let report = bench(&format!("{ROOT}/data/demo"), "ok", 2);
+    assert_eq!(report["warmup"].as_u64(), Some(2));
+    assert_eq!(report["frames_requested"].as_u64(), Some(FRAMES));
     let outputs = check(&report);
-    for (name, sums) in &outputs {
-        assert_eq!(sums.len() as u64, FRAMES, "{name}: every frame delivered");
+    for ((name, sums), l) in outputs.iter().zip(report["layouts"].as_array().unwrap()) {
+        // The two warm-up frames (sequences 0 and 1) run but are left out of the statistics.
+        let measured: Vec<u64> = sums.keys().copied().collect();
+        assert_eq!(measured, (2..2 + FRAMES).collect::<Vec<_>>(), "{name}");
+        let first = l["first_frame_e2e_ms"].as_f64();
+        assert!(first.is_some_and(|ms| ms > 0.0), "{name}: {first:?}");
     }
     // Looped frames have their own frame ids (their own noise), so the grids differ.
     let distinct: std::collections::BTreeSet<&String> = outputs[0].1.values().collect();
@@ -192,7 +200,7 @@ fn an_unreadable_frame_is_dropped_with_its_reason_in_every_layout() {
         };
         std::fs::write(seq.join(format!("image_2/{frame}.png")), &png[..keep]).unwrap();
     }
-    let report = bench(root.to_str().unwrap(), "bad");
+    let report = bench(root.to_str().unwrap(), "bad", 0);
     let outputs = check(&report);
     for (l, (name, sums)) in report["layouts"].as_array().unwrap().iter().zip(&outputs) {
         assert_eq!(

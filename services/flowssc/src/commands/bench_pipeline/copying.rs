@@ -23,7 +23,7 @@ use flowssc_supervisor::{
 };
 use flowssc_wire::{FrameHeader, Hop, LabelsHop, Stage};
 
-use super::measurement::{FrameRecord, ProcSampler, cpu_seconds, reap};
+use super::measurement::{FrameRecord, ProcSampler, own_cpu_seconds, reap};
 use super::pipelined::PATIENCE;
 use super::report::LayoutRun;
 use super::setup::{BenchSetup, HOPS};
@@ -51,7 +51,7 @@ pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let labels_path = socket(&dir, LabelsHop::NAME);
     let listener = listen(Stage::Decode, &labels_path)?;
-    let cpu0 = cpu_seconds("self").map_or(0.0, |c| c.0);
+    let cpu0 = own_cpu_seconds();
     let start = Instant::now();
     let sampler = ProcSampler::start(None, Duration::from_millis(50));
     let mut children = Vec::new();
@@ -108,7 +108,7 @@ pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
         name: "copying",
         records,
         wall_s,
-        bench_cpu_s: cpu_seconds("self").map_or(0.0, |c| c.0) - cpu0,
+        bench_cpu_s: own_cpu_seconds() - cpu0,
         processes,
         shm_peak: None,
         shm_left: None,

@@ -113,14 +113,15 @@ pub struct Delivery {
 }
 
 impl Delivery {
-    /// Sorts `records` for a run of `frames` frames.
-    pub fn from_records(records: Vec<FrameRecord>, frames: u64) -> Self {
+    /// Sorts `records` of the sequence numbers in `measured` (others, e.g. warm-up frames,
+    /// are left out).
+    pub fn from_records(records: Vec<FrameRecord>, measured: std::ops::Range<u64>) -> Self {
         let mut seen = BTreeMap::new();
         for r in records {
             seen.entry(r.header.sequence).or_insert(r);
         }
         let mut out = Self::default();
-        for seq in 0..frames {
+        for seq in measured {
             match seen.remove(&seq) {
                 Some(r) if r.header.is_dropped() => {
                     let reason = r.header.reason();
@@ -222,6 +223,22 @@ pub fn shm_files(prefix: &str) -> ShmPeak {
     peak
 }
 
+/// User + system CPU seconds of this process so far, from `getrusage` (microsecond
+/// resolution, where `/proc/self/stat` counts 10 ms ticks).
+pub fn own_cpu_seconds() -> f64 {
+    // SAFETY: rusage is plain old data; zeroed is a valid value for getrusage to overwrite.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: RUSAGE_SELF is valid and `usage` is a live, writable rusage.
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
+        return 0.0;
+    }
+    timeval_s(usage.ru_utime) + timeval_s(usage.ru_stime)
+}
+
+fn timeval_s(t: libc::timeval) -> f64 {
+    t.tv_sec as f64 + t.tv_usec as f64 * 1e-6
+}
+
 /// User + system CPU seconds of a process from `/proc/<pid>/stat` (`self` for this process),
 /// with its parent pid.
 pub fn cpu_seconds(pid: &str) -> Option<(f64, u32)> {
@@ -269,13 +286,12 @@ pub fn reap(
             return Err(err);
         }
     }
-    let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
     Ok((
         std::process::ExitStatus::from_raw(status),
         ProcessUsage {
             role: role.to_owned(),
             pid,
-            cpu_s: seconds(usage.ru_utime) + seconds(usage.ru_stime),
+            cpu_s: timeval_s(usage.ru_utime) + timeval_s(usage.ru_stime),
             // Linux reports ru_maxrss in KiB.
             peak_rss_mib: usage.ru_maxrss as f64 / 1024.0,
         },
@@ -357,10 +373,15 @@ mod tests {
             }
             FrameRecord::now(header, &[1, 2, 3])
         };
-        let d = Delivery::from_records(vec![rec(0, false), rec(0, false), rec(2, true)], 4);
+        let d = Delivery::from_records(vec![rec(0, false), rec(0, false), rec(2, true)], 0..4);
         assert_eq!(d.grids.keys().copied().collect::<Vec<_>>(), [0]);
         assert_eq!(d.dropped.get("missing"), Some(&2));
         assert_eq!(d.dropped.get(DropReason::SourceRead.name()), Some(&1));
+        // Warm-up frames (here sequences 0 and 1) are left out entirely.
+        let d = Delivery::from_records(vec![rec(0, false), rec(2, true), rec(3, false)], 2..5);
+        assert_eq!(d.grids.keys().copied().collect::<Vec<_>>(), [3]);
+        assert_eq!(d.dropped.get(DropReason::SourceRead.name()), Some(&1));
+        assert_eq!(d.dropped.get("missing"), Some(&1));
     }
 
     #[test]

@@ -45,9 +45,14 @@ pub struct PipelineArgs {
     /// Sampler steps; default: the config's `model.steps`.
     #[arg(long)]
     pub steps: Option<u32>,
-    /// Frames per layout.
+    /// Frames per layout that are measured.
     #[arg(long, default_value_t = 30)]
     pub frames: u64,
+    /// Frames run through each layout before the measured ones and left out of every
+    /// statistic (first-frame page faults, lazy connections, cold caches); the first one's
+    /// end-to-end latency is reported as `first_frame_e2e_ms`.
+    #[arg(long, default_value_t = 2)]
+    pub warmup: u64,
     /// Paced input: frames per second offered to each layout (steady input, for latency);
     /// default: as fast as each layout accepts (for throughput).
     #[arg(long)]

@@ -12,7 +12,7 @@ use flowssc_wire::{
     LabelsHop, TensorSubscriber, create_node, open_tensor_service, release_namespace,
 };
 
-use super::measurement::{FrameRecord, ProcSampler, cpu_seconds, shm_files};
+use super::measurement::{FrameRecord, ProcSampler, own_cpu_seconds, shm_files};
 use super::report::LayoutRun;
 use super::setup::BenchSetup;
 
@@ -30,7 +30,7 @@ pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
             transport.prefix
         );
     }
-    let cpu0 = cpu_seconds("self").map_or(0.0, |c| c.0);
+    let cpu0 = own_cpu_seconds();
     let start = Instant::now();
     let sampler = ProcSampler::start(Some(transport.prefix.clone()), Duration::from_millis(50));
     let outcome = (|| -> Result<_> {
@@ -65,7 +65,7 @@ pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
         name: "pipelined",
         records,
         wall_s,
-        bench_cpu_s: cpu_seconds("self").map_or(0.0, |c| c.0) - cpu0,
+        bench_cpu_s: own_cpu_seconds() - cpu0,
         processes,
         shm_peak: Some(shm_peak),
         shm_left: Some(left),

@@ -102,8 +102,12 @@ pub struct FrameChecksum {
 pub struct LayoutReport {
     /// "pipelined", "sequential" or "copying".
     pub name: &'static str,
-    /// Output grids delivered (= frames requested - dropped.total).
+    /// Output grids delivered among the measured frames (= frames requested - dropped.total).
     pub frames: u64,
+    /// End-to-end latency of the very first (warm-up) frame, ms: the cold start a freshly
+    /// started pipeline pays once (absent when there was no warm-up or it was dropped).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub first_frame_e2e_ms: Option<f64>,
     /// Dropped frames.
     pub dropped: Dropped,
     /// `frames` over `measured_s`.
@@ -162,8 +166,10 @@ pub struct Targets {
 pub struct BenchReport {
     /// Model config name.
     pub model: String,
-    /// Frames each layout ran.
+    /// Measured frames each layout ran (after the warm-up).
     pub frames_requested: u64,
+    /// Warm-up frames each layout ran first, left out of the statistics.
+    pub warmup: u64,
     /// The layouts, in the order they ran.
     pub layouts: Vec<LayoutReport>,
     /// The targets.
@@ -173,7 +179,12 @@ pub struct BenchReport {
 impl LayoutReport {
     /// Summarises one layout's run.
     pub fn new(run: LayoutRun, setup: &BenchSetup) -> Self {
-        let delivery = Delivery::from_records(run.records, setup.frames);
+        let first_frame_e2e_ms = run
+            .records
+            .iter()
+            .find(|r| r.header.sequence == 0 && !r.header.is_dropped())
+            .map(FrameRecord::end_to_end_ms);
+        let delivery = Delivery::from_records(run.records, setup.warmup..setup.frames);
         let grids: Vec<&FrameRecord> = delivery.grids.values().collect();
         let col =
             |f: &dyn Fn(&FrameRecord) -> f64| Percentiles::of(grids.iter().map(|r| f(r)).collect());
@@ -255,6 +266,7 @@ impl LayoutReport {
         Self {
             name: run.name,
             frames,
+            first_frame_e2e_ms: first_frame_e2e_ms.filter(|_| setup.warmup > 0),
             dropped: Dropped {
                 total: delivery.dropped.values().sum(),
                 reasons: delivery.dropped,
@@ -318,7 +330,8 @@ impl BenchReport {
         };
         Self {
             model: setup.model.clone(),
-            frames_requested: setup.frames,
+            frames_requested: setup.frames - setup.warmup,
+            warmup: setup.warmup,
             layouts,
             targets,
         }

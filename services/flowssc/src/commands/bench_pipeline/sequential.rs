@@ -12,7 +12,7 @@ use flowssc_refine::ModelRefine;
 use flowssc_supervisor::{FrameSource, StageCompute};
 use flowssc_wire::{FrameHeader, Hop, ImageHop, Stage, now_ns};
 
-use super::measurement::{FrameRecord, cpu_seconds};
+use super::measurement::{FrameRecord, own_cpu_seconds};
 use super::report::LayoutRun;
 use super::setup::BenchSetup;
 
@@ -27,9 +27,13 @@ pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
     let mut image: Vec<<ImageHop as Hop>::Elem> = Vec::new();
     let (mut coarse_out, mut latent, mut labels) = (Vec::new(), Vec::new(), Vec::new());
     let mut records = Vec::new();
-    let cpu0 = cpu_seconds("self").map_or(0.0, |c| c.0);
+    let mut cpu0 = own_cpu_seconds();
     let start = Instant::now();
     for seq in 0..setup.frames {
+        if seq == setup.warmup {
+            // The stage CPU per frame (the ideal throughput's basis) counts measured frames only.
+            cpu0 = own_cpu_seconds();
+        }
         if setup.rate_hz > 0.0 {
             let due = start + Duration::from_secs_f64(seq as f64 / setup.rate_hz);
             std::thread::sleep(due.saturating_duration_since(Instant::now()));
@@ -64,7 +68,7 @@ pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
         name: "sequential",
         records,
         wall_s: start.elapsed().as_secs_f64(),
-        bench_cpu_s: cpu_seconds("self").map_or(0.0, |c| c.0) - cpu0,
+        bench_cpu_s: own_cpu_seconds() - cpu0,
         processes: Vec::new(),
         shm_peak: None,
         shm_left: None,

@@ -22,8 +22,10 @@ pub struct BenchSetup {
     pub config_path: PathBuf,
     /// Scratch folder (looped dataset, config, sockets); removed on drop.
     pub work: PathBuf,
-    /// Frames each layout runs.
+    /// Frames each layout runs: `warmup` first, then the measured ones.
     pub frames: u64,
+    /// Leading frames left out of the statistics.
+    pub warmup: u64,
     /// Model config name.
     pub model: String,
     /// Input rate, frames/s (0 = as fast as each layout accepts).
@@ -77,7 +79,7 @@ impl BenchSetup {
             .clone()
             .unwrap_or_else(|| config.source.root.clone());
         let root = work.join("data");
-        loop_dataset(&data, &root, args.frames)?;
+        loop_dataset(&data, &root, args.warmup + args.frames)?;
 
         config.compute = ComputeKind::Model;
         config.mode = Mode::Dataset;
@@ -115,7 +117,8 @@ impl BenchSetup {
             config,
             config_path,
             work,
-            frames: args.frames,
+            frames: args.warmup + args.frames,
+            warmup: args.warmup,
             model: cfg.name.clone(),
             rate_hz: args.rate.unwrap_or(0.0),
             hop_bytes: [image as u64, voxels as u64, latent as u64, voxels as u64],

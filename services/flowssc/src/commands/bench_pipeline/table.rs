@@ -18,9 +18,10 @@ impl BenchReport {
     fn write_table(&self, s: &mut String) -> std::fmt::Result {
         writeln!(
             s,
-            "flowssc bench pipeline: model {}, {} frames per layout, input {}",
+            "flowssc bench pipeline: model {}, {} frames per layout (after {} warm-up), input {}",
             self.model,
             self.frames_requested,
+            self.warmup,
             if self.targets.rate_hz > 0.0 {
                 format!("paced at {} Hz", self.targets.rate_hz)
             } else {
@@ -29,8 +30,8 @@ impl BenchReport {
         )?;
         writeln!(
             s,
-            "\n{:<11} {:>6} {:>5} {:>7} {:>7}  {:<30} per-stage p50 ms (ingest/coarse/refine/decode)",
-            "layout", "frames", "drops", "fps", "steady", "e2e ms p50/p90/p99/max"
+            "\n{:<11} {:>6} {:>5} {:>7} {:>7}  {:<30} {:>9}  per-stage p50 ms (ingest/coarse/refine/decode)",
+            "layout", "frames", "drops", "fps", "steady", "e2e ms p50/p90/p99/max", "1st frame"
         )?;
         for l in &self.layouts {
             let e = &l.e2e_ms;
@@ -40,13 +41,15 @@ impl BenchReport {
                 .collect();
             writeln!(
                 s,
-                "{:<11} {:>6} {:>5} {:>7.2} {:>7.2}  {:<30} {}",
+                "{:<11} {:>6} {:>5} {:>7.2} {:>7.2}  {:<30} {:>9}  {}",
                 l.name,
                 l.frames,
                 l.dropped.total,
                 l.throughput_fps,
                 l.steady_fps,
                 format!("{:.1}/{:.1}/{:.1}/{:.1}", e.p50, e.p90, e.p99, e.max),
+                l.first_frame_e2e_ms
+                    .map_or("-".to_owned(), |ms| format!("{ms:.1}")),
                 st.join("/")
             )?;
         }
