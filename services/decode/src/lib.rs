@@ -3,12 +3,16 @@
 //! `model.out` it also writes `OUT/sequences/SS/predictions/NNNNNN.label` (mapped to the
 //! 256 x 256 x 32 dataset grid, exactly as `flowssc infer` does) and, with `model.png`,
 //! `OUT/sequences/SS/render/NNNNNN.png` on a render thread off the publish path; it prints each
-//! frame's stage latencies (the run's summary is the supervisor's `RunReport`).
+//! frame's stage latencies (the run's summary is the supervisor's `RunReport`). A frame published
+//! DEGRADED (live mode, `flow.frame-deadline`) gets its coarse labels written the same way, and
+//! every output frame gets a row in `OUT/sequences/SS/frames.csv` (see [`manifest`]).
 
 mod files;
+pub mod manifest;
 mod render;
 
 pub use files::{DATASET_GRID, LabelWriter, to_dataset_grid, to_dataset_grid_into};
+pub use manifest::{FrameStatus, MANIFEST_NAME, Manifest, ManifestRow, read_manifest};
 pub use render::Renderer;
 
 use std::path::PathBuf;
@@ -18,8 +22,12 @@ use flowssc_kernels::Isa;
 use flowssc_model::nn::Loader;
 use flowssc_model::vae::Decoder;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
-use flowssc_supervisor::{ComputeError, PipelineConfig, SetupError, SourceKind, StageCompute};
-use flowssc_wire::{DropReason, FrameHeader, LabelsHop, LatentHop, MODEL_ID_LEN, Stage, now_ns};
+use flowssc_supervisor::{
+    ComputeError, PipelineConfig, RESUME_AT_ENV, SetupError, SourceKind, StageCompute,
+};
+use flowssc_wire::{
+    DropReason, FrameHeader, LabelsHop, LatentHop, MODEL_ID_LEN, Stage, flags, now_ns,
+};
 
 /// The decode stage compute.
 pub struct ModelDecode {
@@ -30,6 +38,8 @@ pub struct ModelDecode {
     model_id: [u8; MODEL_ID_LEN],
     out: Option<KittiRoot>,
     labels: LabelWriter,
+    /// The frame manifest (with `model.out`).
+    manifest: Option<Manifest>,
     /// Pictures (`model.png` with `model.out`).
     renderer: Option<Renderer>,
     /// Camera images for the pictures (a KITTI source with the built-in coarse predictor).
@@ -42,10 +52,26 @@ impl ModelDecode {
         let flowssc_coarse::LoadedModel { cfg, file, id } =
             flowssc_coarse::load_model(&config.model, Stage::Decode)?;
         let loader = Loader::new(&file, cfg.runtime.dtype);
-        let decoder = Decoder::new(&cfg, &loader).map_err(|e| SetupError {
+        let setup = |message: String| SetupError {
             stage: Stage::Decode,
-            message: e.to_string(),
-        })?;
+            message,
+        };
+        let decoder = Decoder::new(&cfg, &loader).map_err(|e| setup(e.to_string()))?;
+        let manifest = config
+            .model
+            .out
+            .as_ref()
+            .map(|p| Manifest::new(KittiRoot::new(p)));
+        // The run's first decode process starts the manifests afresh; a restarted one (the
+        // supervisor passes it a resume point) appends.
+        if let Some(manifest) = &manifest
+            && std::env::var_os(RESUME_AT_ENV).is_none()
+        {
+            let seqs = source_sequences(config).map_err(setup)?;
+            manifest
+                .start_afresh(seqs.iter().map(String::as_str))
+                .map_err(setup)?;
+        }
         Ok(Self {
             decoder: Box::new(decoder),
             isa: Isa::active(),
@@ -58,6 +84,7 @@ impl ModelDecode {
                 .as_ref()
                 .map(|p: &PathBuf| KittiRoot::new(p)),
             labels: LabelWriter::new(cfg.grid.size),
+            manifest,
             renderer: (config.model.png && config.model.out.is_some()).then(Renderer::new),
             camera_root: (config.source.kind == SourceKind::Kitti
                 && config.model.coarse_from.is_none())
@@ -125,13 +152,62 @@ impl StageCompute for ModelDecode {
             .map_err(|e| fail(e.to_string()))?;
         out_header.set_shape(&self.grid);
         out_header.model_id = self.model_id;
-        let mut written = String::from("(not written)");
-        if let Some(out) = &self.out {
-            let frame = u32::try_from(in_header.frame_id)
-                .map_err(|_| fail("frame id exceeds u32".into()))?;
-            let (seq, frame) = (sequence_name(in_header.scene), frame_name(frame));
+        let written = self
+            .write_frame(in_header, output, FrameStatus::Ok)
+            .map_err(fail)?;
+        let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
+        self.report(in_header, decode_ms, &written);
+        Ok(())
+    }
+
+    fn passed_on(&mut self, header: &FrameHeader, output: &[u8]) -> Result<(), ComputeError> {
+        let status = if header.is_dropped() {
+            FrameStatus::Dropped(header.reason())
+        } else if header.has_flag(flags::DEGRADED) {
+            let dims: Vec<usize> = header.dims().iter().map(|&d| d as usize).collect();
+            if dims != self.grid {
+                return Err(ComputeError::new(
+                    header.frame_id,
+                    DropReason::CoarseInput,
+                    format!(
+                        "scene {} frame {}: DEGRADED grid of shape {dims:?}, expected {:?}: no .label written",
+                        header.scene, header.frame_id, self.grid
+                    ),
+                ));
+            }
+            FrameStatus::Degraded
+        } else {
+            return Ok(());
+        };
+        self.write_frame(header, output, status)
+            .map(|_| ())
+            .map_err(|message| ComputeError::new(header.frame_id, header.reason(), message))
+    }
+}
+
+impl ModelDecode {
+    /// With `model.out`: writes the `.label` (and picture) of an `ok` or `degraded` frame and
+    /// appends its manifest row; returns what was written, for the per-frame line.
+    fn write_frame(
+        &mut self,
+        header: &FrameHeader,
+        labels: &[u8],
+        status: FrameStatus,
+    ) -> Result<String, String> {
+        let Some(out) = &self.out else {
+            return Ok("(not written)".into());
+        };
+        let frame = u32::try_from(header.frame_id).map_err(|_| {
+            format!(
+                "scene {} frame {}: frame id exceeds u32",
+                header.scene, header.frame_id
+            )
+        })?;
+        let (seq, frame) = (sequence_name(header.scene), frame_name(frame));
+        let mut written = String::from("(dropped: no .label)");
+        if !matches!(status, FrameStatus::Dropped(_)) {
             let path = out.prediction_path(&seq, &frame);
-            self.labels.write(&path, output).map_err(fail)?;
+            self.labels.write(&path, labels)?;
             written = path.display().to_string();
             if let Some(renderer) = &self.renderer {
                 let camera = self
@@ -145,8 +221,20 @@ impl StageCompute for ModelDecode {
                 renderer.submit(self.labels.dataset_grid(), camera, picture);
             }
         }
-        let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
-        self.report(in_header, decode_ms, &written);
-        Ok(())
+        if let Some(manifest) = &mut self.manifest {
+            manifest.record(&seq, &frame, status)?;
+        }
+        Ok(written)
+    }
+}
+
+/// The sequence names the source produces (their manifests start afresh): every sequence of a
+/// KITTI root, "00" for a camera (scene 0).
+fn source_sequences(config: &PipelineConfig) -> Result<Vec<String>, String> {
+    match config.source.kind {
+        SourceKind::Kitti => KittiRoot::new(&config.source.root)
+            .list_sequences()
+            .map_err(|e| format!("source.root: {e}")),
+        SourceKind::Camera | SourceKind::TestPattern => Ok(vec![sequence_name(0)]),
     }
 }

@@ -47,6 +47,19 @@ pub trait StageCompute {
         out_header: &mut FrameHeader,
         output: &mut [<Self::Out as Hop>::Elem],
     ) -> Result<(), ComputeError>;
+
+    /// Called just before the stage publishes a frame it did not compute: a DEGRADED fallback
+    /// (`output` is the grid as it goes out) or a DROPPED tombstone (`output` empty); `header`
+    /// is the outgoing one. An error is logged and the frame still goes out. The default does
+    /// nothing; decode writes the `.label` file and the frame manifest of `model.out`.
+    fn passed_on(
+        &mut self,
+        header: &FrameHeader,
+        output: &[<Self::Out as Hop>::Elem],
+    ) -> Result<(), ComputeError> {
+        let _ = (header, output);
+        Ok(())
+    }
 }
 
 /// A frame source for the ingest stage: fills the loaned image in place.

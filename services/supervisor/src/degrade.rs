@@ -134,6 +134,15 @@ impl<C: StageCompute> Transform<'_, C> {
         Ok(())
     }
 
+    /// Tells the compute about a frame it did not compute, just before it goes out (decode
+    /// writes its DEGRADED `.label` and the manifest row); a failure is logged, the frame
+    /// still goes out.
+    pub(crate) fn pass_on(&mut self, header: &FrameHeader, output: &[<C::Out as Hop>::Elem]) {
+        if let Err(e) = self.compute.passed_on(header, output) {
+            tracing::warn!(stage = %self.stage, seq = header.sequence, "{e}");
+        }
+    }
+
     /// Publishes a frame's coarse labels as its output, flagged DEGRADED (the one payload copy
     /// of the fallback path: the coarse sample stays the coarse publisher's).
     fn publish_degraded(&mut self, coarse: &TensorSample<CoarseHop>) -> Result<(), StageError> {
@@ -173,6 +182,7 @@ impl<C: StageCompute> Transform<'_, C> {
         if self.checksum {
             header.seal_checksum(bytes);
         }
+        self.pass_on(&header, out.payload());
         *out.user_header_mut() = header;
         self.publisher.send(out)?;
         if let Some(fallback) = &mut self.fallback {

@@ -188,6 +188,7 @@ impl<C: StageCompute> Transform<'_, C> {
     /// sample could be loaned (counted as a transport drop).
     pub(crate) fn send_tombstone(&mut self, header: &mut FrameHeader) -> Result<bool, StageError> {
         header.stage_end_ns[self.stage.index()] = now_ns();
+        self.pass_on(header, &[]);
         match self.publisher.loan(0) {
             Ok(mut out) => {
                 *out.user_header_mut() = *header;

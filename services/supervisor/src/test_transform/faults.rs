@@ -218,6 +218,14 @@ impl<C: StageCompute> StageCompute for Faulty<C> {
         self.faults.slow_down();
         self.inner.compute(in_header, input, out_header, output)
     }
+
+    fn passed_on(
+        &mut self,
+        header: &FrameHeader,
+        output: &[<Self::Out as Hop>::Elem],
+    ) -> Result<(), ComputeError> {
+        self.inner.passed_on(header, output)
+    }
 }
 
 /// A [`FrameSource`] with the configured faults of the ingest stage (keyed by frame index).

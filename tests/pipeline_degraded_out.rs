@@ -1,0 +1,246 @@
+//! DEGRADED frames in the output folder (`model.out`), with the real models (tiny config) in
+//! live mode over a looping camera folder: while refine holds a frame past `flow.frame-deadline`,
+//! decode publishes the coarse labels flagged DEGRADED AND writes them as that frame's `.label`;
+//! the late refined result never overwrites it. `OUT/sequences/00/frames.csv` lists every output
+//! frame as `ok`, `degraded` or `dropped` (a wrong-sized image: `image-shape`, no `.label`).
+//! The `.label` bytes of every published grid equal the encoding of the grid the consumer got.
+//! No timing is asserted; every wait is on a condition, bounded generously.
+
+mod pipeline_support;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use flowssc_decode::{MANIFEST_NAME, read_manifest, to_dataset_grid};
+use flowssc_scene::Calib;
+use flowssc_scene::camera::{Camera, Projection};
+use flowssc_scene::image_io::{RgbImage, write_png};
+use flowssc_scene::voxel_io::encode_label;
+use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
+use flowssc_wire::iceoryx2::prelude::*;
+use flowssc_wire::{
+    DropReason, FrameHeader, LabelsHop, TransportConfig, create_node, flags, open_tensor_service,
+};
+use pipeline_support::*;
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+/// The tiny model's grid (the DEGRADED coarse grid and the refined grid alike).
+const GRID: [usize; 3] = [32, 32, 8];
+/// The refine frame held past the deadline.
+const HELD: u64 = 5;
+
+/// One output frame as the consumer got it.
+struct Got {
+    header: FrameHeader,
+    payload: Vec<u8>,
+}
+
+/// A camera folder: the three demo frames and one image of the wrong size (sorted last), and
+/// the demo calibration as a camera TOML.
+fn camera_folder(dir: &Path) -> PathBuf {
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    let demo = PathBuf::from(ROOT).join("data/demo/sequences/08");
+    for i in 0..3 {
+        let name = format!("{i:06}.png");
+        std::fs::copy(demo.join("image_2").join(&name), images.join(&name)).unwrap();
+    }
+    write_png(&images.join("zz-small.png"), &RgbImage::new(64, 32)).unwrap();
+    let calib = Calib::read(&demo.join("calib.txt")).unwrap();
+    Camera::from_calib(&calib, 1226, 370, Projection::Exact)
+        .write_toml(&dir.join("camera.toml"))
+        .unwrap();
+    images
+}
+
+fn live_config(dir: &Path, marker: PathBuf) -> PipelineConfig {
+    let mut c = test_config("dgo", 0);
+    c.compute = ComputeKind::Model;
+    c.mode = Mode::Live;
+    c.source.kind = SourceKind::Camera;
+    c.source.root = camera_folder(dir);
+    c.source.camera = Some(dir.join("camera.toml"));
+    c.source.repeat = true;
+    c.source.rate_hz = 5.0;
+    c.source.image_shape = [3, 376, 1241];
+    c.model.config = "tiny".into();
+    c.model.steps = 2;
+    c.model.out = Some(dir.join("out"));
+    c.flow.frame_deadline = Duration::from_secs(1);
+    c.flow.heartbeat_interval = Duration::from_millis(200);
+    let d = TransportConfig::default();
+    let t = &mut c.transport;
+    t.image.max_len = d.image.max_len;
+    t.coarse.max_len = d.coarse.max_len;
+    t.latent.max_len = d.latent.max_len;
+    t.labels.max_len = d.labels.max_len;
+    t.coarse.max_borrowed = 8;
+    c.test_faults
+        .holds
+        .push(hold("refine", HELD, HoldPoint::Received, marker));
+    c
+}
+
+/// Receives every queued output frame into `got`.
+fn drain(sub: &flowssc_wire::TensorSubscriber<LabelsHop>, got: &mut Vec<Got>) {
+    sub.clear_events().unwrap();
+    while let Some(sample) = sub.receive().unwrap() {
+        got.push(Got {
+            header: *sample.user_header(),
+            payload: sample.payload().to_vec(),
+        });
+    }
+}
+
+fn status(h: &FrameHeader) -> &'static str {
+    if h.is_dropped() {
+        "dropped"
+    } else if h.has_flag(flags::DEGRADED) {
+        "degraded"
+    } else {
+        "ok"
+    }
+}
+
+#[test]
+fn degraded_frames_are_written_as_labels_and_listed_in_the_manifest() {
+    let dir = std::env::temp_dir().join(format!("flowssc-dgo-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let markers = dir.join("markers");
+    std::fs::create_dir_all(&markers).unwrap();
+    let marker = markers.join("refine-held");
+    let config = live_config(&dir, marker.clone());
+    config.validate(Path::new("degraded-out test")).unwrap();
+    let out = dir.join("out/sequences/00");
+
+    let mut got = Vec::new();
+    {
+        let node = create_node(&config.transport, "flowssc-test-consumer").unwrap();
+        let service = open_tensor_service::<LabelsHop>(&node, &config.transport).unwrap();
+        let sub = service.subscriber().unwrap();
+        let mut pipeline = Pipeline::start(&config);
+        let waitset = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
+        let _guard = waitset.attach_notification(sub.listener()).unwrap();
+        let wait_until = |got: &mut Vec<Got>, done: &dyn Fn(&[Got]) -> bool| {
+            let give_up = Instant::now() + PATIENCE;
+            loop {
+                drain(&sub, got);
+                if done(got) {
+                    return true;
+                }
+                if Instant::now() > give_up {
+                    return false;
+                }
+                waitset
+                    .wait_and_process_once_with_timeout(
+                        |_| CallbackProgression::Continue,
+                        Duration::from_secs(1),
+                    )
+                    .unwrap();
+            }
+        };
+        let count = |got: &[Got], s: &str, from: u64| {
+            got.iter()
+                .filter(|g| status(&g.header) == s && g.header.sequence >= from)
+                .count()
+        };
+        assert!(
+            wait_for_marker(&marker).is_some(),
+            "refine never held\n{}",
+            pipeline.log()
+        );
+        // Refine holds frame HELD: its frame and the next ones miss the deadline.
+        let degraded = wait_until(&mut got, &|g| count(g, "degraded", HELD) >= 3);
+        release(&marker);
+        assert!(degraded, "no DEGRADED frames\n{}", pipeline.log());
+        let last_degraded = got
+            .iter()
+            .filter(|g| status(&g.header) == "degraded")
+            .map(|g| g.header.sequence)
+            .max()
+            .unwrap();
+        let refined = wait_until(&mut got, &|g| {
+            count(g, "ok", last_degraded + 1) >= 3 && count(g, "dropped", 0) >= 1
+        });
+        assert!(
+            refined,
+            "no refined frames or image-shape drops after the hold\n{}",
+            pipeline.log()
+        );
+        pipeline.signal(libc::SIGTERM);
+        assert!(pipeline.wait().is_some(), "the supervisor did not stop");
+        drain(&sub, &mut got);
+        let log = pipeline.log();
+        // The run report's decode row counts the held frame's refined result as `late`.
+        assert!(
+            log.lines()
+                .any(|l| l.trim_start().starts_with("decode") && l.contains("late")),
+            "the held frame's refined result was not dropped as late:\n{log}"
+        );
+    }
+
+    // Every grid the consumer got is that frame's .label, byte for byte; a late refined
+    // result did not overwrite a DEGRADED one (they differ: different networks).
+    let mut by_frame: BTreeMap<String, &Got> = BTreeMap::new();
+    for g in &got {
+        let name = format!("{:06}", g.header.frame_id);
+        let path = out.join("predictions").join(format!("{name}.label"));
+        if g.header.is_dropped() {
+            assert_eq!(g.header.reason(), DropReason::ImageShape, "{:?}", g.header);
+            assert!(
+                !path.exists(),
+                "{}: a dropped frame has no .label",
+                path.display()
+            );
+        } else {
+            assert_eq!(g.header.dims(), &[32, 32, 8]);
+            let expected =
+                encode_label(&to_dataset_grid(&g.payload, GRID).unwrap(), &path).unwrap();
+            let written = std::fs::read(&path)
+                .unwrap_or_else(|e| panic!("{}: {e} ({})", path.display(), status(&g.header)));
+            assert!(
+                written == expected,
+                "{}: .label differs from the published {} grid",
+                path.display(),
+                status(&g.header)
+            );
+        }
+        assert!(
+            by_frame.insert(name, g).is_none(),
+            "frame id published twice"
+        );
+    }
+
+    // The manifest lists every frame the consumer got, with its status, in order.
+    let rows = read_manifest(&out.join(MANIFEST_NAME)).unwrap();
+    let listed: BTreeMap<&str, (&str, &str)> = rows
+        .iter()
+        .map(|r| (r.frame.as_str(), (r.status.as_str(), r.reason.as_str())))
+        .collect();
+    assert_eq!(listed.len(), rows.len(), "a frame listed twice: {rows:?}");
+    assert!(
+        rows.windows(2).all(|w| w[0].frame < w[1].frame),
+        "rows out of order: {rows:?}"
+    );
+    for (name, g) in &by_frame {
+        let expected = match status(&g.header) {
+            "ok" => ("ok", ""),
+            "degraded" => ("degraded", "frame-deadline"),
+            _ => ("dropped", "image-shape"),
+        };
+        assert_eq!(
+            listed.get(name.as_str()),
+            Some(&expected),
+            "frame {name}: {rows:?}"
+        );
+    }
+    let degraded_rows = rows.iter().filter(|r| r.status == "degraded").count();
+    assert!(degraded_rows >= 3, "{rows:?}");
+
+    let _ = flowssc_wire::release_namespace(&config.transport);
+    let left = shm_files(&config.transport.prefix);
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
