@@ -85,9 +85,9 @@ class FrameHeaderV1(ctypes.Structure):
 assert ctypes.sizeof(FrameHeaderV1) == 184, ctypes.sizeof(FrameHeaderV1)
 assert ctypes.alignment(FrameHeaderV1) == 8
 
-# Payload alignment every flowssc tensor service is created with (wire `PAYLOAD_ALIGNMENT`);
-# it is part of the payload's type details, so an opener must ask for the same.
-PAYLOAD_ALIGNMENT = 64
+# The payload is a dense `u8` slice with its natural alignment (1): flowssc asks for no larger
+# payload alignment (wire `open_tensor_service`), and an opener may not ask for more than the
+# service has.
 SERVICE = "flowssc/labels"
 
 FNV_OFFSET = 0xCBF29CE484222325
@@ -118,7 +118,6 @@ def open_labels(prefix: str):
         node.service_builder(name)
         .publish_subscribe(iox2.Slice[ctypes.c_uint8])
         .user_header(FrameHeaderV1)
-        .payload_alignment(iox2.Alignment.new(PAYLOAD_ALIGNMENT))
         .open()
     )
     subscriber = service.subscriber_builder().create()

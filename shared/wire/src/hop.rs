@@ -73,7 +73,7 @@ pub fn service_name(name: &str) -> String {
 /// Shared-memory footprint of one publisher of each hop, `(service name, bytes)`.
 pub fn footprints(transport: &TransportConfig) -> Vec<(String, usize)> {
     fn one<H: Hop>(t: &TransportConfig) -> (String, usize) {
-        let bytes = H::qos(t).footprint_bytes(core::mem::size_of::<H::Elem>());
+        let bytes = H::qos(t).footprint_bytes::<H::Elem>();
         (service_name(H::NAME), bytes)
     }
     vec![

@@ -37,7 +37,10 @@ pub use node::{
     IpcNode, NodeInfo, cleanup_dead_nodes, create_node, iceoryx_config, list_nodes,
     release_namespace,
 };
-pub use qos::{HopQos, Overflow, PAYLOAD_ALIGNMENT, PUBLISHER_MAX_LOANED, TransportConfig};
+pub use qos::{
+    CHUNK_HEADER_ALIGN, CHUNK_HEADER_BYTES, HopQos, Overflow, PUBLISHER_MAX_LOANED,
+    SEGMENT_OVERHEAD_MAX, TransportConfig,
+};
 pub use stage::{STAGE_COUNT, Stage};
 pub use tensor::{
     NOTIFIER_DEAD_EVENT, TensorPublisher, TensorSample, TensorSampleMut, TensorService,

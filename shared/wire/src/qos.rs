@@ -64,19 +64,40 @@ impl HopQos {
             + PUBLISHER_MAX_LOANED
     }
 
-    /// Shared-memory bytes one publisher of elements of `elem_size` bytes maps: chunk size x
-    /// samples, where a chunk is the payload rounded up to the 64-byte alignment plus the user
-    /// header (iceoryx2's own small chunk header is not included).
-    pub fn footprint_bytes(&self, elem_size: usize) -> usize {
-        let payload = (self.max_len * elem_size).div_ceil(PAYLOAD_ALIGNMENT) * PAYLOAD_ALIGNMENT;
-        (payload + core::mem::size_of::<FrameHeader>()) * self.samples_per_publisher()
+    /// Bytes of one chunk (one sample slot) of a publisher of `E` elements, exactly as iceoryx2
+    /// 0.10 lays it out: its own sample header ([`CHUNK_HEADER_BYTES`]), the [`FrameHeader`],
+    /// then `max_len` elements, rounded up to the chunk's alignment (the largest of the three
+    /// parts' alignments). The payload therefore starts `align_of::<E>()`-aligned (8-aligned in
+    /// practice), not cache-line aligned: see [`open_tensor_service`](crate::open_tensor_service).
+    pub fn chunk_bytes<E>(&self) -> usize {
+        let (elem_size, elem_align) = (core::mem::size_of::<E>(), core::mem::align_of::<E>());
+        let align = elem_align
+            .max(core::mem::align_of::<FrameHeader>())
+            .max(CHUNK_HEADER_ALIGN);
+        let headers = (CHUNK_HEADER_BYTES.next_multiple_of(core::mem::align_of::<FrameHeader>())
+            + core::mem::size_of::<FrameHeader>())
+        .next_multiple_of(elem_align);
+        (headers + self.max_len * elem_size).next_multiple_of(align)
+    }
+
+    /// Shared-memory bytes one publisher's data segment holds: [`HopQos::chunk_bytes`] x
+    /// [`HopQos::samples_per_publisher`]. The segment file is this plus a few hundred bytes of
+    /// iceoryx2's allocator bookkeeping ([`SEGMENT_OVERHEAD_MAX`] at most).
+    pub fn footprint_bytes<E>(&self) -> usize {
+        self.chunk_bytes::<E>() * self.samples_per_publisher()
     }
 }
 
 /// Loans a publisher may hold at once (a stage writes one output at a time).
 pub const PUBLISHER_MAX_LOANED: usize = 1;
-/// Alignment of every tensor payload, so `f32`/SIMD views need no copy.
-pub const PAYLOAD_ALIGNMENT: usize = 64;
+/// Size of iceoryx2 0.10's own header in front of every publish-subscribe chunk (node id 16,
+/// publisher id 16, element count 8, payload offset 8 bytes).
+pub const CHUNK_HEADER_BYTES: usize = 48;
+/// Alignment of iceoryx2 0.10's chunk header.
+pub const CHUNK_HEADER_ALIGN: usize = 8;
+/// Upper bound on what a data segment file holds beyond [`HopQos::footprint_bytes`] (the pool
+/// allocator's and shared memory's bookkeeping, alignment slack; a few hundred bytes measured).
+pub const SEGMENT_OVERHEAD_MAX: usize = 4096;
 
 /// The `[transport]` section: the iceoryx2 namespace of one pipeline and the QoS of its hops.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -126,8 +147,14 @@ mod tests {
         let q = HopQos::latest_wins(1000);
         // 3 x (4 + 2) + 0 + 1 samples.
         assert_eq!(q.samples_per_publisher(), 19);
-        let chunk = 1024 + core::mem::size_of::<FrameHeader>();
-        assert_eq!(q.footprint_bytes(1), chunk * 19);
+        // 48-byte iceoryx2 header + 184-byte frame header + 1000 bytes, 8-byte aligned.
+        assert_eq!(core::mem::size_of::<FrameHeader>(), 184);
+        assert_eq!(q.chunk_bytes::<u8>(), 1232);
+        assert_eq!(q.footprint_bytes::<u8>(), 1232 * 19);
+        // f32: 232 + 4000 = 4232, already a multiple of 8.
+        assert_eq!(q.chunk_bytes::<f32>(), 4232);
+        // 232 + 3 rounded up to the 8-byte chunk alignment.
+        assert_eq!(HopQos::latest_wins(3).chunk_bytes::<u8>(), 240);
     }
 
     #[test]

@@ -16,7 +16,7 @@ use crate::error::WireError;
 use crate::header::FrameHeader;
 use crate::hop::{Hop, service_name};
 use crate::node::IpcNode;
-use crate::qos::{HopQos, Overflow, PAYLOAD_ALIGNMENT, PUBLISHER_MAX_LOANED, TransportConfig};
+use crate::qos::{HopQos, Overflow, PUBLISHER_MAX_LOANED, TransportConfig};
 
 /// Event id a listener receives when a notifier's process died.
 pub const NOTIFIER_DEAD_EVENT: usize = 7;
@@ -37,6 +37,12 @@ pub struct TensorService<H: Hop> {
 
 /// Opens (or creates) hop `H` with the QoS of the pipeline's transport config. Every process
 /// opens the hop through this function, so all of them ask for the same QoS.
+///
+/// The payload keeps its element type's natural alignment (`u8`: 1, `f32`: 4; the chunk layout
+/// puts it 8-aligned). No larger `payload_alignment` is asked for: iceoryx2 0.10 rounds every
+/// slice ELEMENT up to that alignment when it sizes a chunk (`align(size, alignment) * len`),
+/// so 64-byte alignment made each segment 64x (`u8`) or 16x (`f32`) the payload, 8 GiB of
+/// sparse files for the default pipeline, while the slice itself stays dense.
 pub fn open_tensor_service<H: Hop>(
     node: &IpcNode,
     transport: &TransportConfig,
@@ -44,12 +50,10 @@ pub fn open_tensor_service<H: Hop>(
     let qos = H::qos(transport).clone();
     let name = service_name(H::NAME);
     let service = ServiceName::new(&name).map_err(|e| WireError::ipc("name", &name, e))?;
-    let alignment = Alignment::new(PAYLOAD_ALIGNMENT).expect("64 is a power of two");
     let pubsub = node
         .service_builder(&service)
         .publish_subscribe::<[H::Elem]>()
         .user_header::<FrameHeader>()
-        .payload_alignment(alignment)
         .enable_safe_overflow(qos.overflow == Overflow::LatestWins)
         .subscriber_max_buffer_size(qos.buffer_size)
         .subscriber_max_borrowed_samples(qos.max_borrowed)

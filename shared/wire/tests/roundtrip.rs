@@ -71,9 +71,9 @@ fn a_written_loan_arrives_intact_and_leaves_no_files() {
         );
         assert_eq!(got.payload()[7], 3.5);
         assert_eq!(
-            got.payload().as_ptr() as usize % 64,
+            got.payload().as_ptr() as usize % 8,
             0,
-            "payload is 64-byte aligned"
+            "payload is 8-byte aligned (f32 views need 4)"
         );
         assert!(!shm_files(&transport.prefix).is_empty());
     }
