@@ -76,7 +76,7 @@ impl FrameSource for CameraSource {
 
     fn image_len(&self, index: u64) -> usize {
         self.open(index);
-        pending_len(&self.pending, self.max_len)
+        pending_len(&self.pending, self.max_len, None)
     }
 
     fn fill(
@@ -86,12 +86,17 @@ impl FrameSource for CameraSource {
         image: &mut [u8],
     ) -> Result<(), ComputeError> {
         self.open(index);
-        let (height, width) =
-            decode_pending(&self.pending, index, self.max_len, image, &mut self.staging).map_err(
-                |(reason, message)| {
-                    ComputeError::new(index, reason, format!("camera frame {index}: {message}"))
-                },
-            )?;
+        let (height, width) = decode_pending(
+            &self.pending,
+            index,
+            self.max_len,
+            None,
+            image,
+            &mut self.staging,
+        )
+        .map_err(|(reason, message)| {
+            ComputeError::new(index, reason, format!("camera frame {index}: {message}"))
+        })?;
         header.frame_id = index;
         header.scene = 0;
         header.capture_ns = now_ns();

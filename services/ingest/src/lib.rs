@@ -5,10 +5,12 @@
 //! (`[height, width, 3]`, rows top to bottom), in the header's shape; the header's `scene` is
 //! the sequence number and `frame_id` the frame number. The coarse stage reads the sequence's
 //! `calib.txt` itself (the calibration is per sequence, so the file is its side channel).
+//! Every frame of a sequence must have that sequence's image size (see `sequence_size`).
 //! [`CameraSource`] plays a folder of images as a live camera.
 
 mod camera;
 mod png_frame;
+mod sequence_size;
 
 pub use camera::CameraSource;
 pub use png_frame::PngFrame;
@@ -19,6 +21,8 @@ use std::path::{Path, PathBuf};
 use flowssc_scene::kitti::{KittiRoot, frame_name, list_frames, sequence_name};
 use flowssc_supervisor::{ComputeError, FrameSource, SetupError};
 use flowssc_wire::{DropReason, FrameHeader, Stage, now_ns};
+
+use sequence_size::{ExpectedSize, SequenceSizes};
 
 /// One frame of the dataset.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -90,20 +94,24 @@ fn open_pending(pending: &Pending, index: u64, path: impl FnOnce() -> PathBuf) {
 }
 
 /// The loan size for the pending frame: its RGB bytes, within `1..=max_len` (a frame of the
-/// wrong size gets a small loan and `fill` refuses it).
-fn pending_len(pending: &Pending, max_len: usize) -> usize {
+/// wrong size, or not of the `expected` size, gets a small loan and `fill` refuses it).
+fn pending_len(pending: &Pending, max_len: usize, expected: Option<&ExpectedSize>) -> usize {
     match &*pending.borrow() {
-        Some((_, Ok(frame))) => frame.rgb_len().clamp(1, max_len),
+        Some((_, Ok(frame))) if expected.is_none_or(|e| e.matches(frame)) => {
+            frame.rgb_len().clamp(1, max_len)
+        }
         _ => 1,
     }
 }
 
 /// Decodes the pending frame `index` straight into the loaned `image`; returns its
-/// `(height, width)`, or why the frame is dropped.
+/// `(height, width)`, or why the frame is dropped (not of the `expected` size when one is
+/// given, or larger than `max_len`).
 fn decode_pending(
     pending: &Pending,
     index: u64,
     max_len: usize,
+    expected: Option<&ExpectedSize>,
     image: &mut [u8],
     staging: &mut Vec<u8>,
 ) -> Result<(usize, usize), (DropReason, String)> {
@@ -112,6 +120,9 @@ fn decode_pending(
         Some((i, frame)) if i == index => frame.map_err(unreadable)?,
         _ => return Err(unreadable("image not opened".into())),
     };
+    if let Some(expected) = expected.filter(|e| !e.matches(&frame)) {
+        return Err((DropReason::ImageShape, expected.mismatch(&frame)));
+    }
     if frame.rgb_len() != image.len() {
         return Err((
             DropReason::ImageShape,
@@ -134,6 +145,8 @@ pub struct KittiSource {
     data: KittiRoot,
     frames: Vec<FrameRef>,
     max_len: usize,
+    /// The image size of each sequence.
+    sizes: SequenceSizes,
     /// The PNG of the frame `image_len` was last asked about (opened once per frame).
     pending: Pending,
     /// Reused for PNGs with an alpha channel only.
@@ -142,7 +155,7 @@ pub struct KittiSource {
 
 impl KittiSource {
     /// A source over `root` (at most `limit` frames when not 0), refusing images of more than
-    /// `max_len` values.
+    /// `max_len` values and images of another size than their sequence's first readable frame.
     pub fn new(root: &Path, limit: u64, max_len: usize) -> Result<Self, SetupError> {
         let frames = list_dataset(root, limit).map_err(|message| SetupError {
             stage: Stage::Ingest,
@@ -152,9 +165,22 @@ impl KittiSource {
             data: KittiRoot::new(root),
             frames,
             max_len,
+            sizes: SequenceSizes::default(),
             pending: RefCell::new(None),
             staging: Vec::new(),
         })
+    }
+
+    /// Refuses every image that is not `width x height` (instead of each sequence's first
+    /// readable frame's size): `source.exact-image-shape`.
+    pub fn with_exact_size(mut self, width: u32, height: u32) -> Self {
+        self.sizes = SequenceSizes::fixed(width, height);
+        self
+    }
+
+    fn expected(&self, index: u64) -> Option<ExpectedSize> {
+        self.sizes
+            .expected(&self.data, &self.frames, index as usize)
     }
 
     fn open(&self, index: u64) {
@@ -172,7 +198,7 @@ impl FrameSource for KittiSource {
 
     fn image_len(&self, index: u64) -> usize {
         self.open(index);
-        pending_len(&self.pending, self.max_len)
+        pending_len(&self.pending, self.max_len, self.expected(index).as_ref())
     }
 
     fn fill(
@@ -181,18 +207,24 @@ impl FrameSource for KittiSource {
         header: &mut FrameHeader,
         image: &mut [u8],
     ) -> Result<(), ComputeError> {
-        let f = &self.frames[index as usize];
         self.open(index);
-        let (height, width) =
-            decode_pending(&self.pending, index, self.max_len, image, &mut self.staging).map_err(
-                |(reason, message)| {
-                    ComputeError::new(
-                        f.frame_id,
-                        reason,
-                        format!("{}/{}: {message}", f.sequence, f.frame),
-                    )
-                },
-            )?;
+        let expected = self.expected(index);
+        let f = &self.frames[index as usize];
+        let (height, width) = decode_pending(
+            &self.pending,
+            index,
+            self.max_len,
+            expected.as_ref(),
+            image,
+            &mut self.staging,
+        )
+        .map_err(|(reason, message)| {
+            ComputeError::new(
+                f.frame_id,
+                reason,
+                format!("{}/{}: {message}", f.sequence, f.frame),
+            )
+        })?;
         header.frame_id = f.frame_id;
         header.scene = f.scene;
         header.capture_ns = now_ns();

@@ -58,6 +58,11 @@ pub struct SourceConfig {
     /// Image shape `[channels, height, width]` (for `kitti`: the largest accepted image);
     /// must fit `transport.image.max-len`.
     pub image_shape: [usize; 3],
+    /// `kind = "kitti"`: refuse every image that is not exactly `image-shape`. When false,
+    /// each sequence's images must have the size of its first readable frame (KITTI's
+    /// sequences differ: 1241x376, 1242x375, 1226x370).
+    #[serde(default)]
+    pub exact_image_shape: bool,
     /// KITTI-layout root (`kind = "kitti"`), or the folder of images (`kind = "camera"`).
     pub root: PathBuf,
     /// Camera calibration TOML (`kind = "camera"`): width, height, intrinsics and the
@@ -223,6 +228,7 @@ impl Default for PipelineConfig {
                 frames: 0,
                 rate_hz: 0.0,
                 image_shape: [3, 376, 1241],
+                exact_image_shape: false,
                 root: PathBuf::from("data/demo"),
                 camera: None,
                 repeat: false,
@@ -335,6 +341,15 @@ impl PipelineConfig {
                 format!(
                     "expected 1..={} elements (transport.image.max-len), found {:?} = {image_len}",
                     t.image.max_len, self.source.image_shape
+                ),
+            ));
+        }
+        if self.source.exact_image_shape && self.source.image_shape[0] != 3 {
+            return Err(invalid(
+                "source.image-shape",
+                format!(
+                    "expected 3 channels (RGB) with source.exact-image-shape, found {:?}",
+                    self.source.image_shape
                 ),
             ));
         }
@@ -482,6 +497,15 @@ mod tests {
         c.source.image_shape = [3, 377, 1241];
         let err = c.validate(Path::new("p.toml")).unwrap_err().to_string();
         assert!(err.contains("source.image-shape"), "{err}");
+        let mut c = PipelineConfig::default();
+        c.source.exact_image_shape = true;
+        c.validate(Path::new("p.toml")).unwrap();
+        c.source.image_shape = [1, 376, 1241];
+        let err = c.validate(Path::new("p.toml")).unwrap_err().to_string();
+        assert!(
+            err.contains("exact-image-shape") && err.contains("3 channels"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -97,13 +97,13 @@ fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
                 CameraSource::new(&s.root, s.repeat, s.frames, t.image.max_len)?,
             ),
         )?,
-        Stage::Ingest => run_ingest(
-            config,
-            FaultySource::new(
-                f,
-                KittiSource::new(&config.source.root, config.source.frames, t.image.max_len)?,
-            ),
-        )?,
+        Stage::Ingest => {
+            let mut source = KittiSource::new(&s.root, s.frames, t.image.max_len)?;
+            if let (true, [_, height, width]) = (s.exact_image_shape, s.image_shape) {
+                source = source.with_exact_size(width as u32, height as u32);
+            }
+            run_ingest(config, FaultySource::new(f, source))?
+        }
         Stage::Coarse => run_transform(
             config,
             stage,
