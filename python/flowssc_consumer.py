@@ -51,6 +51,7 @@ DROP_REASONS = [
     "overload",
     "late",
     "transport",
+    "restart",
 ]
 
 

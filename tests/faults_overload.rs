@@ -111,7 +111,7 @@ fn overload_drops_are_counted_and_memory_stays_bounded() {
         .sum();
     let dropped: u64 = latest.values().map(|b| b.frames_dropped()).sum();
     assert!(consumer.wait_until(|_| true));
-    let delivered = consumer.frames.len() as u64;
+    let delivered = grids(&consumer);
     let t = &config.transport;
     let in_flight = (t.image.buffer_size + t.coarse.buffer_size + t.latent.buffer_size + 3) as u64;
     let lag = 8;
@@ -127,13 +127,26 @@ fn overload_drops_are_counted_and_memory_stays_bounded() {
     assert!(status.is_some_and(|s| s.success()), "{status:?}\n{log}");
     assert!(!log.contains("stage failed"), "{log}");
     // Latest frame wins: strictly increasing sequence numbers (gaps, no repeats), all correct.
+    // Superseded frames arrive as tombstones with reason Overload.
     let seqs = consumer.sequences();
     assert!(seqs.windows(2).all(|w| w[0] < w[1]), "{seqs:?}");
     assert!(
-        seqs.last().unwrap() + 1 > seqs.len() as u64,
+        consumer
+            .frames
+            .iter()
+            .any(|f| f.header.reason() == DropReason::Overload),
         "no frame was superseded: {seqs:?}"
     );
     assert!(consumer.frames.iter().all(|f| f.correct));
     drop((health, node));
     assert_clean(&config, consumer);
+}
+
+/// Grids (not tombstones) the consumer received.
+fn grids(consumer: &Consumer) -> u64 {
+    consumer
+        .frames
+        .iter()
+        .filter(|f| !f.header.is_dropped())
+        .count() as u64
 }

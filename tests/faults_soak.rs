@@ -1,6 +1,7 @@
 //! `flowssc soak`: a short seeded soak of the live test pipeline injects faults, verifies every
 //! output, and prints one JSON object with the invariant report's keys; it exits 0 because no
-//! output was corrupted and no shared memory was left behind.
+//! output was corrupted, every frame was accounted for exactly and no shared memory was left
+//! behind.
 
 use std::process::Command;
 
@@ -52,6 +53,39 @@ fn a_short_soak_reports_its_invariants_as_one_json_object() {
     assert!(report["recovery_ms"]["p50"].is_f64(), "{report}");
     assert!(report["recovery_ms"]["p99"].is_f64(), "{report}");
     assert_eq!(report["corrupted"], 0, "{report}");
+    // Every frame is accounted for, exactly: published, dropped with a counted reason (and
+    // then a tombstone on the output), or still in flight when the pipeline stopped.
+    let n = |key: &str| {
+        report[key]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{key}: {report}"))
+    };
+    assert_eq!(report["unaccounted"], 0, "{report}");
+    assert_eq!(
+        n("frames_in"),
+        n("published") + n("dropped") + n("in_flight_at_stop"),
+        "{report}"
+    );
+    assert_eq!(report["duplicates"], 0, "{report}");
+    // ... and the consumer's view agrees: what it missed of what decode put out is exactly
+    // the grids and tombstones it did not receive.
+    assert!(n("frames_out") <= n("published"), "{report}");
+    assert!(n("tombstones") <= n("dropped"), "{report}");
+    assert_eq!(
+        n("lost_at_consumer"),
+        (n("published") - n("frames_out")) + (n("dropped") - n("tombstones")),
+        "{report}"
+    );
+    assert_eq!(
+        n("missing_at_consumer"),
+        n("lost_at_consumer") + n("in_flight_at_stop"),
+        "{report}"
+    );
+    let by_reason = |key: &str, reason: &str| report[key][reason].as_u64().unwrap_or(0);
+    assert!(
+        by_reason("tombstones_by_reason", "restart") <= by_reason("dropped_by_reason", "restart"),
+        "{report}"
+    );
     assert_eq!(report["shm_files_after"], 0, "{report}");
     assert!(report["frames_out"].as_u64().unwrap() > 0, "{report}");
     let faults = report["kills"].as_u64().unwrap() + report["stalls"].as_u64().unwrap();

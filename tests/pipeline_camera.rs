@@ -92,7 +92,10 @@ fn a_looping_camera_folder_flows_and_a_wrong_sized_image_is_dropped_and_counted(
     );
     for f in &consumer.frames {
         let h = &f.header;
-        if h.is_dropped() {
+        if h.is_dropped() && h.reason() == DropReason::Overload {
+            // Superseded before it reached decode (latest frame wins): its id is unknown there.
+            assert_eq!(h.frame_id, flowssc_supervisor::UNKNOWN_FRAME_ID, "{h:?}");
+        } else if h.is_dropped() {
             // Only the small image is refused; the frame id says which file it was.
             assert_eq!(h.reason(), DropReason::ImageShape, "{h:?}");
             assert_eq!(h.frame_id % 4, 3, "{h:?}");

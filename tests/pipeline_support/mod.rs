@@ -74,7 +74,8 @@ pub struct Received {
     /// Its header.
     pub header: FrameHeader,
     /// Whether the payload equals the test transform's expected output for its frame id (for
-    /// a DEGRADED grid: its coarse labels), with an intact checksum.
+    /// a DEGRADED grid: its coarse labels), with an intact checksum; for a DROPPED tombstone,
+    /// whether it is empty and has a reason.
     pub correct: bool,
 }
 
@@ -115,7 +116,10 @@ impl Consumer {
             let header = *sample.user_header();
             // A DEGRADED grid must be the frame's coarse labels (the deadline fallback).
             let payload = sample.payload();
-            let correct = if header.has_flag(flags::DEGRADED) {
+            let correct = if header.is_dropped() {
+                // A tombstone: no payload, a reason.
+                payload.is_empty() && header.reason() != flowssc_wire::DropReason::None
+            } else if header.has_flag(flags::DEGRADED) {
                 let expected = expected_coarse(header.frame_id, image_len, t.coarse.max_len);
                 payload == expected.as_slice() && header.verify_checksum(payload) != Some(false)
             } else {

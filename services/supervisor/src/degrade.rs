@@ -155,6 +155,7 @@ impl<C: StageCompute> Transform<'_, C> {
         let mut header = FrameHeader::derive_from(&input);
         header.stage_start_ns[index] = now_ns();
         header.dtype = <C::Out as Hop>::DTYPE as u32;
+        self.account_gap(&header)?;
         let bytes = coarse.payload();
         let elem = core::mem::size_of::<<C::Out as Hop>::Elem>();
         let loaned = if input.is_dropped() || !bytes.len().is_multiple_of(elem) {

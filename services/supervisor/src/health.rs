@@ -70,6 +70,12 @@ impl HealthReporter {
         self.beat.dropped[reason as usize] += n;
     }
 
+    /// Records `sequence` as the last one that went out, without sending a heartbeat (e.g.
+    /// the tombstones of frames that never arrived).
+    pub fn mark_sequence(&mut self, sequence: u64) {
+        self.beat.last_sequence = sequence;
+    }
+
     /// The counters so far.
     pub fn current(&self) -> &Heartbeat {
         &self.beat

@@ -22,12 +22,13 @@ use crate::runtime::{StageError, StageExit, node_name, waitset_error};
 
 /// Environment variable the supervisor sets for a restarted ingest: the first sequence number
 /// decode has not published (what the progress service would say, were its history at hand).
-/// Both modes resume there: live mode so sequence numbers keep increasing (decode publishes
-/// increasing sequence numbers only), dataset mode so frames decode already published are not
-/// sent again (iceoryx2 0.10 hands the progress history to a new subscriber only once decode's
+/// Dataset mode resumes there, so frames decode already published are not sent again (iceoryx2 0.10 hands the progress history to a new subscriber only once decode's
 /// publisher next sends or updates its connections, so a restarted ingest whose decode was
 /// restarted too, and has acknowledged nothing yet, would otherwise start again at frame 0).
-/// A restarted decode gets it too: in live mode it publishes only later sequence numbers.
+/// Live mode: a restarted ingest gets the first number no ingest published yet (sequence
+/// numbers keep increasing and are never reused); a restarted coarse, refine or decode gets the
+/// first number its predecessor did not publish: decode publishes only later ones, and the
+/// range from there to its first frame vanished with the restart (counted as `restart`).
 pub const RESUME_AT_ENV: &str = "FLOWSSC_RESUME_AT";
 
 /// The resume point the supervisor passed, if any.
@@ -111,9 +112,11 @@ impl<S: FrameSource> Ingest<'_, S> {
         };
         self.health.begin_frame()?;
         let start = now_ns();
+        // Live mode: no restart range in front of this frame (see `GapCounter`).
+        let ack_floor = if self.dataset { self.acked } else { seq };
         let mut header = FrameHeader {
             sequence: seq,
-            ack_floor: self.acked,
+            ack_floor,
             dtype: flowssc_wire::DType::F32 as u32,
             ..FrameHeader::default()
         };
@@ -126,7 +129,7 @@ impl<S: FrameSource> Ingest<'_, S> {
                     .map(|()| sample)
             });
         header.sequence = seq;
-        header.ack_floor = self.acked;
+        header.ack_floor = ack_floor;
         header.stage_start_ns[Stage::Ingest.index()] = start;
         if seq < self.sent_high {
             header.flags |= flags::REPLAYED;
@@ -169,6 +172,7 @@ impl<S: FrameSource> Ingest<'_, S> {
         *sample.user_header_mut() = header;
         self.publisher.send(sample)?;
         // A replayed frame's drop was counted when it was first sent.
+        self.health.mark_sequence(header.sequence);
         if first_time {
             self.health.dropped(err.reason)?;
         } else {

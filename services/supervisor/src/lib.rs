@@ -9,6 +9,7 @@
 //! Process layout: the single `flowssc` binary is every process; the supervisor starts
 //! `flowssc stage <name> --config <file>` for each stage (see [`Launcher`]).
 
+mod account;
 mod compute;
 mod config;
 mod degrade;
@@ -23,6 +24,7 @@ pub mod socket_runtime;
 mod supervise;
 pub mod test_transform;
 
+pub use account::UNKNOWN_FRAME_ID;
 pub use compute::{ComputeError, FrameSource, SetupError, StageCompute};
 pub use config::{
     ComputeKind, ConfigError, FlowConfig, Mode, ModelSection, PipelineConfig, SourceConfig,
@@ -31,7 +33,7 @@ pub use config::{
 pub use health::HealthReporter;
 pub use ingest::{RESUME_AT_ENV, run_ingest};
 pub use launch::Launcher;
-pub use order::{GapCounter, OrderGate};
+pub use order::{Gap, GapCounter, OrderGate};
 pub use process::{
     ProcessError, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,
 };

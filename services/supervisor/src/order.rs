@@ -1,5 +1,8 @@
-//! Dataset-mode ordering at the last stage: publish each sequence number once, in order, even
-//! when frames are lost and re-sent around a stage restart.
+//! Ordering and accounting at the last stage. Dataset mode: publish each sequence number once,
+//! in order, even when frames are lost and re-sent around a stage restart. Live mode: count
+//! every sequence number that never arrived, with its reason.
+
+use std::ops::Range;
 
 /// Decides which input frames the last stage publishes in dataset mode.
 #[derive(Debug, Default, Clone)]
@@ -30,20 +33,75 @@ impl OrderGate {
     }
 }
 
-/// Live-mode gap counting: frames lost between consecutive received sequence numbers.
+/// Why the sequence numbers between two frames the last stage published never arrived: the
+/// part a restarted stage vanished (`restart`) and the rest (`overload`, latest-frame-wins
+/// overflow on a hop). Each range may be empty; `overload` comes first.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Gap {
+    /// Superseded frames (reason `overload`).
+    pub overload: Range<u64>,
+    /// Frames lost inside a stage that died or was restarted (reason `restart`).
+    pub restart: Range<u64>,
+}
+
+impl Gap {
+    /// Frames in the gap.
+    pub fn len(&self) -> u64 {
+        (self.overload.end - self.overload.start) + (self.restart.end - self.restart.start)
+    }
+
+    /// Whether no frame is missing.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Live-mode accounting at the last stage, which publishes increasing sequence numbers only:
+/// every sequence number it skips is counted once, as `overload` or `restart`.
+///
+/// A stage restarted in live mode marks the first frame it publishes with the start of the
+/// range its restart vanished (`FrameHeader::ack_floor`, else equal to the frame's sequence):
+/// skipped numbers from that hint on are `restart`, earlier ones `overload`.
 #[derive(Debug, Default, Clone)]
 pub struct GapCounter {
-    last: Option<u64>,
+    /// The next sequence number expected.
+    next: u64,
+    /// A restarted last stage: the first number its predecessor did not publish (its first gap
+    /// is all `restart`).
+    resumed_at: Option<u64>,
 }
 
 impl GapCounter {
-    /// Frames skipped before `sequence` (0 for the first frame, a repeat or a restart of ingest).
-    pub fn observe(&mut self, sequence: u64) -> u64 {
-        let gap = match self.last {
-            Some(last) if sequence > last => sequence - last - 1,
-            _ => 0,
+    /// The counter of a restarted last stage whose predecessor published every sequence
+    /// number before `next` (the supervisor's resume hint).
+    pub fn resumed(next: u64) -> Self {
+        Self {
+            next,
+            resumed_at: Some(next),
+        }
+    }
+
+    /// The sequence number after the last one published (0 before the first).
+    pub fn next(&self) -> u64 {
+        self.next
+    }
+
+    /// The frames skipped before `sequence`, which carries the restart hint `restart_from`
+    /// (its own sequence number when none); nothing for a repeat or an older frame.
+    pub fn observe(&mut self, sequence: u64, restart_from: u64) -> Gap {
+        if sequence < self.next {
+            return Gap::default();
+        }
+        let hint = match self.resumed_at.take() {
+            Some(own) => own.min(restart_from),
+            None => restart_from,
         };
-        self.last = Some(sequence);
+        let split = hint.clamp(self.next, sequence);
+        let gap = Gap {
+            overload: self.next..split,
+            restart: split..sequence,
+        };
+        self.next = sequence + 1;
         gap
     }
 }
@@ -73,11 +131,41 @@ mod tests {
     }
 
     #[test]
-    fn gaps_are_counted() {
+    fn gaps_are_overload_unless_a_restart_hint_covers_them() {
         let mut c = GapCounter::default();
-        assert_eq!(c.observe(5), 0);
-        assert_eq!(c.observe(6), 0);
-        assert_eq!(c.observe(9), 2);
-        assert_eq!(c.observe(3), 0);
+        assert!(c.observe(0, 0).is_empty());
+        assert!(c.observe(1, 1).is_empty());
+        let g = c.observe(4, 4);
+        assert_eq!((g.overload, g.restart.is_empty()), (2..4, true));
+        // A restarted stage vanished 7..10; 5 and 6 were superseded before.
+        let g = c.observe(10, 7);
+        assert_eq!((g.overload, g.restart), (5..7, 7..10));
+        // A hint older than what was published covers only the skipped numbers.
+        let g = c.observe(12, 3);
+        assert_eq!((g.overload.is_empty(), g.restart), (true, 11..12));
+        assert!(c.observe(12, 12).is_empty(), "a repeat");
+        assert!(c.observe(9, 9).is_empty(), "an older frame");
+        assert_eq!(c.next(), 13);
+        // Nothing before the first frame arrived: lost, counted.
+        assert_eq!(GapCounter::default().observe(3, 3).overload, 0..3);
+    }
+
+    #[test]
+    fn a_restarted_last_stage_counts_its_first_gap_as_restart() {
+        let mut c = GapCounter::resumed(20);
+        assert_eq!(
+            c.observe(19, 19),
+            Gap::default(),
+            "published by the predecessor"
+        );
+        let g = c.observe(25, 25);
+        assert_eq!((g.overload.is_empty(), g.restart), (true, 20..25));
+        assert_eq!(
+            c.observe(28, 28).overload,
+            26..28,
+            "later gaps: overload again"
+        );
+        let mut c = GapCounter::resumed(20);
+        assert!(c.observe(20, 20).is_empty());
     }
 }

@@ -76,6 +76,9 @@ pub(crate) struct Transform<'a, C: StageCompute> {
     pub(crate) gaps: GapCounter,
     /// Last sequence number published (live mode at the last stage).
     pub(crate) live_last: Option<u64>,
+    /// Live mode, a restarted coarse or refine: the first sequence number its predecessor did
+    /// not publish, marked on its first frame as the start of the range the restart vanished.
+    pub(crate) restart_from: Option<u64>,
     /// The deadline fallback (live mode at the last stage with `flow.frame-deadline`).
     pub(crate) fallback: Option<Fallback<'a>>,
 }
@@ -137,6 +140,8 @@ impl<C: StageCompute> Transform<'_, C> {
         let mut header = FrameHeader::derive_from(&input);
         header.stage_start_ns[index] = now_ns();
         header.dtype = <C::Out as Hop>::DTYPE as u32;
+        self.mark_restart(&mut header);
+        self.account_gap(&header)?;
         if input.is_dropped() {
             // Dropped upstream: forward the tombstone without computing.
             drop(sample);
@@ -212,10 +217,7 @@ impl<C: StageCompute> Transform<'_, C> {
             self.gate.published(header.sequence);
         }
         if self.live_out {
-            // Every frame a stage receives goes on (grid or tombstone), so the sequence gaps
-            // of the output are exactly the frames lost to latest-wins overflow on any hop.
-            let lost = self.gaps.observe(header.sequence);
-            self.health.count_dropped(DropReason::Overload, lost);
+            // Its gap was accounted before it went out (`account_gap`).
             self.live_last = Some(header.sequence);
             if let Some(fallback) = &mut self.fallback {
                 fallback.release_through(header.sequence);
@@ -268,6 +270,9 @@ pub fn run_transform<C: StageCompute>(
     let fallback = coarse_subscriber
         .as_ref()
         .map(|sub| Fallback::new(sub, transport.coarse.max_borrowed, deadline));
+    let live_resume = (config.mode == Mode::Live)
+        .then(crate::ingest::resume_hint)
+        .flatten();
     let mut transform = Transform {
         stage,
         compute,
@@ -279,12 +284,14 @@ pub fn run_transform<C: StageCompute>(
         live_out: last && config.mode == Mode::Live,
         checksum: config.flow.checksum,
         gate: OrderGate::default(),
-        gaps: GapCounter::default(),
-        // A restarted decode in live mode continues after its predecessor's last frame.
-        live_last: (last && config.mode == Mode::Live)
-            .then(crate::ingest::resume_hint)
-            .flatten()
+        // A restarted stage in live mode continues after its predecessor's last frame.
+        gaps: live_resume
+            .filter(|_| last)
+            .map_or_else(GapCounter::default, GapCounter::resumed),
+        live_last: live_resume
+            .filter(|_| last)
             .and_then(|next| next.checked_sub(1)),
+        restart_from: live_resume.filter(|_| !last),
         fallback,
     };
 

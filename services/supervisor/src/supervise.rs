@@ -14,7 +14,7 @@ use flowssc_wire::{
     footprints, open_control, open_health, release_namespace,
 };
 
-use crate::config::PipelineConfig;
+use crate::config::{Mode, PipelineConfig};
 use crate::launch::{Launcher, signal};
 use crate::report::{Ledger, RunReport, StageReport};
 use crate::runtime::{StageError, waitset_error};
@@ -124,14 +124,8 @@ impl Supervisor {
 
     fn start(&mut self, index: usize) -> Result<(), SuperviseError> {
         let stage = self.slots[index].stage;
-        // A restarted ingest resumes after the last frame decode published (the progress
-        // service's history died with a restarted decode, or is not handed over yet); a
-        // restarted decode learns it too, so in live mode it never publishes a sequence
-        // number its predecessor already published (e.g. a late result of a DEGRADED frame).
         let restarted = !self.slots[index].pids.is_empty();
-        let resume_at = (restarted && matches!(stage, Stage::Ingest | Stage::Decode))
-            .then(|| self.ledger.last_sequence(Stage::Decode).map(|s| s + 1))
-            .flatten();
+        let resume_at = restarted.then(|| self.resume_point(stage));
         let child = self.launcher.spawn(stage, resume_at)?;
         let slot = &mut self.slots[index];
         tracing::info!(stage = %slot.stage, pid = child.id(), "stage spawned");
@@ -143,6 +137,19 @@ impl Supervisor {
         slot.ready = false;
         slot.restart_at = None;
         Ok(())
+    }
+
+    /// Where a restarted `stage` resumes (see `RESUME_AT_ENV`): dataset-mode ingest after the
+    /// last frame decode published (the progress service's history died with a restarted
+    /// decode, or is not handed over yet); live-mode ingest after the last sequence number any
+    /// ingest published; any other stage after the last one its predecessors published.
+    fn resume_point(&self, stage: Stage) -> u64 {
+        let after = |s: Stage| self.ledger.last_sequence(s).map_or(0, |seq| seq + 1);
+        match stage {
+            Stage::Ingest if self.config.mode == Mode::Dataset => after(Stage::Decode),
+            Stage::Ingest => after(Stage::Ingest).max(after(Stage::Decode)),
+            _ => after(stage),
+        }
     }
 
     /// Index of the next stage to start initially: downstream stages must be ready first.

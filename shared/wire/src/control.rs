@@ -35,7 +35,7 @@ impl StageState {
 /// interval tick and around every frame.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flowssc.HeartbeatV2")]
+#[type_name("flowssc.HeartbeatV3")]
 pub struct Heartbeat {
     /// Send time, ns since the Unix epoch.
     pub timestamp_ns: u64,

@@ -4,7 +4,7 @@
 
 /// Number of [`DropReason`] codes, [`DropReason::None`] included: the length of the per-reason
 /// counter arrays.
-pub const DROP_REASONS: usize = 9;
+pub const DROP_REASONS: usize = 10;
 
 /// Why a frame did not produce a (possibly degraded) grid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
@@ -29,6 +29,9 @@ pub enum DropReason {
     Late = 7,
     /// Loaning or sending a sample failed.
     Transport = 8,
+    /// Live mode: lost inside a stage process that died or was restarted (in its queue or in
+    /// flight, or sent while it was down).
+    Restart = 9,
 }
 
 impl DropReason {
@@ -43,6 +46,7 @@ impl DropReason {
         Self::Overload,
         Self::Late,
         Self::Transport,
+        Self::Restart,
     ];
 
     /// The wire code (index into per-reason counters).
@@ -67,7 +71,15 @@ impl DropReason {
             Self::Overload => "overload",
             Self::Late => "late",
             Self::Transport => "transport",
+            Self::Restart => "restart",
         }
+    }
+
+    /// Whether a count of this reason is a lost frame: every reason but [`DropReason::None`]
+    /// and [`DropReason::Late`] (a late refined result whose frame already went out DEGRADED,
+    /// so the frame itself is delivered).
+    pub fn is_frame_loss(self) -> bool {
+        !matches!(self, Self::None | Self::Late)
     }
 }
 
@@ -102,6 +114,16 @@ mod tests {
                 .all(|n| n.chars().all(|c| c.is_ascii_lowercase() || c == '-'))
         );
         assert_eq!(DropReason::Late.to_string(), "late");
+        assert_eq!(DropReason::Restart.to_string(), "restart");
+    }
+
+    #[test]
+    fn only_real_reasons_but_late_are_frame_losses() {
+        let losses: Vec<_> = DropReason::ALL
+            .into_iter()
+            .filter(|r| !r.is_frame_loss())
+            .collect();
+        assert_eq!(losses, [DropReason::None, DropReason::Late]);
     }
 
     #[test]

@@ -327,13 +327,20 @@ fn build_report(
     clean_exit: bool,
 ) -> SoakReport {
     let seen = &verifier.seen;
-    let (frames_in, dropped) = verifier.counters();
-    let dropped_total: u64 = dropped.iter().sum();
+    let counters = verifier.counters();
+    let frames_in = counters.frames_in;
+    let dropped = counters.dropped;
+    let dropped_total = verify::frame_losses(&dropped);
     let dropped_by_reason = DropReason::ALL
         .iter()
         .filter(|r| dropped[**r as usize] > 0)
         .map(|r| (r.name(), dropped[*r as usize]))
         .collect();
+    let after = |last: Option<u64>| last.map_or(0, |s| s + 1);
+    let decoded = after(counters.decode_last);
+    let in_flight_at_stop = after(counters.ingest_last).saturating_sub(decoded);
+    let seen_in = seen.sequences.range(..frames_in).count() as u64;
+    let seen_decoded = seen.sequences.range(..decoded).count() as u64;
     // Recovery: from each fault to the first delivery of a frame captured after it.
     let recovery = chaos
         .injected
@@ -364,8 +371,15 @@ fn build_report(
         degraded: seen.degraded,
         dropped: dropped_total,
         dropped_by_reason,
+        published: counters.published,
         tombstones: seen.tombstones,
-        missing_at_consumer: frames_in.saturating_sub(seen.frames_out + seen.tombstones),
+        tombstones_by_reason: seen.tombstones_by_reason.clone(),
+        in_flight_at_stop,
+        unaccounted: frames_in as i64
+            - (counters.published + dropped_total + in_flight_at_stop) as i64,
+        missing_at_consumer: frames_in - seen_in,
+        lost_at_consumer: decoded - seen_decoded,
+        duplicates: seen.duplicates,
         corrupted: seen.corrupted,
         kills,
         stalls: chaos.injected.len() as u64 - kills,

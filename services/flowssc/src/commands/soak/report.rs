@@ -47,17 +47,31 @@ pub struct SoakReport {
     pub frames_out: u64,
     /// Of those, DEGRADED (the coarse fallback).
     pub degraded: u64,
-    /// Drops the stages counted, all reasons. In live mode every stage counts the sequence gaps
-    /// it sees, so a frame lost early (superseded, or inside a killed process) can be counted
-    /// by several stages.
+    /// Frames the stages dropped (each counted once, by the stage where it was lost; `late`
+    /// results are not lost frames and not in here).
     pub dropped: u64,
-    /// Dropped frames per reason (reasons with a count only).
+    /// Drop counts per reason (reasons with a count only; `late` included).
     pub dropped_by_reason: std::collections::BTreeMap<&'static str, u64>,
-    /// Header-only tombstones the consumer received.
+    /// Grids decode published, from its counters (DEGRADED included).
+    pub published: u64,
+    /// Header-only tombstones the consumer received (live mode: one per dropped frame).
     pub tombstones: u64,
-    /// Frames ingest published that the consumer never saw, as a grid or a tombstone
-    /// (superseded under latest-frame-wins, or lost inside a killed process).
+    /// Of those, per reason.
+    pub tombstones_by_reason: std::collections::BTreeMap<&'static str, u64>,
+    /// Frames ingest published after the last one decode published: in flight when the
+    /// pipeline stopped.
+    pub in_flight_at_stop: u64,
+    /// `frames_in - published - dropped - in_flight_at_stop`: frames the pipeline cannot account
+    /// for (must be 0).
+    pub unaccounted: i64,
+    /// Frames ingest published that the consumer never saw, as a grid or a tombstone.
     pub missing_at_consumer: u64,
+    /// Of those, frames decode did publish (`missing_at_consumer - in_flight_at_stop`): lost to
+    /// this consumer alone (iceoryx2 0.10 connects a subscriber to a restarted decode lazily,
+    /// see README; or the consumer's own buffer overflowed).
+    pub lost_at_consumer: u64,
+    /// Sequence numbers the consumer received more than once (must be 0).
+    pub duplicates: u64,
     /// Grids that differ from the expected result of their frame id (must be 0).
     pub corrupted: u64,
     /// SIGKILLs injected.
@@ -82,6 +96,8 @@ impl SoakReport {
     /// Whether every invariant held.
     pub fn passed(&self) -> bool {
         self.corrupted == 0
+            && self.unaccounted == 0
+            && self.duplicates == 0
             && self.shm_files_after <= self.shm_files_before
             && self.supervisor_clean_exit
     }
@@ -93,14 +109,24 @@ impl core::fmt::Display for SoakReport {
         writeln!(f, "soak (seed {}): {:.1} s", self.seed, self.duration_s)?;
         writeln!(
             f,
-            "  frames in {}  out {}  degraded {}  dropped {} {:?}  tombstones {}  missing at consumer {}",
+            "  frames in {}  out {} (published {})  degraded {}  dropped {} {:?}",
             self.frames_in,
             self.frames_out,
+            self.published,
             self.degraded,
             self.dropped,
             self.dropped_by_reason,
+        )?;
+        writeln!(
+            f,
+            "  tombstones {} {:?}  in flight at stop {}  unaccounted {}  missing at consumer {} (lost at consumer {})  duplicates {}",
             self.tombstones,
-            self.missing_at_consumer
+            self.tombstones_by_reason,
+            self.in_flight_at_stop,
+            self.unaccounted,
+            self.missing_at_consumer,
+            self.lost_at_consumer,
+            self.duplicates
         )?;
         writeln!(
             f,

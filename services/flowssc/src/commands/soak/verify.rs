@@ -2,7 +2,7 @@
 //! verifies every output against the expected result for its frame id, and keeps the stages'
 //! latest counters per process.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::time::Instant;
 
 use anyhow::Result;
@@ -13,7 +13,7 @@ use flowssc_supervisor::test_transform::{expected_coarse, expected_output};
 use flowssc_wire::iceoryx2::port::listener::Listener;
 use flowssc_wire::iceoryx2::prelude::ipc;
 use flowssc_wire::{
-    DROP_REASONS, Heartbeat, IpcNode, LabelsHop, MessageReceiver, Stage, TensorService,
+    DROP_REASONS, DropReason, Heartbeat, IpcNode, LabelsHop, MessageReceiver, Stage, TensorService,
     TensorSubscriber, create_node, flags, open_health, open_tensor_service,
 };
 
@@ -26,6 +26,12 @@ pub struct Seen {
     pub degraded: u64,
     /// Header-only tombstones received (frames dropped upstream).
     pub tombstones: u64,
+    /// Tombstones received per reason name.
+    pub tombstones_by_reason: BTreeMap<&'static str, u64>,
+    /// Every sequence number received (grid or tombstone).
+    pub sequences: BTreeSet<u64>,
+    /// Sequence numbers received more than once (must be 0).
+    pub duplicates: u64,
     /// Grids that differ from the expected result of their frame id.
     pub corrupted: u64,
     /// Receive times (and capture times, ns) of every grid, in order.
@@ -138,8 +144,20 @@ impl Verifier {
         ports.labels.clear_events()?;
         while let Some(sample) = ports.labels.receive()? {
             let header = *sample.user_header();
+            if !self.seen.sequences.insert(header.sequence) {
+                tracing::error!(
+                    seq = header.sequence,
+                    "soak: sequence number received twice"
+                );
+                self.seen.duplicates += 1;
+            }
             if header.has_flag(flags::DROPPED) {
                 self.seen.tombstones += 1;
+                *self
+                    .seen
+                    .tombstones_by_reason
+                    .entry(header.reason().name())
+                    .or_default() += 1;
                 continue;
             }
             let degraded = header.has_flag(flags::DEGRADED);
@@ -171,20 +189,24 @@ impl Verifier {
         Ok(())
     }
 
-    /// The stages' counters summed over every process seen: (frames ingest published,
-    /// drops by reason code).
-    pub fn counters(&self) -> (u64, [u64; DROP_REASONS]) {
-        let mut frames_in = 0;
-        let mut dropped = [0; DROP_REASONS];
+    /// The stages' counters summed over every process seen.
+    pub fn counters(&self) -> Counters {
+        let mut c = Counters::default();
         for b in self.beats.values() {
+            let last = (b.last_sequence != u64::MAX).then_some(b.last_sequence);
             if b.stage == Stage::Ingest as u32 {
-                frames_in += b.frames_out;
+                c.frames_in += b.frames_out + frame_losses(&b.dropped);
+                c.ingest_last = c.ingest_last.max(last);
             }
-            for (sum, n) in dropped.iter_mut().zip(b.dropped) {
+            if b.stage == Stage::Decode as u32 {
+                c.published += b.frames_out;
+                c.decode_last = c.decode_last.max(last);
+            }
+            for (sum, n) in c.dropped.iter_mut().zip(b.dropped) {
                 *sum += n;
             }
         }
-        (frames_in, dropped)
+        c
     }
 
     /// Every stage process that sent a heartbeat.
@@ -193,4 +215,29 @@ impl Verifier {
             .keys()
             .filter_map(|&(stage, pid)| Some((Stage::from_code(stage)?, pid as i32)))
     }
+}
+
+/// The stages' counters over every process (from their latest heartbeats).
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Counters {
+    /// Frames ingest published or dropped (each sequence number once).
+    pub frames_in: u64,
+    /// Grids decode published (DEGRADED included).
+    pub published: u64,
+    /// Drops per reason code, every stage.
+    pub dropped: [u64; DROP_REASONS],
+    /// Highest sequence number an ingest published.
+    pub ingest_last: Option<u64>,
+    /// Highest sequence number a decode published (grid or tombstone).
+    pub decode_last: Option<u64>,
+}
+
+/// Drops that are lost frames (every reason but `late`).
+pub fn frame_losses(dropped: &[u64; DROP_REASONS]) -> u64 {
+    DropReason::ALL
+        .iter()
+        .zip(dropped)
+        .filter(|(r, _)| r.is_frame_loss())
+        .map(|(_, n)| n)
+        .sum()
 }
