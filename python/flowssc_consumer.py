@@ -155,9 +155,11 @@ def describe(header: FrameHeaderV1, payload, expect_rank: int) -> dict:
     if header.version != HEADER_VERSION:
         errors.append(f"header version {header.version}, expected {HEADER_VERSION}")
     if header.flags & FLAGS["DROPPED"]:
-        # A tombstone: no payload, a reason, no checksum.
+        # A tombstone: no payload, shape [0] (rank 1), a reason, no checksum.
         if payload.len() != 0:
             errors.append(f"tombstone with {payload.len()} payload bytes")
+        if dims != [0]:
+            errors.append(f"tombstone of shape {dims}, expected [0]")
         if header.drop_reason == 0:
             errors.append("tombstone without a drop reason")
     else:
@@ -217,6 +219,8 @@ def self_test() -> int:
     assert record["flags"] == ["DROPPED"], record
     tomb.drop_reason = 0
     assert describe(tomb, _Bytes(b""), 3)["errors"], "a tombstone needs a reason"
+    tomb.drop_reason, tomb.rank = 2, 0
+    assert describe(tomb, _Bytes(b""), 3)["errors"], "a tombstone has shape [0]"
     print(json.dumps({"self_test": "passed"}), flush=True)
     return 0
 

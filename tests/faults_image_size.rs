@@ -2,11 +2,17 @@
 //! another size than its sequence's frames, with the real `flowssc run` processes and the tiny
 //! model. It is dropped with reason `image-shape` and a log line naming the file, the size found
 //! and the size expected; the frames around it are written byte-identical to `flowssc infer`.
+//! Its tombstone reaches the output with the frame's identity (scene, frame id) and shape `[0]`.
+
+mod pipeline_support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use flowssc_scene::image_io::{RgbImage, write_png};
+use flowssc_supervisor::ComputeKind;
+use flowssc_wire::DropReason;
+use pipeline_support::{Consumer, Pipeline, assert_clean, test_config};
 
 const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
@@ -74,14 +80,20 @@ fn shm_files(prefix: &str) -> Vec<String> {
         .unwrap_or_default()
 }
 
+/// `dir/bad`: sequence 08 of the demo's 1226x370 frames 000000 and 000002 around a 640x200
+/// frame 000001 (fits `max-len`).
+fn bad_data(dir: &Path) -> PathBuf {
+    let bad = dir.join("bad");
+    let images = sequence(&bad, &[("000000", "000000"), ("000002", "000002")]);
+    write_png(&images.join("000001.png"), &RgbImage::new(640, 200)).unwrap();
+    bad
+}
+
 #[test]
 fn a_small_image_of_another_size_mid_sequence_is_dropped_naming_its_sizes() {
     let dir = std::env::temp_dir().join(format!("flowssc-fis-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    // 000000 and 000002 are the demo's 1226x370 frames; 000001 is 640x200 (fits max-len).
-    let bad = dir.join("bad");
-    let images = sequence(&bad, &[("000000", "000000"), ("000002", "000002")]);
-    write_png(&images.join("000001.png"), &RgbImage::new(640, 200)).unwrap();
+    let bad = bad_data(&dir);
     let good = dir.join("good");
     sequence(&good, &[("000000", "000000"), ("000002", "000002")]);
     let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
@@ -119,5 +131,56 @@ fn a_small_image_of_another_size_mid_sequence_is_dropped_naming_its_sizes() {
     ] {
         assert!(line.contains(part), "{part:?} missing from: {line}");
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_tombstone_reaches_the_output_with_its_scene_frame_and_shape() {
+    let dir = std::env::temp_dir().join(format!("flowssc-fis-out-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut config = test_config("fisout", 0);
+    config.compute = ComputeKind::Model;
+    config.source = flowssc_supervisor::PipelineConfig::default().source;
+    config.source.root = bad_data(&dir);
+    config.transport.image.max_len = 3 * 376 * 1241;
+    config.transport.coarse.max_len = 256 * 256 * 32;
+    config.transport.latent.max_len = 64 * 144 * 144;
+    config.transport.labels.max_len = 256 * 256 * 32;
+    config.transport.labels.buffer_size = 8;
+    (config.model.seed, config.model.steps) = (3, 2);
+    let mut consumer = Consumer::new(&config);
+    let mut pipeline = Pipeline::start(&config);
+    assert!(
+        consumer.wait_until(|got| got.len() >= 3),
+        "got {:?}\n{}",
+        consumer.sequences(),
+        pipeline.log()
+    );
+    assert!(
+        pipeline.wait().is_some_and(|s| s.success()),
+        "{}",
+        pipeline.log()
+    );
+    let headers: Vec<_> = consumer.frames.iter().map(|f| f.header).collect();
+    assert_eq!(headers.len(), 3, "{headers:?}");
+    for (h, frame_id) in headers.iter().zip(0u64..) {
+        assert_eq!(
+            (h.sequence, h.frame_id, h.scene),
+            (frame_id, frame_id, 8),
+            "{h:?}"
+        );
+    }
+    let tomb = &headers[1];
+    assert!(tomb.is_dropped(), "{tomb:?}");
+    assert_eq!(tomb.reason(), DropReason::ImageShape);
+    assert_eq!(
+        tomb.dims(),
+        &[0],
+        "a tombstone's shape is [0] at the output too"
+    );
+    assert!(!headers[0].is_dropped() && !headers[2].is_dropped());
+    // The tiny model's grid (32 x 32 x 8; upsampled only when written as `.label`).
+    assert_eq!(headers[0].dims(), &[32, 32, 8]);
+    assert_clean(&config, consumer);
     let _ = std::fs::remove_dir_all(&dir);
 }

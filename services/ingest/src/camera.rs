@@ -86,6 +86,10 @@ impl FrameSource for CameraSource {
         image: &mut [u8],
     ) -> Result<(), ComputeError> {
         self.open(index);
+        // Identity first, so a refused frame's tombstone names its frame too.
+        header.frame_id = index;
+        header.scene = 0;
+        header.capture_ns = now_ns();
         let (height, width) = decode_pending(
             &self.pending,
             index,
@@ -97,9 +101,6 @@ impl FrameSource for CameraSource {
         .map_err(|(reason, message)| {
             ComputeError::new(index, reason, format!("camera frame {index}: {message}"))
         })?;
-        header.frame_id = index;
-        header.scene = 0;
-        header.capture_ns = now_ns();
         header.set_shape(&[height, width, 3]);
         Ok(())
     }

@@ -210,6 +210,10 @@ impl FrameSource for KittiSource {
         self.open(index);
         let expected = self.expected(index);
         let f = &self.frames[index as usize];
+        // Identity first, so a refused frame's tombstone names its frame and scene too.
+        header.frame_id = f.frame_id;
+        header.scene = f.scene;
+        header.capture_ns = now_ns();
         let (height, width) = decode_pending(
             &self.pending,
             index,
@@ -225,9 +229,6 @@ impl FrameSource for KittiSource {
                 format!("{}/{}: {message}", f.sequence, f.frame),
             )
         })?;
-        header.frame_id = f.frame_id;
-        header.scene = f.scene;
-        header.capture_ns = now_ns();
         header.set_shape(&[height, width, 3]);
         Ok(())
     }

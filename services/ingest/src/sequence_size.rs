@@ -124,12 +124,15 @@ mod tests {
         }
     }
 
-    /// Loans as the ingest runtime does and fills; `Ok(dims)` or the drop.
+    /// Loans as the ingest runtime does and fills; `Ok(dims)` or the drop. Either way the
+    /// header names the frame (frame id, scene) for its grid or its tombstone.
     fn read(source: &mut KittiSource, index: u64) -> Result<Vec<u32>, (DropReason, String)> {
         let mut image = vec![0u8; source.image_len(index)];
         let mut header = FrameHeader::default();
-        source
-            .fill(index, &mut header, &mut image)
+        let filled = source.fill(index, &mut header, &mut image);
+        let f = &source.frames[index as usize];
+        assert_eq!((header.frame_id, header.scene), (f.frame_id, f.scene));
+        filled
             .map(|()| header.dims().to_vec())
             .map_err(|e| (e.reason, e.message))
     }

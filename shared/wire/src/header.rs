@@ -47,9 +47,11 @@ pub mod flags {
     pub const REPLAYED: u32 = 1 << 2;
     /// The frame is the last one of a finite source.
     pub const LAST: u32 = 1 << 3;
-    /// A header-only tombstone (payload length 0, shape `[0]`): the frame was dropped for
+    /// A header-only tombstone (payload length 0, shape `[0]`: rank 1, no elements, at every
+    /// stage): the frame was dropped for
     /// [`FrameHeader::drop_reason`](super::FrameHeader::drop_reason); later stages forward it
-    /// without computing, so every sequence number reaches the output exactly once.
+    /// without computing, so every sequence number reaches the output exactly once. It keeps the
+    /// frame's identity (frame id, scene, sequence, timestamps).
     pub const DROPPED: u32 = 1 << 4;
 }
 
@@ -182,9 +184,10 @@ impl FrameHeader {
 
     /// Copies the identity fields (frame, sequence, timing, scene, model) from an input header,
     /// leaving shape, dtype and checksum to the producer of the new payload. Keeps the DEGRADED,
-    /// REPLAYED, LAST and DROPPED flags and the drop reason.
+    /// REPLAYED, LAST and DROPPED flags and the drop reason; a tombstone's header keeps the
+    /// tombstone shape `[0]`.
     pub fn derive_from(input: &FrameHeader) -> Self {
-        Self {
+        let mut header = Self {
             frame_id: input.frame_id,
             sequence: input.sequence,
             ack_floor: input.ack_floor,
@@ -196,7 +199,11 @@ impl FrameHeader {
             drop_reason: input.drop_reason,
             model_id: input.model_id,
             ..Self::default()
+        };
+        if header.is_dropped() {
+            header.set_shape(&[0]);
         }
+        header
     }
 }
 
@@ -240,12 +247,19 @@ mod tests {
         let mut h = FrameHeader::default();
         h.seal_checksum(b"abc");
         assert_eq!(h.reason(), DropReason::None);
+        h.scene = 8;
+        h.frame_id = 12;
         h.mark_dropped(DropReason::Calibration);
         assert!(h.is_dropped() && !h.has_flag(flags::CHECKSUM));
-        assert_eq!(h.element_count(), 0);
+        assert_eq!((h.dims(), h.element_count()), (&[0u32][..], 0));
         let d = FrameHeader::derive_from(&h);
         assert!(d.is_dropped());
         assert_eq!(d.reason(), DropReason::Calibration);
+        assert_eq!((d.dims(), d.scene, d.frame_id), (&[0u32][..], 8, 12));
+        // A live frame's derived header has no shape until its producer sets one.
+        let mut live = FrameHeader::default();
+        live.set_shape(&[3, 4]);
+        assert_eq!(FrameHeader::derive_from(&live).rank, 0);
     }
 
     #[test]
