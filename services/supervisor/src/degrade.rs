@@ -14,7 +14,9 @@ use flowssc_wire::{
     now_ns,
 };
 
+use crate::claim::OutputClaim;
 use crate::compute::StageCompute;
+use crate::order::GapCounter;
 use crate::runtime::{StageError, Transform};
 
 /// How many recently degraded sequence numbers are remembered (a refined result of one that
@@ -119,6 +121,7 @@ impl<C: StageCompute> Transform<'_, C> {
     /// Publishes the DEGRADED fallback of every held frame that is due (deadline passed, or
     /// overtaken by `overtaken_by`), oldest first.
     pub(crate) fn degrade_due(&mut self, overtaken_by: Option<u64>) -> Result<(), StageError> {
+        self.follow_claim();
         let Some(fallback) = &mut self.fallback else {
             return Ok(());
         };
@@ -134,6 +137,59 @@ impl<C: StageCompute> Transform<'_, C> {
         Ok(())
     }
 
+    /// Live mode with the supervisor's standby: catches up with the output claim. Numbers
+    /// claimed beyond this process's last frame went out from the standby (while this process
+    /// was stalled, or before it started): they count as published, their refined results
+    /// come late, and the next gap starts after them.
+    pub(crate) fn follow_claim(&mut self) {
+        let Some(next) = self.claim.as_ref().map(OutputClaim::next) else {
+            return;
+        };
+        let own_next = self.live_last.map_or(0, |last| last + 1);
+        if next <= own_next {
+            return;
+        }
+        tracing::info!(
+            from = own_next,
+            to = next,
+            "the supervisor's standby published these sequence numbers; continuing after them"
+        );
+        if let Some(fallback) = &mut self.fallback {
+            for seq in own_next.max(next.saturating_sub(DEGRADED_MEMORY as u64))..next {
+                fallback.mark_degraded(seq);
+            }
+            fallback.release_through(next - 1);
+        }
+        self.live_last = Some(next - 1);
+        self.gaps = GapCounter::resumed(next);
+    }
+
+    /// Claims `sequence` for this process's output before any of it goes out (its gap's
+    /// tombstones too); `false` when the standby went past it (the frame is then late). Always
+    /// `true` without a claim file.
+    pub(crate) fn claim_output(&mut self, sequence: u64) -> bool {
+        let won = self.claim.as_ref().is_none_or(|c| c.claim(sequence));
+        if !won {
+            self.follow_claim();
+        }
+        won
+    }
+
+    /// Right before this process sends `sequence`, which it claimed: `false` when the standby
+    /// published a later frame meanwhile (this process was stopped while computing), so
+    /// sending it now would put the output out of order; the result is then late.
+    pub(crate) fn still_in_order(&mut self, sequence: u64) -> bool {
+        let in_order = self.claim.as_ref().is_none_or(|c| c.next() == sequence + 1);
+        if !in_order {
+            tracing::debug!(
+                seq = sequence,
+                "standby went past this frame while it was computed"
+            );
+            self.follow_claim();
+        }
+        in_order
+    }
+
     /// Tells the compute about a frame it did not compute, just before it goes out (decode
     /// writes its DEGRADED `.label` and the manifest row); a failure is logged, the frame
     /// still goes out.
@@ -147,7 +203,9 @@ impl<C: StageCompute> Transform<'_, C> {
     /// of the fallback path: the coarse sample stays the coarse publisher's).
     fn publish_degraded(&mut self, coarse: &TensorSample<CoarseHop>) -> Result<(), StageError> {
         let input = *coarse.user_header();
-        if self.live_last.is_some_and(|last| input.sequence <= last) {
+        if self.live_last.is_some_and(|last| input.sequence <= last)
+            || !self.claim_output(input.sequence)
+        {
             return Ok(());
         }
         self.health.begin_frame()?;

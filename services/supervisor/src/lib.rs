@@ -10,9 +10,11 @@
 //! `flowssc stage <name> --config <file>` for each stage (see [`Launcher`]).
 
 mod account;
+mod claim;
 mod compute;
 mod config;
 mod degrade;
+mod fallback;
 mod health;
 mod ingest;
 mod launch;
@@ -25,6 +27,7 @@ mod supervise;
 pub mod test_transform;
 
 pub use account::UNKNOWN_FRAME_ID;
+pub use claim::{ClaimError, OutputClaim, claim_path};
 pub use compute::{ComputeError, FrameSource, SetupError, StageCompute};
 pub use config::{
     ComputeKind, ConfigError, FlowConfig, Mode, ModelSection, PipelineConfig, SourceConfig,

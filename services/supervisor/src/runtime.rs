@@ -11,6 +11,7 @@ use flowssc_wire::{
     open_progress, open_tensor_service,
 };
 
+use crate::claim::OutputClaim;
 use crate::compute::{ComputeError, StageCompute};
 use crate::config::{Mode, PipelineConfig};
 use crate::degrade::Fallback;
@@ -38,6 +39,9 @@ pub enum StageError {
     /// Process set-up failure.
     #[error(transparent)]
     Process(#[from] ProcessError),
+    /// The output claim file (see `claim.rs`).
+    #[error(transparent)]
+    Claim(#[from] crate::claim::ClaimError),
     /// WaitSet failure.
     #[error("stage {stage}: wait set: {detail}")]
     WaitSet {
@@ -81,6 +85,8 @@ pub(crate) struct Transform<'a, C: StageCompute> {
     pub(crate) restart_from: Option<u64>,
     /// The deadline fallback (live mode at the last stage with `flow.frame-deadline`).
     pub(crate) fallback: Option<Fallback<'a>>,
+    /// The output claim shared with the supervisor's standby (same condition).
+    pub(crate) claim: Option<OutputClaim>,
 }
 
 impl<C: StageCompute> Transform<'_, C> {
@@ -98,7 +104,8 @@ impl<C: StageCompute> Transform<'_, C> {
         };
         let input = *sample.user_header();
         // Frames refine lost before this one go out DEGRADED first, keeping the order (this
-        // one too, when its own deadline has passed).
+        // one too, when its own deadline has passed). `degrade_due` also catches up with what
+        // the supervisor's standby published.
         self.degrade_due(Some(input.sequence))?;
         if self.live_out && self.live_last.is_some_and(|last| input.sequence <= last) {
             drop(sample);
@@ -133,6 +140,11 @@ impl<C: StageCompute> Transform<'_, C> {
                 })?;
             }
             self.health.idle()?;
+            return Ok(true);
+        }
+        if self.live_out && !self.claim_output(input.sequence) {
+            drop(sample);
+            self.health.dropped(DropReason::Late)?;
             return Ok(true);
         }
         self.health.begin_frame()?;
@@ -177,6 +189,11 @@ impl<C: StageCompute> Transform<'_, C> {
         header.stage_end_ns[index] = now_ns();
         if self.checksum {
             header.seal_checksum(bytemuck::cast_slice(out.payload()));
+        }
+        if self.live_out && !self.still_in_order(input.sequence) {
+            drop(out);
+            self.health.dropped(DropReason::Late)?;
+            return Ok(true);
         }
         *out.user_header_mut() = header;
         self.publisher.send(out)?;
@@ -292,6 +309,10 @@ pub fn run_transform<C: StageCompute>(
             .filter(|_| last)
             .and_then(|next| next.checked_sub(1)),
         restart_from: live_resume.filter(|_| !last),
+        claim: match &fallback {
+            Some(_) => OutputClaim::open(transport)?,
+            None => None,
+        },
         fallback,
     };
 

@@ -15,6 +15,7 @@ use flowssc_wire::{
 };
 
 use crate::config::{Mode, PipelineConfig};
+use crate::fallback::{Standby, StandbyPorts};
 use crate::launch::{Launcher, signal};
 use crate::report::{Ledger, RunReport, StageReport};
 use crate::runtime::{StageError, waitset_error};
@@ -370,12 +371,26 @@ impl Supervisor {
         let _tick = waitset
             .attach_interval(self.config.supervisor.tick)
             .map_err(|e| waitset_error(Stage::Ingest, e))?;
+        // Live mode with a frame deadline: the standby publishes while decode is silent.
+        let ports = StandbyPorts::open(node, &self.config)?;
+        let _standby_guard = match &ports {
+            Some(p) => Some(
+                waitset
+                    .attach_notification(p.listener())
+                    .map_err(|e| waitset_error(Stage::Decode, e))?,
+            ),
+            None => None,
+        };
+        let mut standby = ports.as_ref().map(|p| Standby::new(p, &self.config));
         self.supervise_tick(node, health)?;
 
         let mut failure = None;
         let mut outcome = RunOutcome::Stopped;
         let result = waitset.wait_and_process(|id| {
             let step = (|| -> Result<Option<RunOutcome>, SuperviseError> {
+                if let Some(standby) = &mut standby {
+                    standby.poll(self.silent_for(Stage::Decode))?;
+                }
                 if id.has_event_from(&health_guard) {
                     self.read_heartbeats(health)?;
                 } else if let Some(done) = self.supervise_tick(node, health)? {
@@ -409,6 +424,12 @@ impl Supervisor {
         let result = result.map_err(|e| waitset_error(Stage::Ingest, e))?;
         tracing::info!(?result, ?outcome, "supervisor stopping");
         Ok(outcome)
+    }
+
+    /// How long `stage` has sent no heartbeat (since its spawn, for a new process).
+    fn silent_for(&self, stage: Stage) -> Duration {
+        let slot = self.slots.iter().find(|s| s.stage == stage);
+        slot.map_or(Duration::ZERO, |s| s.last_beat.elapsed())
     }
 
     /// SIGTERM to every stage, SIGKILL after `shutdown-grace`, reaping each.

@@ -1,0 +1,176 @@
+//! The supervisor's standby output publisher (live mode with `flow.frame-deadline`): decode's own
+//! deadline fallback (`degrade.rs`) cannot run while decode itself is stalled (SIGSTOP, a hung
+//! kernel) or dead and restarting. The standby subscribes to the coarse service all along and
+//! holds the frames nobody claimed yet, borrowed in place, like decode's fallback. While decode
+//! has been silent (no heartbeat) for longer than `flow.frame-deadline` +
+//! `flow.heartbeat-interval`, it publishes each held frame whose deadline passed on the output
+//! service as that frame's coarse labels flagged DEGRADED (a DROPPED tombstone stays a
+//! tombstone).
+//!
+//! No sequence number goes out twice: the standby and decode each claim a frame's sequence
+//! number before publishing it ([`OutputClaim`]); only numbers above every earlier claim can be
+//! won, so a decode that resumes (SIGCONT) or restarts continues after what the standby
+//! published and drops its own results for those frames as `late`.
+//!
+//! The one copy on this fault path: the coarse payload into the output loan (the coarse chunk
+//! belongs to the coarse publisher; the output must be a labels sample).
+
+use std::time::Duration;
+
+use flowssc_wire::iceoryx2::port::listener::Listener;
+use flowssc_wire::iceoryx2::prelude::*;
+use flowssc_wire::{
+    CoarseHop, FrameHeader, Hop, IpcNode, LabelsHop, Stage, TensorPublisher, TensorSample,
+    TensorService, TensorSubscriber, WireError, flags, now_ns, open_tensor_service,
+};
+
+use crate::claim::OutputClaim;
+use crate::config::{Mode, PipelineConfig};
+use crate::degrade::Fallback;
+use crate::runtime::StageError;
+
+/// The standby's iceoryx2 ports (the WaitSet borrows its listener while the standby runs).
+pub(crate) struct StandbyPorts {
+    coarse: TensorSubscriber<CoarseHop>,
+    _coarse_service: TensorService<CoarseHop>,
+    labels: TensorService<LabelsHop>,
+    claim: OutputClaim,
+}
+
+impl StandbyPorts {
+    /// The ports of a live pipeline with a frame deadline (`None` otherwise). Creates the
+    /// output claim file, so call it before any stage starts.
+    pub(crate) fn open(
+        node: &IpcNode,
+        config: &PipelineConfig,
+    ) -> Result<Option<Self>, StageError> {
+        if config.mode != Mode::Live || config.flow.frame_deadline.is_zero() {
+            return Ok(None);
+        }
+        let transport = &config.transport;
+        let claim = OutputClaim::create(transport)?;
+        let coarse_service = open_tensor_service::<CoarseHop>(node, transport)?;
+        Ok(Some(Self {
+            coarse: coarse_service.subscriber()?,
+            _coarse_service: coarse_service,
+            labels: open_tensor_service::<LabelsHop>(node, transport)?,
+            claim,
+        }))
+    }
+
+    /// The coarse service's wake-up listener (attach it to the supervisor's WaitSet).
+    pub(crate) fn listener(&self) -> &Listener<ipc::Service> {
+        self.coarse.listener()
+    }
+}
+
+/// The standby publisher of one supervisor.
+pub(crate) struct Standby<'a> {
+    ports: &'a StandbyPorts,
+    /// Coarse samples not claimed yet, held in place (at most `transport.coarse.max-borrowed`
+    /// minus one), so the frames that arrived while decode's silence was not yet conclusive
+    /// go out too.
+    held: Fallback<'a>,
+    /// Created on first use (a healthy pipeline never needs it).
+    publisher: Option<TensorPublisher<LabelsHop>>,
+    checksum: bool,
+    /// How long decode must be silent before the standby publishes.
+    silence: Duration,
+    /// Frames the standby published (DEGRADED grids and tombstones).
+    published: u64,
+}
+
+impl<'a> Standby<'a> {
+    /// The standby over `ports`, publishing once decode is silent for longer than
+    /// `flow.frame-deadline` + `flow.heartbeat-interval`.
+    pub(crate) fn new(ports: &'a StandbyPorts, config: &PipelineConfig) -> Self {
+        Self {
+            ports,
+            held: Fallback::new(
+                &ports.coarse,
+                config.transport.coarse.max_borrowed,
+                config.flow.frame_deadline,
+            ),
+            publisher: None,
+            checksum: config.flow.checksum,
+            silence: config.flow.frame_deadline + config.flow.heartbeat_interval,
+            published: 0,
+        }
+    }
+
+    /// Takes the queued coarse frames in (frames already claimed are released); while decode
+    /// has been silent for longer than the standby's bound (`decode_silent_for`), publishes
+    /// each held frame past its deadline that nobody claimed yet, oldest first, DEGRADED.
+    pub(crate) fn poll(&mut self, decode_silent_for: Duration) -> Result<(), WireError> {
+        let claim = &self.ports.claim;
+        let claimed = claim.next().checked_sub(1);
+        self.held.take_in(claimed)?;
+        if let Some(last) = claimed {
+            self.held.release_through(last);
+        }
+        if decode_silent_for <= self.silence {
+            return Ok(());
+        }
+        let now = now_ns();
+        while let Some(sample) = self.held.next_due(None, now) {
+            if claim.claim(sample.user_header().sequence) {
+                self.publish(&sample, decode_silent_for)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Publishes a claimed coarse frame as the output: its labels flagged DEGRADED, or its
+    /// tombstone.
+    fn publish(
+        &mut self,
+        coarse: &TensorSample<CoarseHop>,
+        silent: Duration,
+    ) -> Result<(), WireError> {
+        if self.publisher.is_none() {
+            tracing::warn!(
+                ?silent,
+                "decode is silent past the frame deadline: the supervisor's standby publishes DEGRADED coarse frames"
+            );
+            self.publisher = Some(self.ports.labels.publisher()?);
+        }
+        let publisher = self.publisher.as_ref().expect("created above");
+        let input = *coarse.user_header();
+        let index = Stage::Decode.index();
+        let mut header = FrameHeader::derive_from(&input);
+        header.stage_start_ns[index] = now_ns();
+        header.dtype = <LabelsHop as Hop>::DTYPE as u32;
+        let bytes = coarse.payload();
+        let len = if input.is_dropped() { 0 } else { bytes.len() };
+        let mut out = publisher.loan(len)?;
+        if !input.is_dropped() {
+            out.payload_mut().copy_from_slice(bytes);
+            (header.shape, header.rank) = (input.shape, input.rank);
+            header.flags |= flags::DEGRADED;
+            if self.checksum {
+                header.seal_checksum(bytes);
+            }
+        }
+        header.stage_end_ns[index] = now_ns();
+        *out.user_header_mut() = header;
+        publisher.send(out)?;
+        self.published += 1;
+        tracing::info!(
+            seq = input.sequence,
+            dropped = input.is_dropped(),
+            "decode silent: standby published the coarse frame DEGRADED"
+        );
+        Ok(())
+    }
+}
+
+impl Drop for Standby<'_> {
+    fn drop(&mut self) {
+        if self.published > 0 {
+            tracing::info!(
+                frames = self.published,
+                "the standby published frames while decode was silent"
+            );
+        }
+    }
+}

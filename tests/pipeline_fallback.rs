@@ -1,0 +1,130 @@
+//! The supervisor's standby output publisher (live mode, `flow.frame-deadline` set, TEST ONLY
+//! transform): while decode itself is stopped (SIGSTOP), DEGRADED frames (each one its frame's
+//! coarse labels) keep arriving at an output consumer; after SIGCONT, or after the supervisor
+//! restarts the stalled decode, refined frames resume. No sequence number comes out twice or
+//! out of order, every payload is the expected one, and neither shared memory nor the output
+//! claim file is left behind. Every wait is on a condition with a generous bound; no timing
+//! is asserted.
+
+mod pipeline_support;
+
+use std::time::Duration;
+
+use flowssc_supervisor::{Mode, PipelineConfig, claim_path};
+use flowssc_wire::flags;
+use pipeline_support::*;
+
+fn live_config(tag: &str, decode_deadline: Duration) -> PipelineConfig {
+    let mut c = test_config(tag, 0);
+    c.mode = Mode::Live;
+    c.source.rate_hz = 20.0;
+    c.flow.frame_deadline = Duration::from_millis(300);
+    c.transport.coarse.max_borrowed = 8;
+    c.stages.decode.deadline = decode_deadline;
+    c
+}
+
+fn refined(f: &Received) -> bool {
+    !f.header.is_dropped() && !f.header.has_flag(flags::DEGRADED)
+}
+
+fn degraded(f: &Received) -> bool {
+    f.header.has_flag(flags::DEGRADED)
+}
+
+/// The process state letter of `/proc/PID/stat` (`T` = stopped), if it exists.
+fn process_state(pid: i32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat.rsplit_once(')')?.1.trim_start().chars().next()
+}
+
+/// Every frame had its expected payload (DEGRADED: its coarse labels), and sequence numbers
+/// only increased (none published twice).
+fn assert_sound(consumer: &Consumer, log: &str) {
+    for f in &consumer.frames {
+        assert!(f.correct, "wrong payload: {:?}\n{log}", f.header);
+    }
+    let seqs = consumer.sequences();
+    for pair in seqs.windows(2) {
+        assert!(
+            pair[0] < pair[1],
+            "sequence {} after {}: published twice or out of order: {seqs:?}\n{log}",
+            pair[1],
+            pair[0]
+        );
+    }
+}
+
+/// Stops decode, waits for DEGRADED frames from the standby while it is stopped, then
+/// `recover`s it and waits for refined frames again; returns the supervisor's log.
+fn stop_decode_then(tag: &str, decode_deadline: Duration, resume: bool) {
+    let config = live_config(tag, decode_deadline);
+    let mut consumer = Consumer::new(&config);
+    let mut pipeline = Pipeline::start(&config);
+    let count = |got: &[Received], from: usize, p: fn(&Received) -> bool| {
+        got[from.min(got.len())..].iter().filter(|f| p(f)).count()
+    };
+    assert!(
+        consumer.wait_until(|got| count(got, 0, refined) >= 5),
+        "no refined frames\n{}",
+        pipeline.log()
+    );
+    let decode = pipeline.stage_pid("decode").expect("decode node");
+    send_signal(decode, libc::SIGSTOP);
+    let stopped_at = consumer.frames.len();
+    let arrived = consumer.wait_until(|got| count(got, stopped_at, degraded) >= 5);
+    let state = process_state(decode);
+    if resume {
+        send_signal(decode, libc::SIGCONT);
+    }
+    assert!(
+        arrived,
+        "no DEGRADED frames while decode was stopped: {:?}\n{}",
+        consumer.sequences(),
+        pipeline.log()
+    );
+    if resume {
+        assert_eq!(state, Some('T'), "decode was not stopped the whole time");
+    }
+    let recovered_at = consumer.frames.len();
+    assert!(
+        consumer.wait_until(|got| count(got, recovered_at, refined) >= 5),
+        "no refined frames after decode {}: {:?}\n{}",
+        if resume { "resumed" } else { "was restarted" },
+        consumer.sequences(),
+        pipeline.log()
+    );
+    pipeline.signal(libc::SIGTERM);
+    assert!(pipeline.wait().is_some(), "the supervisor did not stop");
+    consumer.wait_until(|_| true);
+    let log = pipeline.log();
+    assert!(
+        log.contains("standby published"),
+        "the standby published nothing:\n{log}"
+    );
+    if !resume {
+        assert!(
+            log.lines()
+                .any(|l| l.contains("stalled") && l.contains("decode")),
+            "the supervisor saw no stall of decode:\n{log}"
+        );
+    }
+    assert_sound(&consumer, &log);
+    assert!(
+        !claim_path(&config.transport).exists(),
+        "the output claim file was left behind"
+    );
+    drop(pipeline);
+    assert_clean(&config, consumer);
+}
+
+#[test]
+fn a_stopped_decode_is_covered_by_the_standby_until_it_resumes() {
+    // The stall deadline is far: decode is resumed, never restarted.
+    stop_decode_then("fbcont", Duration::from_secs(60), true);
+}
+
+#[test]
+fn a_stopped_decode_is_covered_by_the_standby_until_its_restart() {
+    stop_decode_then("fbrest", Duration::from_secs(2), false);
+}
