@@ -1,11 +1,13 @@
-//! What a supervised run did: per-stage counters summed over every process that ran the stage
-//! (restarted ones included), from the heartbeats the supervisor received.
+//! What a supervised run did: the frames' totals, each sequence number counted once, and
+//! per-stage counters summed over every process that ran the stage (restarted ones included),
+//! from the heartbeats the supervisor received.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
-use flowssc_wire::{DROP_REASONS, DropReason, Heartbeat, Stage};
+use flowssc_wire::{DROP_REASONS, DropReason, FrameDone, Heartbeat, Stage, flags};
 use serde::{Serialize, Serializer};
 
+use crate::config::Mode;
 use crate::supervise::RunOutcome;
 
 /// Counters of one stage over the whole run.
@@ -47,6 +49,40 @@ impl StageReport {
     }
 }
 
+/// What became of the frames of a run, each sequence number counted once.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct FrameTotals {
+    /// Sequence numbers ingest sent (a dataset-mode replay is the same number again).
+    pub frames_in: u64,
+    /// Of those, published as a grid (DEGRADED ones included).
+    pub frames_out: u64,
+    /// Of `frames_out`, DEGRADED.
+    pub frames_degraded: u64,
+    /// Dropped frames per reason (JSON: an object keyed by reason name). `late` counts refined
+    /// results discarded because their frame already went out DEGRADED: not lost frames, and
+    /// not in [`FrameTotals::frames_dropped`].
+    #[serde(serialize_with = "reason_counts")]
+    pub dropped: [u64; DROP_REASONS],
+}
+
+impl FrameTotals {
+    /// Frames lost, all reasons (every reason but `late`).
+    pub fn frames_dropped(&self) -> u64 {
+        DropReason::ALL
+            .iter()
+            .filter(|r| r.is_frame_loss())
+            .map(|r| self.dropped[*r as usize])
+            .sum()
+    }
+
+    /// Frames sent that have no outcome: in flight when a run was stopped (0 for a finished
+    /// one).
+    pub fn in_flight(&self) -> u64 {
+        self.frames_in
+            .saturating_sub(self.frames_out + self.frames_dropped())
+    }
+}
+
 /// The outcome and counters of a supervised run (`flowssc run` prints its [`Display`]).
 ///
 /// [`Display`]: core::fmt::Display
@@ -54,7 +90,10 @@ impl StageReport {
 pub struct RunReport {
     /// How the run ended.
     pub outcome: RunOutcome,
-    /// One report per stage, in data-flow order.
+    /// What became of the frames, each sequence number once.
+    pub frames: FrameTotals,
+    /// One report per stage, in data-flow order: per-process counters summed, so a frame a
+    /// stage processed again (a dataset-mode replay) counts again there.
     pub stages: Vec<StageReport>,
 }
 
@@ -64,37 +103,95 @@ impl RunReport {
         self.stages.iter().find(|s| s.stage == stage)
     }
 
-    /// Frames the source delivered or dropped (ingest's output plus its drops).
+    /// Sequence numbers the source sent (each once).
     pub fn frames_in(&self) -> u64 {
-        self.stage(Stage::Ingest)
-            .map_or(0, |s| s.frames_out + s.frames_dropped())
+        self.frames.frames_in
     }
 
-    /// Grids the pipeline published (DEGRADED ones included).
+    /// Grids the pipeline published (DEGRADED ones included), each sequence number once.
     pub fn frames_out(&self) -> u64 {
-        self.stage(Stage::Decode).map_or(0, |s| s.frames_out)
+        self.frames.frames_out
     }
 
     /// Grids published DEGRADED (the coarse fallback).
     pub fn frames_degraded(&self) -> u64 {
-        self.stage(Stage::Decode).map_or(0, |s| s.frames_degraded)
+        self.frames.frames_degraded
     }
 
-    /// Drops per reason over every stage.
+    /// Drops per reason, each sequence number once (`late`: discarded late results).
     pub fn dropped(&self) -> [u64; DROP_REASONS] {
-        let mut total = [0; DROP_REASONS];
-        for s in &self.stages {
-            for (t, d) in total.iter_mut().zip(s.dropped) {
-                *t += d;
-            }
-        }
-        total
+        self.frames.dropped
     }
 
     /// Restarts over every stage.
     pub fn restarts(&self) -> u32 {
         self.stages.iter().map(|s| s.restarts).sum()
     }
+}
+
+/// The first outcome decode acknowledged (progress service) of each sequence number: a
+/// dataset-mode frame sent again after a restart, or published twice around a crash of decode,
+/// counts once.
+#[derive(Debug, Default)]
+pub(crate) struct Outcomes {
+    seen: BTreeSet<u64>,
+    totals: FrameTotals,
+}
+
+impl Outcomes {
+    /// Records an acknowledgement (ignored when its sequence number has an outcome already).
+    pub(crate) fn record(&mut self, done: &FrameDone) {
+        if !self.seen.insert(done.sequence) {
+            return;
+        }
+        let t = &mut self.totals;
+        if done.flags & flags::DROPPED != 0 {
+            let reason = DropReason::from_code(done.drop_reason).unwrap_or(DropReason::Compute);
+            t.dropped[reason as usize] += 1;
+        } else {
+            t.frames_out += 1;
+            t.frames_degraded += u64::from(done.flags & flags::DEGRADED != 0);
+        }
+    }
+
+    /// The totals so far (`frames_in` left 0).
+    pub(crate) fn totals(&self) -> &FrameTotals {
+        &self.totals
+    }
+}
+
+/// The run's frame totals, each sequence number once. `frames_in`: the sequence numbers ingest
+/// sent (numbered from 0, never reused for another frame). Dataset mode: the first outcome decode
+/// acknowledged for each (a replayed frame is not counted again, nor its drop by a stage that
+/// processed it twice). Live mode has no replays and every lost frame is counted once, where it
+/// was lost (see `GapCounter`): the stages' counters.
+pub(crate) fn frame_totals(
+    mode: Mode,
+    ledger: &Ledger,
+    outcomes: &Outcomes,
+    stages: &[StageReport],
+) -> FrameTotals {
+    let frames_in = ledger.last_sequence(Stage::Ingest).map_or(0, |s| s + 1);
+    if mode == Mode::Dataset {
+        return FrameTotals {
+            frames_in,
+            ..outcomes.totals().clone()
+        };
+    }
+    let mut totals = FrameTotals {
+        frames_in,
+        ..FrameTotals::default()
+    };
+    for s in stages {
+        if s.stage == Stage::Decode {
+            totals.frames_out = s.frames_out;
+            totals.frames_degraded = s.frames_degraded;
+        }
+        for (t, d) in totals.dropped.iter_mut().zip(s.dropped) {
+            *t += d;
+        }
+    }
+    totals
 }
 
 fn stage_name<S: Serializer>(stage: &Stage, s: S) -> Result<S::Ok, S::Error> {
@@ -128,22 +225,30 @@ fn reasons_text(dropped: &[u64; DROP_REASONS]) -> String {
 
 impl core::fmt::Display for RunReport {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        let dropped = self.dropped();
+        let t = &self.frames;
         let outcome = match self.outcome {
             RunOutcome::Finished => "finished",
             RunOutcome::Stopped => "stopped",
         };
-        writeln!(
+        let mut losses = t.dropped;
+        let late = std::mem::take(&mut losses[DropReason::Late as usize]);
+        write!(
             f,
-            "run {}: {} frames in, {} out ({} degraded), {} dropped ({}), {} restarts",
+            "run {}: {} frames in, {} out ({} degraded), {} dropped ({})",
             outcome,
-            self.frames_in(),
-            self.frames_out(),
-            self.frames_degraded(),
-            dropped.iter().sum::<u64>(),
-            reasons_text(&dropped),
-            self.restarts(),
+            t.frames_in,
+            t.frames_out,
+            t.frames_degraded,
+            t.frames_dropped(),
+            reasons_text(&losses),
         )?;
+        if t.in_flight() > 0 {
+            write!(f, ", {} in flight at stop", t.in_flight())?;
+        }
+        if late > 0 {
+            write!(f, ", {late} late results discarded")?;
+        }
+        writeln!(f, ", {} restarts", self.restarts())?;
         writeln!(
             f,
             "  {:<8} {:>8} {:>9} {:>8} {:>9}  dropped by reason",
@@ -265,16 +370,66 @@ mod tests {
         decode.restarts = 2;
         let report = RunReport {
             outcome: RunOutcome::Finished,
+            frames: FrameTotals {
+                frames_in: 4,
+                frames_out: 3,
+                frames_degraded: 1,
+                dropped: ingest.dropped,
+            },
             stages: vec![ingest, decode],
         };
         let text = report.to_string();
         assert!(
-            text.contains("5 frames in, 3 out (1 degraded), 1 dropped (source-read 1), 2 restarts"),
+            text.contains("4 frames in, 3 out (1 degraded), 1 dropped (source-read 1), 2 restarts"),
             "{text}"
         );
         let json = serde_json::to_value(&report).unwrap();
         assert_eq!(json["stages"][0]["stage"], "ingest");
         assert_eq!(json["stages"][0]["dropped"]["source-read"], 1);
+        assert_eq!(json["frames"]["frames_in"], 4);
+        assert_eq!(json["frames"]["dropped"]["source-read"], 1);
         assert_eq!(json["outcome"], "finished");
+    }
+
+    #[test]
+    fn each_sequence_number_counts_once_with_its_first_outcome() {
+        let done = |sequence, flags, reason: DropReason| FrameDone {
+            sequence,
+            frame_id: sequence,
+            flags,
+            drop_reason: reason.code(),
+        };
+        let mut o = Outcomes::default();
+        o.record(&done(0, 0, DropReason::None));
+        o.record(&done(1, flags::DROPPED, DropReason::CoarseInput));
+        o.record(&done(2, flags::DEGRADED, DropReason::None));
+        // Sent again after a restart: already counted.
+        o.record(&done(
+            1,
+            flags::DROPPED | flags::REPLAYED,
+            DropReason::CoarseInput,
+        ));
+        o.record(&done(0, flags::REPLAYED, DropReason::None));
+        let t = FrameTotals {
+            frames_in: 4,
+            ..o.totals().clone()
+        };
+        assert_eq!((t.frames_out, t.frames_degraded), (2, 1));
+        assert_eq!(t.dropped[DropReason::CoarseInput as usize], 1);
+        assert_eq!((t.frames_dropped(), t.in_flight()), (1, 1));
+        let mut late = t.clone();
+        late.dropped[DropReason::Late as usize] = 3;
+        assert_eq!(late.frames_dropped(), 1, "late results are not lost frames");
+        let report = RunReport {
+            outcome: RunOutcome::Stopped,
+            frames: late,
+            stages: vec![],
+        };
+        assert!(
+            report.to_string().starts_with(
+                "run stopped: 4 frames in, 2 out (1 degraded), 1 dropped (coarse-input 1), 1 in flight at stop, 3 late results discarded, 0 restarts"
+            ),
+            "{report}"
+        );
     }
 }

@@ -10,14 +10,14 @@ use std::time::{Duration, Instant};
 
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
-    Heartbeat, MessageReceiver, Stage, StageState, cleanup_dead_nodes, control_event, create_node,
-    footprints, open_control, open_health, release_namespace,
+    FrameDone, Heartbeat, MessageReceiver, Stage, StageState, cleanup_dead_nodes, control_event,
+    create_node, footprints, open_control, open_health, open_progress, release_namespace,
 };
 
 use crate::config::{Mode, PipelineConfig};
 use crate::fallback::{Standby, StandbyPorts};
 use crate::launch::{Launcher, signal};
-use crate::report::{Ledger, RunReport, StageReport};
+use crate::report::{Ledger, Outcomes, RunReport, StageReport, frame_totals};
 use crate::runtime::{StageError, waitset_error};
 
 /// How a supervised run ended.
@@ -105,6 +105,14 @@ pub struct Supervisor {
     launcher: Launcher,
     slots: Vec<Slot>,
     ledger: Ledger,
+    /// Each frame's first acknowledged outcome (dataset-mode totals).
+    outcomes: Outcomes,
+}
+
+/// What the supervisor receives: the stages' heartbeats and decode's acknowledgements.
+struct Inbox {
+    health: MessageReceiver<Heartbeat>,
+    progress: MessageReceiver<FrameDone>,
 }
 
 impl Supervisor {
@@ -120,6 +128,7 @@ impl Supervisor {
             launcher,
             slots,
             ledger: Ledger::default(),
+            outcomes: Outcomes::default(),
         }
     }
 
@@ -192,13 +201,13 @@ impl Supervisor {
         }
     }
 
-    fn read_heartbeats(
-        &mut self,
-        health: &MessageReceiver<Heartbeat>,
-    ) -> Result<(), SuperviseError> {
+    fn read_heartbeats(&mut self, inbox: &Inbox) -> Result<(), SuperviseError> {
         let mut beats = Vec::new();
-        health.drain(|b| beats.push(b))?;
+        inbox.health.drain(|b| beats.push(b))?;
         beats.into_iter().for_each(|b| self.on_heartbeat(b));
+        // Receiving often also connects it early to a restarted decode's publisher.
+        let outcomes = &mut self.outcomes;
+        inbox.progress.drain(|done| outcomes.record(&done))?;
         Ok(())
     }
 
@@ -229,10 +238,10 @@ impl Supervisor {
     fn supervise_tick(
         &mut self,
         node: &flowssc_wire::IpcNode,
-        health: &MessageReceiver<Heartbeat>,
+        inbox: &Inbox,
     ) -> Result<Option<RunOutcome>, SuperviseError> {
         // Heartbeats first: a stage's last words (e.g. Finished) precede its exit.
-        self.read_heartbeats(health)?;
+        self.read_heartbeats(inbox)?;
         let now = Instant::now();
         for index in 0..self.slots.len() {
             let deadline = self.config.stages.get(self.slots[index].stage).deadline;
@@ -309,11 +318,14 @@ impl Supervisor {
             if cleaned > 0 {
                 tracing::info!(cleaned, "removed stale nodes of an earlier run");
             }
-            let health = open_health(&node, &transport)?.receiver()?;
-            let result = self.supervise(&node, &health);
+            let inbox = Inbox {
+                health: open_health(&node, &transport)?.receiver()?,
+                progress: open_progress(&node, &transport)?.receiver()?,
+            };
+            let result = self.supervise(&node, &inbox);
             self.stop_all();
             // The stages' last words (final counters) arrive while they stop.
-            if let Err(e) = self.read_heartbeats(&health) {
+            if let Err(e) = self.read_heartbeats(&inbox) {
                 tracing::warn!("cannot read the final heartbeats: {e}");
             }
             let (cleaned, failed) = cleanup_dead_nodes(&node);
@@ -346,14 +358,19 @@ impl Supervisor {
                 self.ledger.add_to(&mut report);
                 report
             })
-            .collect();
-        RunReport { outcome, stages }
+            .collect::<Vec<_>>();
+        let frames = frame_totals(self.config.mode, &self.ledger, &self.outcomes, &stages);
+        RunReport {
+            outcome,
+            frames,
+            stages,
+        }
     }
 
     fn supervise(
         &mut self,
         node: &flowssc_wire::IpcNode,
-        health: &MessageReceiver<Heartbeat>,
+        inbox: &Inbox,
     ) -> Result<RunOutcome, SuperviseError> {
         let transport = &self.config.transport;
         let control = open_control(node, transport)?;
@@ -366,7 +383,7 @@ impl Supervisor {
             .create::<ipc::Service>()
             .map_err(|e| waitset_error(Stage::Ingest, e))?;
         let health_guard = waitset
-            .attach_notification(health.listener())
+            .attach_notification(inbox.health.listener())
             .map_err(|e| waitset_error(Stage::Ingest, e))?;
         let _tick = waitset
             .attach_interval(self.config.supervisor.tick)
@@ -382,7 +399,7 @@ impl Supervisor {
             None => None,
         };
         let mut standby = ports.as_ref().map(|p| Standby::new(p, &self.config));
-        self.supervise_tick(node, health)?;
+        self.supervise_tick(node, inbox)?;
 
         let mut failure = None;
         let mut outcome = RunOutcome::Stopped;
@@ -392,8 +409,8 @@ impl Supervisor {
                     standby.poll(self.silent_for(Stage::Decode))?;
                 }
                 if id.has_event_from(&health_guard) {
-                    self.read_heartbeats(health)?;
-                } else if let Some(done) = self.supervise_tick(node, health)? {
+                    self.read_heartbeats(inbox)?;
+                } else if let Some(done) = self.supervise_tick(node, inbox)? {
                     return Ok(Some(done));
                 }
                 // A restarted stage that is ready again: ingest re-sends what was lost.
