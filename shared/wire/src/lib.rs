@@ -2,7 +2,7 @@
 //!
 //! * [`FrameHeader`] (`flowssc.FrameHeaderV1`): the header every tensor sample carries; a
 //!   dropped frame travels on as a header-only tombstone ([`flags::DROPPED`], [`DropReason`]).
-//! * [`Hop`]s: `flowssc/image` (f32), `flowssc/coarse` (u8), `flowssc/latent` (f32) and
+//! * [`Hop`]s: `flowssc/image` (u8 RGB), `flowssc/coarse` (u8), `flowssc/latent` (f32) and
 //!   `flowssc/labels` (u8, the output), each opened by [`open_tensor_service`] with the QoS of
 //!   the `[transport]` config section, so every process asks for the same QoS.
 //! * Control plane: `flowssc/health` ([`Heartbeat`]), `flowssc/progress` ([`FrameDone`]) and

@@ -111,7 +111,7 @@ pub struct TransportConfig {
     pub root_path: Option<String>,
     /// Nodes (processes) that may open one service.
     pub max_nodes: usize,
-    /// Camera image hop (f32, C x H x W), ingest -> coarse.
+    /// Camera image hop (u8 RGB, H x W x 3), ingest -> coarse.
     pub image: HopQos,
     /// Coarse label hop (u8, X x Y x Z), coarse -> refine.
     pub coarse: HopQos,
@@ -127,7 +127,7 @@ impl Default for TransportConfig {
             prefix: "flowssc_".to_owned(),
             root_path: None,
             max_nodes: 16,
-            // KITTI colour image cropped to 370 x 1220, 3 channels.
+            // The largest KITTI colour image, 1241 x 376 (sequences 00-02, 13-21), 3 channels.
             image: HopQos::latest_wins(3 * 376 * 1241),
             // 256 x 256 x 32 labels.
             coarse: HopQos::latest_wins(256 * 256 * 32),

@@ -188,8 +188,10 @@ impl<H: Hop> TensorPublisher<H> {
         Ok(sample)
     }
 
-    /// Sends a written sample and wakes the subscribers; returns the number of receivers.
-    pub fn send(&self, sample: TensorSampleMut<H>) -> Result<usize, WireError> {
+    /// Sends a written sample and wakes the subscribers; returns the number of receivers. The
+    /// header's `dtype` is set to the hop's ([`Hop::DTYPE`]) whatever the caller wrote there.
+    pub fn send(&self, mut sample: TensorSampleMut<H>) -> Result<usize, WireError> {
+        sample.user_header_mut().dtype = H::DTYPE as u32;
         let receivers = sample
             .send()
             .map_err(|e| WireError::ipc("send a sample", &self.name, e))?;

@@ -46,6 +46,8 @@ fn a_written_loan_arrives_intact_and_leaves_no_files() {
         }
         let header = sample.user_header_mut();
         header.frame_id = 42;
+        // A wrong dtype is overwritten with the hop's on send.
+        header.dtype = flowssc_wire::DType::U8 as u32;
         assert!(header.set_shape(&[3, 8, 10]));
         let bytes: Vec<u8> = bytemuck::cast_slice(sample.payload()).to_vec();
         sample.user_header_mut().seal_checksum(&bytes);
