@@ -1,6 +1,6 @@
 //! GEMM against an f64 reference: every path, every weight dtype, every epilogue, odd shapes
-//! and strides, sizes around the SIMD width (16 / 8), the tile (12 / 6 / 4 rows, 32 columns)
-//! and the blocks (MC = 144, NC = 384, KC = 256) +-1.
+//! and strides, sizes around the SIMD width (16 / 8), the tiles (6 / 4 rows, 32 / 64 columns)
+//! and the blocks (MC = 144, NC up to 1536, KC = 768) +-1.
 
 mod gemm_support;
 
@@ -11,9 +11,11 @@ use proptest::prelude::*;
 /// Sizes of M around tile heights and the MC block.
 const EDGE_M: [usize; 12] = [0, 1, 3, 4, 5, 6, 7, 11, 12, 13, 143, 145];
 /// Sizes of N around the SIMD widths, the panel width and the NC block.
-const EDGE_N: [usize; 13] = [0, 1, 7, 8, 9, 15, 16, 17, 31, 32, 33, 383, 385];
+const EDGE_N: [usize; 20] = [
+    0, 1, 7, 8, 9, 15, 16, 17, 31, 32, 33, 63, 64, 65, 95, 97, 383, 385, 1535, 1537,
+];
 /// Sizes of K around pairs and the KC block.
-const EDGE_K: [usize; 10] = [0, 1, 2, 3, 16, 17, 255, 256, 257, 513];
+const EDGE_K: [usize; 14] = [0, 1, 2, 3, 16, 17, 255, 256, 257, 513, 767, 768, 769, 1537];
 
 #[test]
 fn single_element() {
@@ -55,6 +57,7 @@ fn edge_sizes_of_each_dimension() {
     }
     // Several MC x NC blocks and K blocks at once.
     run((145, 257, 385));
+    run((145, 769, 97));
 }
 
 #[test]

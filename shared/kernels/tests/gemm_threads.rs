@@ -25,18 +25,21 @@ fn one_and_two_threads_give_identical_bits() {
         shift: false,
         residual: ResidualKind::InPlace,
     };
-    // Several row blocks (MC = 144), column blocks (NC = 384) and K blocks (KC = 256).
-    let p = Problem::new(7, (300, 530, 800), (3, 1), spec);
+    // Several row blocks (MC = 144), column blocks (split by thread count) and K blocks
+    // (KC = 768), and a last odd panel (800 = 25 x 32).
+    let p = Problem::new(7, (300, 1100, 800), (3, 1), spec);
     for dtype in DTYPES {
         let w = p.pack(dtype);
         for isa in Isa::available() {
             let one = in_pool(1, || p.run(isa, &w, false));
-            let two = in_pool(2, || p.run(isa, &w, false));
-            let same = one
-                .iter()
-                .zip(&two)
-                .all(|(a, b)| a.to_bits() == b.to_bits());
-            assert!(same, "{isa} {dtype:?}: 1 and 2 threads differ");
+            for threads in [2, 3] {
+                let other = in_pool(threads, || p.run(isa, &w, false));
+                let same = one
+                    .iter()
+                    .zip(&other)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "{isa} {dtype:?}: 1 and {threads} threads differ");
+            }
         }
     }
 }

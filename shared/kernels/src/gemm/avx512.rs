@@ -1,5 +1,6 @@
-//! AVX-512 microkernels: 12 rows x 32 columns (24 zmm accumulators), f32 / bf16 weights,
-//! and the `vdpbf16ps` kernel for bf16 x bf16.
+//! AVX-512 microkernels: `R` rows x `P` weight panels of 32 columns (`2 R P` zmm accumulators),
+//! f32 / bf16 weights, and the `vdpbf16ps` kernel for bf16 x bf16. The driver runs 6 x 64 tiles
+//! (two panels: 6 broadcasts and 4 weight loads per 24 FMAs) and 6 x 32 on a last odd panel.
 
 use std::arch::x86_64::*;
 
@@ -8,41 +9,51 @@ use super::epilogue::{Activation, GELU_2C, GELU_A};
 use super::tile::{Tile, W_BF16, W_F32};
 
 /// Rows per tile.
-pub(crate) const MR: usize = 12;
+pub(crate) const MR: usize = 6;
+/// Weight panels per full tile.
+pub(crate) const PANELS: usize = 2;
 
-type Acc = [[__m512; 2]; MR];
+/// Accumulators of `R` rows x `P` panels, two zmm (32 columns) per panel.
+type Acc<const R: usize, const P: usize> = [[[__m512; 2]; P]; R];
 
-/// The f32-compute microkernel for weights stored as `W` (f32, or bf16 widened in registers).
+/// The f32-compute microkernel for weights stored as `W` (f32, or bf16 widened in registers),
+/// `R` rows by `P` panels.
 ///
 /// # Safety
 /// See [`super::tile::Microkernel`]; the CPU must support AVX-512 F/BW/DQ/VL, F16C and FMA.
 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,f16c,fma")]
-pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
-    let mut acc: Acc = [[_mm512_setzero_ps(); 2]; MR];
+pub(crate) unsafe fn kernel<const W: u8, const R: usize, const P: usize>(t: &Tile) {
     let hi_mask = _mm512_set1_epi32(0xFFFF_0000_u32 as i32);
-    // SAFETY: the driver hands a scratch tile of MR x NR f32, an A panel of MR x kb f32 and a
-    // weight slice of kb rows (Tile's contract); every load below stays inside them.
+    // SAFETY: the driver hands a scratch tile of R x P * NR f32, an A panel of R x kb f32 and
+    // `P` weight slices of kb rows `panel_stride` bytes apart (Tile's contract); every load
+    // below stays inside them.
     unsafe {
-        if t.load_acc {
-            load_acc(&mut acc, t.acc);
-        }
+        let mut acc = start::<R, P>(t);
+        prefetch_c(t);
         let mut a = t.a as *const f32;
         let mut b = t.b;
         let pair_bytes = 2 * NR * if W == W_F32 { 4 } else { 2 };
         for _ in 0..t.kb / 2 {
-            prefetch_b(b, pair_bytes);
+            for p in 0..P {
+                prefetch_b(b.add(p * t.panel_stride), pair_bytes);
+            }
             for parity in 0..2 {
-                let [b0, b1] = load_b::<W>(b, parity, hi_mask);
+                let mut bv = [[_mm512_setzero_ps(); 2]; P];
+                for (p, v) in bv.iter_mut().enumerate() {
+                    *v = load_b::<W>(b.add(p * t.panel_stride), parity, hi_mask);
+                }
                 for (r, row) in acc.iter_mut().enumerate() {
                     let av = _mm512_set1_ps(*a.add(r));
-                    row[0] = _mm512_fmadd_ps(av, b0, row[0]);
-                    row[1] = _mm512_fmadd_ps(av, b1, row[1]);
+                    for (panel, bp) in row.iter_mut().zip(&bv) {
+                        panel[0] = _mm512_fmadd_ps(av, bp[0], panel[0]);
+                        panel[1] = _mm512_fmadd_ps(av, bp[1], panel[1]);
+                    }
                 }
-                a = a.add(MR);
+                a = a.add(R);
             }
             b = b.add(pair_bytes);
         }
-        finish(t, &acc);
+        finish::<R, P>(t, &acc);
     }
 }
 
@@ -80,38 +91,46 @@ unsafe fn load_b<const W: u8>(b: *const u8, parity: usize, hi_mask: __m512i) -> 
     }
 }
 
-/// The bf16 x bf16 microkernel (`vdpbf16ps`): A packed as bf16 pairs.
+/// The bf16 x bf16 microkernel (`vdpbf16ps`), `R` rows by `P` panels: A packed as bf16 pairs.
 ///
 /// # Safety
 /// See [`super::tile::Microkernel`]; the CPU must support AVX-512 F/BW and `avx512_bf16`.
 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,avx512bf16,f16c,fma")]
-pub(crate) unsafe fn kernel_dpbf16(t: &Tile) {
-    let mut acc: Acc = [[_mm512_setzero_ps(); 2]; MR];
+pub(crate) unsafe fn kernel_dpbf16<const R: usize, const P: usize>(t: &Tile) {
     let a = t.a as *const i32;
     let pairs = t.kb / 2;
-    // SAFETY: as in `kernel`, with A holding MR rows of kb bf16 (read as kb / 2 pairs).
+    // SAFETY: as in `kernel`, with A holding R rows of kb bf16 (read as kb / 2 pairs).
     unsafe {
-        if t.load_acc {
-            load_acc(&mut acc, t.acc);
-        }
-        let mut b = t.b as *const __m512i;
+        let mut acc = start::<R, P>(t);
+        prefetch_c(t);
+        let mut b = t.b;
         for kp in 0..pairs {
-            prefetch_b(b as *const u8, 128);
-            let b0: __m512bh = std::mem::transmute(_mm512_loadu_si512(b));
-            let b1: __m512bh = std::mem::transmute(_mm512_loadu_si512(b.add(1)));
-            for (r, row) in acc.iter_mut().enumerate() {
-                let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(*a.add(kp * MR + r)));
-                row[0] = _mm512_dpbf16_ps(row[0], av, b0);
-                row[1] = _mm512_dpbf16_ps(row[1], av, b1);
+            let mut bv: [[__m512bh; 2]; P] = std::mem::zeroed();
+            for (p, v) in bv.iter_mut().enumerate() {
+                let src = b.add(p * t.panel_stride);
+                prefetch_b(src, 128);
+                let src = src as *const __m512i;
+                *v = [
+                    std::mem::transmute::<__m512i, __m512bh>(_mm512_loadu_si512(src)),
+                    std::mem::transmute::<__m512i, __m512bh>(_mm512_loadu_si512(src.add(1))),
+                ];
             }
-            b = b.add(2);
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(*a.add(kp * R + r)));
+                for (panel, bp) in row.iter_mut().zip(&bv) {
+                    panel[0] = _mm512_dpbf16_ps(panel[0], av, bp[0]);
+                    panel[1] = _mm512_dpbf16_ps(panel[1], av, bp[1]);
+                }
+            }
+            b = b.add(128);
         }
-        finish(t, &acc);
+        finish::<R, P>(t, &acc);
     }
 }
 
-/// How far ahead of the K pair being multiplied the weights are prefetched.
-const PREFETCH_PAIRS: usize = 6;
+/// How far ahead of the K pair being multiplied the weights are prefetched (16 measured a few
+/// percent faster than 6 for weight slices streamed from L2).
+const PREFETCH_PAIRS: usize = 16;
 
 /// Prefetches the weights `PREFETCH_PAIRS` K pairs ahead (past the slice end this only touches
 /// later rows of the same panel, which stay inside the packed buffer or are never dereferenced:
@@ -125,19 +144,41 @@ fn prefetch_b(b: *const u8, pair_bytes: usize) {
     }
 }
 
-/// Loads parked accumulators.
-///
-/// # Safety
-/// `src` must hold MR x NR f32.
-#[target_feature(enable = "avx512f")]
+/// On the last K block, prefetches the tile's rows of C (written by the epilogue), so those
+/// stores do not wait for their lines at the end of the tile.
 #[inline]
-unsafe fn load_acc(acc: &mut Acc, src: *const f32) {
-    for (r, row) in acc.iter_mut().enumerate() {
-        for (c, v) in row.iter_mut().enumerate() {
-            // SAFETY: inside the MR x NR scratch tile.
-            *v = unsafe { _mm512_loadu_ps(src.add(r * NR + c * 16)) };
+fn prefetch_c(t: &Tile) {
+    if !t.last {
+        return;
+    }
+    for r in 0..t.rows {
+        let row = t.epi.c.wrapping_add(r * t.epi.ldc) as *const i8;
+        for col in (0..t.cols).step_by(16) {
+            // SAFETY: a prefetch never faults; (r, col) lies inside the tile's part of C anyway.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(col * 4)) };
         }
     }
+}
+
+/// The accumulators a tile starts from: zero, or the ones parked by the previous K block.
+///
+/// # Safety
+/// With `t.load_acc`, `t.acc` must hold R x P * NR f32.
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn start<const R: usize, const P: usize>(t: &Tile) -> Acc<R, P> {
+    let mut acc = [[[_mm512_setzero_ps(); 2]; P]; R];
+    if t.load_acc {
+        for (r, row) in acc.iter_mut().enumerate() {
+            for (p, panel) in row.iter_mut().enumerate() {
+                for (c, v) in panel.iter_mut().enumerate() {
+                    // SAFETY: inside the R x P * NR scratch tile.
+                    *v = unsafe { _mm512_loadu_ps(t.acc.add((r * P + p) * NR + c * 16)) };
+                }
+            }
+        }
+    }
+    acc
 }
 
 /// Parks the accumulators (not the last K block) or applies the epilogue and writes C.
@@ -145,43 +186,51 @@ unsafe fn load_acc(acc: &mut Acc, src: *const f32) {
 /// # Safety
 /// Tile's contract.
 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
-unsafe fn finish(t: &Tile, acc: &Acc) {
+unsafe fn finish<const R: usize, const P: usize>(t: &Tile, acc: &Acc<R, P>) {
     // SAFETY: stores stay inside the scratch tile; C, residual and per-column vectors are only
     // touched through masks limited to the tile's valid rows and columns.
     unsafe {
         if !t.last {
             for (r, row) in acc.iter().enumerate() {
-                for (c, v) in row.iter().enumerate() {
-                    _mm512_storeu_ps(t.acc.add(r * NR + c * 16), *v);
+                for (p, panel) in row.iter().enumerate() {
+                    for (c, v) in panel.iter().enumerate() {
+                        _mm512_storeu_ps(t.acc.add((r * P + p) * NR + c * 16), *v);
+                    }
                 }
             }
             return;
         }
         let e = &t.epi;
-        let masks: [__mmask16; 2] = [col_mask(t.cols), col_mask(t.cols.saturating_sub(16))];
-        let column = |p: *const f32, c: usize, default: f32| {
-            if p.is_null() {
-                _mm512_set1_ps(default)
-            } else {
-                _mm512_maskz_loadu_ps(masks[c], p.add(c * 16))
-            }
-        };
-        let bias = [column(e.bias, 0, 0.0), column(e.bias, 1, 0.0)];
-        let scale = [column(e.scale, 0, 1.0), column(e.scale, 1, 1.0)];
-        let shift = [column(e.shift, 0, 0.0), column(e.shift, 1, 0.0)];
-        for (r, row) in acc.iter().enumerate().take(t.rows) {
+        for p in 0..P {
             for c in 0..2 {
-                let mut v = activate(e.act, _mm512_add_ps(row[c], bias[c]));
-                v = _mm512_fmadd_ps(v, scale[c], shift[c]);
-                if !e.res.is_null() {
-                    let res = _mm512_maskz_loadu_ps(masks[c], e.res.add(r * e.res_ld + c * 16));
-                    v = _mm512_add_ps(res, v);
+                let col = p * NR + c * 16;
+                let mask = col_mask(t.cols.saturating_sub(col));
+                if mask == 0 {
+                    continue;
                 }
-                let dst = e.c.add(r * e.ldc + c * 16);
-                if masks[c] == 0xFFFF {
-                    _mm512_storeu_ps(dst, v);
-                } else {
-                    _mm512_mask_storeu_ps(dst, masks[c], v);
+                let column = |v: *const f32, default: f32| {
+                    if v.is_null() {
+                        _mm512_set1_ps(default)
+                    } else {
+                        _mm512_maskz_loadu_ps(mask, v.add(col))
+                    }
+                };
+                let bias = column(e.bias, 0.0);
+                let scale = column(e.scale, 1.0);
+                let shift = column(e.shift, 0.0);
+                for (r, row) in acc.iter().enumerate().take(t.rows) {
+                    let mut v = activate(e.act, _mm512_add_ps(row[p][c], bias));
+                    v = _mm512_fmadd_ps(v, scale, shift);
+                    if !e.res.is_null() {
+                        let res = _mm512_maskz_loadu_ps(mask, e.res.add(r * e.res_ld + col));
+                        v = _mm512_add_ps(res, v);
+                    }
+                    let dst = e.c.add(r * e.ldc + col);
+                    if mask == 0xFFFF {
+                        _mm512_storeu_ps(dst, v);
+                    } else {
+                        _mm512_mask_storeu_ps(dst, mask, v);
+                    }
                 }
             }
         }

@@ -2,137 +2,96 @@
 //!
 //! Each rayon task owns one MC x NC block of C. For every KC block of K it packs the block's rows
 //! of A (a thread-local buffer, grown once per thread and reused), then runs the microkernel over
-//! the block's tiles, weight panel by weight panel. Accumulators between K blocks are parked in a
+//! the block's tiles, weight panel group by group. Accumulators between K blocks are parked in a
 //! thread-local scratch block, so C is written exactly once, by the epilogue of the last K block
 //! (which is what makes `C += ...` in place possible). Every element's K reduction runs in the same
-//! order whatever the number of threads, so results are bit-identical for any pool size.
+//! order whatever the blocking and the number of threads, so results are bit-identical for any
+//! pool size.
+//!
+//! Where the time went (1296 x 768 x 3072, Zen 4, see `examples/kernels.rs`): with NC = 384 each
+//! row block of A was packed 8 times and C written by tiles of 256-long K slices, which cost more
+//! than the microkernel's own losses (it reaches ~0.99 of the FMA peak on L1-resident operands).
+//! So K blocks are as deep as the model's usual K (768), NC is as wide as the thread count allows
+//! (A is packed once per task), and the last K block prefetches its C lines.
 
 use std::cell::RefCell;
 
-use half::bf16;
 use rayon::prelude::*;
 
+use super::pack::{ActivationElem, PackJob, PackedA, pack_a};
 use super::packed::{Line, PackedWeights, WeightDtype, zeroed_lines};
 use super::tile::{Microkernel, Tile, TileEpilogue, W_BF16, W_F32};
 use super::{Epilogue, NR, Residual, scalar};
 use crate::Isa;
 
-/// K block of the f32-compute kernels: the depth of one microkernel call (even). 128 (a weight
-/// slice that fits L1 next to the A panel) measured no faster than 256 here, and costs more
-/// accumulator parking at K = 3072.
-pub(crate) const KC: usize = 256;
-/// K block of the `vdpbf16ps` kernel.
-pub(crate) const KC_BF16: usize = 256;
+/// K block: the depth of one microkernel call (even). Deeper blocks measured faster up to the
+/// model's K = 768 (fewer tile calls and C passes); 3072-deep layers run in 4 blocks.
+pub(crate) const KC: usize = 768;
 /// Rows of C per task (a multiple of every path's MR).
 pub(crate) const MC: usize = 144;
-/// Columns of C per task (a multiple of NR).
-pub(crate) const NC: usize = 384;
+/// The most columns of C per task (a multiple of two panels). Wider tasks pack A fewer times;
+/// at K > KC the parked accumulators of a task take MC x NC x 4 bytes (864 KiB) of L2.
+pub(crate) const NC_MAX: usize = 1536;
 
-/// How A is stored once packed.
-#[derive(Clone, Copy, PartialEq, Eq)]
-pub(crate) enum PackedA {
-    /// f32, copied as is.
-    F32,
-    /// f32 holding values rounded to bf16 (bf16 weights on paths without `vdpbf16ps`).
-    F32RoundedBf16,
-    /// bf16, for `vdpbf16ps`.
-    Bf16,
-}
-
-impl PackedA {
-    fn size(self) -> usize {
-        if self == PackedA::Bf16 { 2 } else { 4 }
-    }
-}
-
-/// A source of activations: f32 or bf16 rows.
-pub(crate) trait ActivationElem: Copy + Sync {
-    /// Packs `src` (one row, K columns of this K block) into `dst` as `kind`.
-    fn pack_row(src: &[Self], kind: PackedA, isa: Isa, dst: &mut [u8]);
-}
-
-impl ActivationElem for f32 {
-    fn pack_row(src: &[f32], kind: PackedA, isa: Isa, dst: &mut [u8]) {
-        match kind {
-            PackedA::F32 => dst[..src.len() * 4].copy_from_slice(bytemuck::cast_slice(src)),
-            PackedA::F32RoundedBf16 => {
-                let out: &mut [f32] = bytemuck::cast_slice_mut(&mut dst[..src.len() * 4]);
-                for (o, &v) in out.iter_mut().zip(src) {
-                    *o = bf16::from_f32(v).to_f32();
-                }
-            }
-            PackedA::Bf16 => {
-                let out: &mut [u16] = bytemuck::cast_slice_mut(&mut dst[..src.len() * 2]);
-                if isa == Isa::Avx512Bf16 {
-                    // SAFETY: the caller selected this path only where the CPU supports it.
-                    unsafe { super::avx512::f32_to_bf16_row(src, out) };
-                } else {
-                    for (o, &v) in out.iter_mut().zip(src) {
-                        *o = bf16::from_f32(v).to_bits();
-                    }
-                }
-            }
-        }
-    }
-}
-
-impl ActivationElem for bf16 {
-    fn pack_row(src: &[bf16], kind: PackedA, _isa: Isa, dst: &mut [u8]) {
-        if kind == PackedA::Bf16 {
-            dst[..src.len() * 2].copy_from_slice(bytemuck::cast_slice(src));
-        } else {
-            let out: &mut [f32] = bytemuck::cast_slice_mut(&mut dst[..src.len() * 4]);
-            for (o, &v) in out.iter_mut().zip(src) {
-                *o = v.to_f32();
-            }
-        }
-    }
-}
-
-/// The microkernel of one (path, weight type): rows per tile, A packing, the function.
+/// The microkernel of one (path, weight type): tile shape, A packing, the functions.
 struct Choice {
+    /// Rows per tile.
     mr: usize,
-    kc: usize,
+    /// Weight panels per tile of `kernel`.
+    panels: usize,
     packed_a: PackedA,
     kernel: Microkernel,
+    /// The one-panel kernel for a last panel that does not fill a tile of `panels`.
+    edge: Microkernel,
 }
 
 fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
-    let f32a = |mr, kernel| Choice {
+    let f32a = |mr, panels, kernel, edge| Choice {
         mr,
-        kc: KC,
+        panels,
         packed_a: if dtype == WeightDtype::Bf16 {
             PackedA::F32RoundedBf16
         } else {
             PackedA::F32
         },
         kernel,
+        edge,
     };
     #[cfg(target_arch = "x86_64")]
     {
         use super::{avx2, avx512};
-        let avx512 = |dtype| -> Microkernel {
-            match dtype {
-                WeightDtype::F32 | WeightDtype::F16 => avx512::kernel::<W_F32>,
-                WeightDtype::Bf16 => avx512::kernel::<W_BF16>,
-            }
-        };
+        const R: usize = avx512::MR;
+        const P: usize = avx512::PANELS;
         match (isa, dtype) {
             (Isa::Avx512Bf16, WeightDtype::Bf16) => {
                 return Choice {
-                    mr: avx512::MR,
-                    kc: KC_BF16,
+                    mr: R,
+                    panels: P,
                     packed_a: PackedA::Bf16,
-                    kernel: avx512::kernel_dpbf16,
+                    kernel: avx512::kernel_dpbf16::<R, P>,
+                    edge: avx512::kernel_dpbf16::<R, 1>,
                 };
             }
-            (Isa::Avx512 | Isa::Avx512Bf16, _) => return f32a(avx512::MR, avx512(dtype)),
+            (Isa::Avx512, WeightDtype::Bf16) => {
+                let (kernel, edge) = (
+                    avx512::kernel::<W_BF16, R, P> as Microkernel,
+                    avx512::kernel::<W_BF16, R, 1> as Microkernel,
+                );
+                return f32a(R, P, kernel, edge);
+            }
+            (Isa::Avx512 | Isa::Avx512Bf16, _) => {
+                let (kernel, edge) = (
+                    avx512::kernel::<W_F32, R, P> as Microkernel,
+                    avx512::kernel::<W_F32, R, 1> as Microkernel,
+                );
+                return f32a(R, P, kernel, edge);
+            }
             (Isa::Avx2, _) => {
                 let kernel: Microkernel = match dtype {
                     WeightDtype::F32 | WeightDtype::F16 => avx2::kernel::<W_F32>,
                     WeightDtype::Bf16 => avx2::kernel::<W_BF16>,
                 };
-                return f32a(avx2::MR, kernel);
+                return f32a(avx2::MR, 1, kernel, kernel);
             }
             _ => {}
         }
@@ -141,16 +100,18 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
         WeightDtype::F32 | WeightDtype::F16 => scalar::kernel::<W_F32>,
         WeightDtype::Bf16 => scalar::kernel::<W_BF16>,
     };
-    f32a(scalar::MR, kernel)
+    f32a(scalar::MR, 1, kernel, kernel)
 }
 
-/// The per-thread buffers: the packed A block and the parked accumulators.
+/// The per-thread buffers: the packed A block, the parked accumulators, the widened f16 slices
+/// and the staging rows of A conversions.
 #[derive(Default)]
 struct Workspace {
     a: Vec<Line>,
     acc: Vec<Line>,
-    /// One f16 weight slice widened to f32, shared by the tiles of a column panel.
+    /// The f16 weight slices of one panel group widened to f32, shared by the group's tiles.
     wide: Vec<Line>,
+    stage: Vec<Line>,
 }
 
 thread_local! {
@@ -183,6 +144,19 @@ pub(crate) struct Problem<'a, T> {
     pub epi: &'a Epilogue<'a>,
 }
 
+/// The columns per task for `n` columns, `row_blocks` row blocks and `threads` threads: as wide
+/// as [`NC_MAX`] allows, then narrower while the last round of tasks would leave more than a
+/// tenth of the threads' time idle (the split never changes results, only who computes what).
+fn columns_per_task(n: usize, row_blocks: usize, threads: usize, unit: usize) -> usize {
+    let units = n.div_ceil(unit);
+    let mut col_blocks = n.div_ceil(NC_MAX);
+    let idle = |tasks: usize| tasks.div_ceil(threads) * threads * 10 > tasks * 11;
+    while threads > 1 && col_blocks < units && idle(row_blocks * col_blocks) {
+        col_blocks += 1;
+    }
+    units.div_ceil(col_blocks) * unit
+}
+
 /// Runs a validated problem on `isa` in the current rayon pool.
 pub(crate) fn run<T: ActivationElem>(isa: Isa, p: &Problem<'_, T>, c: &mut [f32]) {
     let (m, n) = (p.m, p.w.n());
@@ -190,14 +164,21 @@ pub(crate) fn run<T: ActivationElem>(isa: Isa, p: &Problem<'_, T>, c: &mut [f32]
         return;
     }
     let choice = choose(isa, p.w.dtype());
+    let row_blocks = m.div_ceil(MC);
+    let threads = rayon::current_num_threads();
+    let nc = columns_per_task(n, row_blocks, threads, choice.panels * NR);
     let c_ptr = SendPtr(c.as_mut_ptr());
-    let col_blocks = n.div_ceil(NC);
-    let tasks = m.div_ceil(MC) * col_blocks;
+    let col_blocks = n.div_ceil(nc);
+    let tasks = row_blocks * col_blocks;
     let task = |t: usize| {
-        let (i0, j0) = ((t / col_blocks) * MC, (t % col_blocks) * NC);
+        let block = Block {
+            i0: (t / col_blocks) * MC,
+            j0: (t % col_blocks) * nc,
+            nc,
+        };
         WORKSPACE.with_borrow_mut(|ws| {
             // SAFETY: the block lies inside C (validated dims) and no other task touches it.
-            unsafe { run_block(isa, &choice, p, c_ptr, i0, j0, ws) }
+            unsafe { run_block(isa, &choice, p, c_ptr, &block, ws) }
         });
     };
     if tasks == 1 {
@@ -207,7 +188,14 @@ pub(crate) fn run<T: ActivationElem>(isa: Isa, p: &Problem<'_, T>, c: &mut [f32]
     }
 }
 
-/// One MC x NC block of C at `(i0, j0)`.
+/// One task's block of C: rows from `i0` (at most MC), columns from `j0` (at most `nc`).
+struct Block {
+    i0: usize,
+    j0: usize,
+    nc: usize,
+}
+
+/// One block of C.
 ///
 /// # Safety
 /// `c` must be the validated C of `p`, and the block must be written by no one else meanwhile.
@@ -216,40 +204,69 @@ unsafe fn run_block<T: ActivationElem>(
     choice: &Choice,
     p: &Problem<'_, T>,
     c: SendPtr,
-    i0: usize,
-    j0: usize,
+    block: &Block,
     ws: &mut Workspace,
 ) {
     let (k, n) = (p.w.k(), p.w.n());
+    let (i0, j0) = (block.i0, block.j0);
     let kp = p.w.kp();
     let rows = MC.min(p.m - i0);
     let row_panels = rows.div_ceil(choice.mr);
-    let col_panels = NC.min(n - j0).div_ceil(NR);
-    let k_blocks = kp.div_ceil(choice.kc).max(1);
+    let col_panels = block.nc.min(n - j0).div_ceil(NR);
+    let k_blocks = kp.div_ceil(KC).max(1);
     let esize = choice.packed_a.size();
-    let acc = grow(&mut ws.acc, row_panels * col_panels * choice.mr * NR * 4).as_mut_ptr();
+    let tile_len = choice.mr * choice.panels * NR;
+    let col_groups = col_panels.div_ceil(choice.panels);
+    let acc_bytes = if k_blocks > 1 {
+        row_panels * col_groups * tile_len * 4
+    } else {
+        0
+    };
+    let acc = grow(&mut ws.acc, acc_bytes).as_mut_ptr() as *mut f32;
+    let panel_bytes = kp * NR * p.w.dtype().size();
     for kb_index in 0..k_blocks {
-        let k0 = kb_index * choice.kc;
-        let kb = choice.kc.min(kp - k0);
+        let k0 = kb_index * KC;
+        let kb = KC.min(kp - k0);
         let abuf = grow(&mut ws.a, row_panels * choice.mr * kb * esize);
-        pack_a(isa, choice, p, i0, rows, k0, kb.min(k - k0), kb, abuf);
-        for jp in 0..col_panels {
-            let n0 = j0 + jp * NR;
+        let job = PackJob {
+            isa,
+            kind: choice.packed_a,
+            mr: choice.mr,
+            i0,
+            rows,
+            k0,
+            valid: kb.min(k - k0),
+            kb,
+            stage: grow(&mut ws.stage, choice.mr * kb * esize),
+        };
+        pack_a(job, p, abuf);
+        for group in 0..col_groups {
+            let first_panel = group * choice.panels;
+            let panels = choice.panels.min(col_panels - first_panel);
+            let n0 = j0 + first_panel * NR;
             let mut b = p.w.panel_ptr(n0 / NR, k0);
+            let mut panel_stride = panel_bytes;
             if p.w.dtype() == WeightDtype::F16 {
-                b = widen_f16(b, kb, &mut ws.wide);
+                b = widen_f16(b, kb, panels, panel_bytes, &mut ws.wide);
+                panel_stride = kb * NR * 4;
             }
+            let kernel = if panels == choice.panels {
+                choice.kernel
+            } else {
+                choice.edge
+            };
             for ip in 0..row_panels {
                 let r0 = i0 + ip * choice.mr;
-                let tile_index = jp * row_panels + ip;
                 let tile = Tile {
                     kb,
                     a: abuf[ip * choice.mr * kb * esize..].as_ptr(),
                     b,
+                    panel_stride,
                     rows: choice.mr.min(p.m - r0),
-                    cols: NR.min(n - n0),
-                    // SAFETY: inside the scratch block grown above for all its tiles.
-                    acc: unsafe { (acc as *mut f32).add(tile_index * choice.mr * NR) },
+                    cols: (panels * NR).min(n - n0),
+                    // Only dereferenced with more than one K block, where the scratch holds
+                    // every tile of the block.
+                    acc: acc.wrapping_add((group * row_panels + ip) * tile_len),
                     load_acc: kb_index > 0,
                     last: kb_index + 1 == k_blocks,
                     // SAFETY: (r0, n0) lies inside C and the epilogue's inputs (validated).
@@ -257,73 +274,38 @@ unsafe fn run_block<T: ActivationElem>(
                 };
                 // SAFETY: the tile's pointers cover what it describes; `choice` matches `isa`,
                 // which the caller checked is supported.
-                unsafe { (choice.kernel)(&tile) };
+                unsafe { kernel(&tile) };
             }
         }
     }
 }
 
-/// Widens the f16 weight slice at `b` (`kb` rows of a panel) into `buf` as f32, same layout,
-/// and returns the f32 slice: the conversion is paid once per slice, not once per tile.
-fn widen_f16(b: *const u8, kb: usize, buf: &mut Vec<Line>) -> *const u8 {
+/// Widens the f16 weight slices at `b` (`kb` rows of `panels` panels, `panel_bytes` apart) into
+/// `buf` as f32, same layout with panels `kb * NR * 4` bytes apart, and returns the f32 slices:
+/// the conversion is paid once per slice, not once per tile.
+fn widen_f16(
+    b: *const u8,
+    kb: usize,
+    panels: usize,
+    panel_bytes: usize,
+    buf: &mut Vec<Line>,
+) -> *const u8 {
     use half::slice::HalfFloatSliceExt;
     let len = kb * NR;
-    // SAFETY: a panel holds at least `kb` rows of NR f16 from `b` on (PackedWeights' layout),
-    // and packed buffers are 64-byte aligned, so `b` is 2-byte aligned.
-    let src = unsafe { std::slice::from_raw_parts(b as *const half::f16, len) };
-    let dst: &mut [f32] = bytemuck::cast_slice_mut(grow(buf, len * 4));
-    src.convert_to_f32_slice(dst);
+    if len == 0 {
+        return b;
+    }
+    let dst: &mut [f32] = bytemuck::cast_slice_mut(grow(buf, panels * len * 4));
+    for (p, dst) in dst.chunks_exact_mut(len).enumerate() {
+        // SAFETY: each of the `panels` panels holds at least `kb` rows of NR f16 from
+        // `b + p * panel_bytes` on (PackedWeights' layout), and packed buffers are 64-byte
+        // aligned with even panel sizes, so every start is 2-byte aligned.
+        let src =
+            unsafe { std::slice::from_raw_parts(b.add(p * panel_bytes) as *const half::f16, len) };
+        src.convert_to_f32_slice(dst);
+    }
     dst.as_ptr() as *const u8
 }
-
-/// Packs rows `i0..i0 + rows`, columns `k0..k0 + valid` of A into `dst` as panels of MR rows,
-/// K-major: 4-byte unit `u` (an f32, or a bf16 pair) of row `r` at `(u * mr + r) * 4` within its
-/// panel of `mr * kb` elements. Padding rows and columns are zero.
-#[allow(clippy::too_many_arguments)]
-fn pack_a<T: ActivationElem>(
-    isa: Isa,
-    choice: &Choice,
-    p: &Problem<'_, T>,
-    i0: usize,
-    rows: usize,
-    k0: usize,
-    valid: usize,
-    kb: usize,
-    dst: &mut [u8],
-) {
-    let mr = choice.mr;
-    let esize = choice.packed_a.size();
-    let units = kb * esize / 4;
-    if units == 0 {
-        return;
-    }
-    let dst: &mut [u32] = bytemuck::cast_slice_mut(dst);
-    // The panel's rows converted (or copied) side by side, then interleaved K-major with
-    // contiguous writes.
-    let mut rows_buf = [[0u32; if KC > KC_BF16 { KC } else { KC_BF16 }]; MAX_MR];
-    for (panel_index, panel) in dst.chunks_exact_mut(mr * units).enumerate() {
-        let first = panel_index * mr;
-        for (r, row) in rows_buf.iter_mut().enumerate().take(mr) {
-            let row = &mut row[..units];
-            if first + r < rows {
-                let start = (i0 + first + r) * p.lda + k0;
-                let bytes: &mut [u8] = bytemuck::cast_slice_mut(row);
-                T::pack_row(&p.a[start..start + valid], choice.packed_a, isa, bytes);
-                bytes[valid * esize..].fill(0);
-            } else {
-                row.fill(0);
-            }
-        }
-        for (u, unit) in panel.chunks_exact_mut(mr).enumerate() {
-            for (r, v) in unit.iter_mut().enumerate() {
-                *v = rows_buf[r][u];
-            }
-        }
-    }
-}
-
-/// The largest rows per tile of any path.
-const MAX_MR: usize = 12;
 
 /// The epilogue of the tile at `(r0, n0)`, as raw pointers.
 ///

@@ -22,21 +22,25 @@
 //!   are accumulated in f32 (`vdpbf16ps` on [`Isa::Avx512Bf16`], widened f32 FMAs elsewhere).
 //!
 //! # Blocking, threads and memory
-//! Goto/BLIS style: rayon tasks own MC x NC = 144 x 384 blocks of C; inside a task K runs in
-//! blocks of KC = 256, and for each K block the task packs its rows of A (K-major panels of MR
-//! rows: `A[r][k]` at `k * MR + r`, bf16 pairs for `vdpbf16ps`), then walks the weight panels,
-//! each reused by all row tiles of the block. The AVX-512 microkernels compute 12 x 32 tiles (24
-//! zmm accumulators) and prefetch the weights ahead; AVX2 computes 6 x 16 twice per panel; the
-//! scalar path 4 x 32.
+//! Goto/BLIS style: rayon tasks own blocks of C of MC = 144 rows by up to NC = 1536 columns
+//! (narrower when the thread count needs more tasks to keep every thread busy); inside a task K
+//! runs in blocks of KC = 768, and for each K block the task packs its rows of A once (K-major
+//! panels of MR rows: `A[r][k]` at `k * MR + r`, bf16 pairs for `vdpbf16ps`; a plain
+//! interleaving copy when A needs no conversion), then walks the weight panels two by two, each
+//! pair reused by all row tiles of the block. The AVX-512 microkernels compute 6 x 64 tiles (24
+//! zmm accumulators over two panels; 6 x 32 on a last odd panel), prefetch the weights ahead and,
+//! in the last K block, the tile's lines of C; AVX2 computes 6 x 16 twice per panel; the scalar
+//! path 4 x 32.
 //!
-//! The packed A block, the accumulators parked between K blocks and the widened f16 slice live in
-//! **thread-local buffers that grow once per thread** (at most about 144 KiB + 216 KiB + 32 KiB)
-//! and are reused by every later call: the hot path does not allocate. Because accumulators are
+//! The packed A block, the accumulators parked between K blocks (only when K > KC), the staging
+//! rows of a converting A pack and the widened f16 slices live in **thread-local buffers that
+//! grow once per thread** (at most about 432 KiB + 864 KiB + 18 KiB + 192 KiB) and are reused by
+//! every later call: the hot path does not allocate. Because accumulators are
 //! parked there, C is written once, by the epilogue of the last K block, which is what makes
 //! [`Residual::InPlace`] (`C += ...`) possible. The kernels run in the current rayon pool
-//! (install a pool of the size you want); each output element's K reduction order is fixed, so
-//! results are bit-identical for any number of threads. Results may differ in the last bits
-//! between [`Isa`] paths.
+//! (install a pool of the size you want); each output element's K reduction order is fixed
+//! (whatever the blocking), so results are bit-identical for any number of threads. Results may
+//! differ in the last bits between [`Isa`] paths.
 //!
 //! # Example
 //! ```
@@ -63,6 +67,7 @@ mod avx2;
 mod avx512;
 mod driver;
 mod epilogue;
+mod pack;
 mod packed;
 mod scalar;
 mod tile;
@@ -73,7 +78,8 @@ pub use epilogue::{Activation, Epilogue, Residual};
 pub use packed::{PackedWeights, WeightDtype, WeightElem};
 
 use crate::Isa;
-use driver::{ActivationElem, Problem};
+use driver::Problem;
+use pack::ActivationElem;
 
 /// Columns per weight panel (the microkernels' tile width).
 pub const NR: usize = 32;

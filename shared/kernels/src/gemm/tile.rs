@@ -37,14 +37,17 @@ pub(crate) struct Tile {
     /// kernel bf16 pairs, pair `(r, k / 2)` (4 bytes) at `(k / 2) * mr + r`. Rows past `rows` and
     /// columns past K are zero.
     pub a: *const u8,
-    /// The weight panel at this block's first K row (see `PackedWeights`); f16 panels arrive
-    /// here already widened to f32 (same layout).
+    /// The first weight panel at this block's first K row (see `PackedWeights`); f16 panels
+    /// arrive here already widened to f32 (same layout).
     pub b: *const u8,
+    /// Bytes from one weight panel to the next at the same K row (kernels that cover several
+    /// panels per tile read `b + p * panel_stride`).
+    pub panel_stride: usize,
     /// Valid rows of the tile (`1..=mr`).
     pub rows: usize,
-    /// Valid columns of the tile (`1..=32`).
+    /// Valid columns of the tile (`1..=32 * panels`).
     pub cols: usize,
-    /// Scratch tile of `mr x 32` f32, row-major, for accumulators between K blocks.
+    /// Scratch tile of `mr x 32 * panels` f32 (row-major) for accumulators between K blocks.
     pub acc: *mut f32,
     /// Start from the accumulators parked in `acc` (not from zero).
     pub load_acc: bool,
