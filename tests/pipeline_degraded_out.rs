@@ -4,7 +4,9 @@
 //! the late refined result never overwrites it. `OUT/sequences/00/frames.csv` lists every output
 //! frame as `ok`, `degraded` or `dropped` (a wrong-sized image: `image-shape`, no `.label`).
 //! The `.label` bytes of every published grid equal the encoding of the grid the consumer got.
-//! No timing is asserted; every wait is on a condition, bounded generously.
+//! The same holds for the frames the supervisor's standby publishes (and writes) while decode
+//! itself is stopped (SIGSTOP). No timing is asserted; every wait is on a condition, bounded
+//! generously.
 
 mod pipeline_support;
 
@@ -17,7 +19,7 @@ use flowssc_scene::Calib;
 use flowssc_scene::camera::{Camera, Projection};
 use flowssc_scene::image_io::{RgbImage, write_png};
 use flowssc_scene::voxel_io::encode_label;
-use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
+use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind, UNKNOWN_FRAME_ID};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
     DropReason, FrameHeader, LabelsHop, TransportConfig, create_node, flags, open_tensor_service,
@@ -54,8 +56,8 @@ fn camera_folder(dir: &Path) -> PathBuf {
     images
 }
 
-fn live_config(dir: &Path, marker: PathBuf) -> PipelineConfig {
-    let mut c = test_config("dgo", 0);
+fn live_config(dir: &Path, tag: &str, refine_hold: Option<PathBuf>) -> PipelineConfig {
+    let mut c = test_config(tag, 0);
     c.compute = ComputeKind::Model;
     c.mode = Mode::Live;
     c.source.kind = SourceKind::Camera;
@@ -76,9 +78,11 @@ fn live_config(dir: &Path, marker: PathBuf) -> PipelineConfig {
     t.latent.max_len = d.latent.max_len;
     t.labels.max_len = d.labels.max_len;
     t.coarse.max_borrowed = 8;
-    c.test_faults
-        .holds
-        .push(hold("refine", HELD, HoldPoint::Received, marker));
+    if let Some(marker) = refine_hold {
+        c.test_faults
+            .holds
+            .push(hold("refine", HELD, HoldPoint::Received, marker));
+    }
     c
 }
 
@@ -111,7 +115,7 @@ fn degraded_frames_are_written_as_labels_and_listed_in_the_manifest() {
     let markers = dir.join("markers");
     std::fs::create_dir_all(&markers).unwrap();
     let marker = markers.join("refine-held");
-    let config = live_config(&dir, marker.clone());
+    let config = live_config(&dir, "dgo", Some(marker.clone()));
     config.validate(Path::new("degraded-out test")).unwrap();
     let out = dir.join("out/sequences/00");
 
@@ -162,7 +166,9 @@ fn degraded_frames_are_written_as_labels_and_listed_in_the_manifest() {
             .max()
             .unwrap();
         let refined = wait_until(&mut got, &|g| {
-            count(g, "ok", last_degraded + 1) >= 3 && count(g, "dropped", 0) >= 1
+            count(g, "ok", last_degraded + 1) >= 3
+                && g.iter()
+                    .any(|g| g.header.reason() == DropReason::ImageShape)
         });
         assert!(
             refined,
@@ -181,14 +187,24 @@ fn degraded_frames_are_written_as_labels_and_listed_in_the_manifest() {
         );
     }
 
-    // Every grid the consumer got is that frame's .label, byte for byte; a late refined
-    // result did not overwrite a DEGRADED one (they differ: different networks).
+    check_files(&got, &out, true);
+    let _ = flowssc_wire::release_namespace(&config.transport);
+    let left = shm_files(&config.transport.prefix);
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every grid the consumer got is that frame's `.label`, byte for byte (a late refined result
+/// did not overwrite a DEGRADED one: they differ, different networks), a dropped frame has no
+/// `.label`, and the manifest lists every frame the consumer got with its status (`ordered`:
+/// rows in frame order; two writers may interleave them otherwise).
+fn check_files(got: &[Got], out: &Path, ordered: bool) {
     let mut by_frame: BTreeMap<String, &Got> = BTreeMap::new();
-    for g in &got {
+    // Tombstones of sequence numbers that never reached decode name no frame.
+    for g in got.iter().filter(|g| g.header.frame_id != UNKNOWN_FRAME_ID) {
         let name = format!("{:06}", g.header.frame_id);
         let path = out.join("predictions").join(format!("{name}.label"));
         if g.header.is_dropped() {
-            assert_eq!(g.header.reason(), DropReason::ImageShape, "{:?}", g.header);
             assert!(
                 !path.exists(),
                 "{}: a dropped frame has no .label",
@@ -221,14 +237,14 @@ fn degraded_frames_are_written_as_labels_and_listed_in_the_manifest() {
         .collect();
     assert_eq!(listed.len(), rows.len(), "a frame listed twice: {rows:?}");
     assert!(
-        rows.windows(2).all(|w| w[0].frame < w[1].frame),
+        !ordered || rows.windows(2).all(|w| w[0].frame < w[1].frame),
         "rows out of order: {rows:?}"
     );
     for (name, g) in &by_frame {
         let expected = match status(&g.header) {
             "ok" => ("ok", ""),
             "degraded" => ("degraded", "frame-deadline"),
-            _ => ("dropped", "image-shape"),
+            _ => ("dropped", g.header.reason().name()),
         };
         assert_eq!(
             listed.get(name.as_str()),
@@ -238,6 +254,85 @@ fn degraded_frames_are_written_as_labels_and_listed_in_the_manifest() {
     }
     let degraded_rows = rows.iter().filter(|r| r.status == "degraded").count();
     assert!(degraded_rows >= 3, "{rows:?}");
+}
+
+#[test]
+fn frames_the_standby_publishes_while_decode_is_stopped_are_written_too() {
+    let dir = std::env::temp_dir().join(format!("flowssc-dgs-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = live_config(&dir, "dgs", None);
+    config.validate(Path::new("standby-out test")).unwrap();
+    let out = dir.join("out/sequences/00");
+
+    let mut got = Vec::new();
+    {
+        let node = create_node(&config.transport, "flowssc-test-consumer").unwrap();
+        let service = open_tensor_service::<LabelsHop>(&node, &config.transport).unwrap();
+        let sub = service.subscriber().unwrap();
+        let mut pipeline = Pipeline::start(&config);
+        let waitset = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
+        let _guard = waitset.attach_notification(sub.listener()).unwrap();
+        let wait_until = |got: &mut Vec<Got>, done: &dyn Fn(&[Got]) -> bool| {
+            let give_up = Instant::now() + PATIENCE;
+            loop {
+                drain(&sub, got);
+                if done(got) {
+                    return true;
+                }
+                if Instant::now() > give_up {
+                    return false;
+                }
+                waitset
+                    .wait_and_process_once_with_timeout(
+                        |_| CallbackProgression::Continue,
+                        Duration::from_secs(1),
+                    )
+                    .unwrap();
+            }
+        };
+        let count = |got: &[Got], s: &str, from: usize| {
+            got[from.min(got.len())..]
+                .iter()
+                .filter(|g| status(&g.header) == s)
+                .count()
+        };
+        assert!(
+            wait_until(&mut got, &|g| count(g, "ok", 0) >= 3),
+            "no refined frames\n{}",
+            pipeline.log()
+        );
+        let decode = pipeline.stage_pid("decode").expect("decode node");
+        send_signal(decode, libc::SIGSTOP);
+        let stopped_at = got.len();
+        let degraded = wait_until(&mut got, &|g| count(g, "degraded", stopped_at) >= 3);
+        send_signal(decode, libc::SIGCONT);
+        assert!(
+            degraded,
+            "no DEGRADED frames while decode was stopped\n{}",
+            pipeline.log()
+        );
+        let resumed_at = got.len();
+        assert!(
+            wait_until(&mut got, &|g| count(g, "ok", resumed_at) >= 3),
+            "no refined frames after SIGCONT\n{}",
+            pipeline.log()
+        );
+        pipeline.signal(libc::SIGTERM);
+        assert!(pipeline.wait().is_some(), "the supervisor did not stop");
+        drain(&sub, &mut got);
+        let log = pipeline.log();
+        assert!(
+            log.contains("standby published"),
+            "no standby frames:\n{log}"
+        );
+    }
+    let seqs: Vec<u64> = got.iter().map(|g| g.header.sequence).collect();
+    assert!(
+        seqs.windows(2).all(|w| w[0] < w[1]),
+        "a sequence number twice or out of order: {seqs:?}"
+    );
+    check_files(&got, &out, false);
 
     let _ = flowssc_wire::release_namespace(&config.transport);
     let left = shm_files(&config.transport.prefix);

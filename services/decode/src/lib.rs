@@ -10,10 +10,12 @@
 mod files;
 pub mod manifest;
 mod render;
+mod standby;
 
 pub use files::{DATASET_GRID, LabelWriter, to_dataset_grid, to_dataset_grid_into};
 pub use manifest::{FrameStatus, MANIFEST_NAME, Manifest, ManifestRow, read_manifest};
 pub use render::Renderer;
+pub use standby::StandbyFiles;
 
 use std::path::PathBuf;
 use std::time::Instant;

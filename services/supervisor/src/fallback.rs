@@ -29,6 +29,14 @@ use crate::config::{Mode, PipelineConfig};
 use crate::degrade::Fallback;
 use crate::runtime::StageError;
 
+/// Where the standby's frames are also written (e.g. `model.out`'s `.label` files and
+/// manifest, see `flowssc_decode::StandbyFiles`), just before each goes out.
+pub trait StandbySink: Send {
+    /// A frame the standby publishes: `labels` is its DEGRADED grid as it goes out, empty for a
+    /// DROPPED tombstone (`header` says which). An error is logged; the frame still goes out.
+    fn publishing(&mut self, header: &FrameHeader, labels: &[u8]) -> Result<(), String>;
+}
+
 /// The standby's iceoryx2 ports (the WaitSet borrows its listener while the standby runs).
 pub(crate) struct StandbyPorts {
     coarse: TensorSubscriber<CoarseHop>,
@@ -78,12 +86,18 @@ pub(crate) struct Standby<'a> {
     silence: Duration,
     /// Frames the standby published (DEGRADED grids and tombstones).
     published: u64,
+    sink: Option<Box<dyn StandbySink>>,
 }
 
 impl<'a> Standby<'a> {
     /// The standby over `ports`, publishing once decode is silent for longer than
     /// `flow.frame-deadline` + `flow.heartbeat-interval`.
-    pub(crate) fn new(ports: &'a StandbyPorts, config: &PipelineConfig) -> Self {
+    /// Each frame is also handed to `sink`, if any.
+    pub(crate) fn new(
+        ports: &'a StandbyPorts,
+        config: &PipelineConfig,
+        sink: Option<Box<dyn StandbySink>>,
+    ) -> Self {
         Self {
             ports,
             held: Fallback::new(
@@ -95,6 +109,7 @@ impl<'a> Standby<'a> {
             checksum: config.flow.checksum,
             silence: config.flow.frame_deadline + config.flow.heartbeat_interval,
             published: 0,
+            sink,
         }
     }
 
@@ -152,6 +167,11 @@ impl<'a> Standby<'a> {
             }
         }
         header.stage_end_ns[index] = now_ns();
+        if let Some(sink) = &mut self.sink
+            && let Err(e) = sink.publishing(&header, out.payload())
+        {
+            tracing::warn!(seq = input.sequence, "standby output files: {e}");
+        }
         *out.user_header_mut() = header;
         publisher.send(out)?;
         self.published += 1;

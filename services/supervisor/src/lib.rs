@@ -33,6 +33,7 @@ pub use config::{
     ComputeKind, ConfigError, FlowConfig, Mode, ModelSection, PipelineConfig, SourceConfig,
     SourceKind, StageConfig, StagesConfig, SupervisorConfig, default_config_text,
 };
+pub use fallback::StandbySink;
 pub use health::HealthReporter;
 pub use ingest::{RESUME_AT_ENV, run_ingest};
 pub use launch::Launcher;

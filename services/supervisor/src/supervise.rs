@@ -15,7 +15,7 @@ use flowssc_wire::{
 };
 
 use crate::config::{Mode, PipelineConfig};
-use crate::fallback::{Standby, StandbyPorts};
+use crate::fallback::{Standby, StandbyPorts, StandbySink};
 use crate::launch::{Launcher, signal};
 use crate::report::{Ledger, Outcomes, RunReport, StageReport, frame_totals};
 use crate::runtime::{StageError, waitset_error};
@@ -107,6 +107,8 @@ pub struct Supervisor {
     ledger: Ledger,
     /// Each frame's first acknowledged outcome (dataset-mode totals).
     outcomes: Outcomes,
+    /// Where the standby's frames are also written (see [`Supervisor::with_standby_sink`]).
+    standby_sink: Option<Box<dyn StandbySink>>,
 }
 
 /// What the supervisor receives: the stages' heartbeats and decode's acknowledgements.
@@ -129,7 +131,15 @@ impl Supervisor {
             slots,
             ledger: Ledger::default(),
             outcomes: Outcomes::default(),
+            standby_sink: None,
         }
+    }
+
+    /// Also hands every frame the standby publishes (live mode with `flow.frame-deadline`,
+    /// while decode is silent) to `sink`, e.g. the `.label` files of `model.out`.
+    pub fn with_standby_sink(mut self, sink: Box<dyn StandbySink>) -> Self {
+        self.standby_sink = Some(sink);
+        self
     }
 
     fn start(&mut self, index: usize) -> Result<(), SuperviseError> {
@@ -398,7 +408,8 @@ impl Supervisor {
             ),
             None => None,
         };
-        let mut standby = ports.as_ref().map(|p| Standby::new(p, &self.config));
+        let sink = self.standby_sink.take();
+        let mut standby = ports.as_ref().map(|p| Standby::new(p, &self.config, sink));
         self.supervise_tick(node, inbox)?;
 
         let mut failure = None;

@@ -158,7 +158,13 @@ fn supervise_file(config: PipelineConfig, config_path: PathBuf) -> Result<RunRep
         args: vec!["stage".into()],
         config_path,
     };
-    let report = Supervisor::new(config, launcher).run_reporting()?;
+    // Live mode with a frame deadline: the standby's DEGRADED frames get `.label` files too.
+    let standby_files = flowssc_decode::StandbyFiles::for_config(&config)?;
+    let mut supervisor = Supervisor::new(config, launcher);
+    if let Some(files) = standby_files {
+        supervisor = supervisor.with_standby_sink(Box::new(files));
+    }
+    let report = supervisor.run_reporting()?;
     match report.outcome {
         RunOutcome::Finished => tracing::info!("pipeline finished"),
         RunOutcome::Stopped => tracing::info!("pipeline stopped"),

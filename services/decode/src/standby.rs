@@ -1,0 +1,70 @@
+//! The `.label` files and manifest rows of the frames the supervisor's standby publishes while
+//! decode is silent (live mode, `flow.frame-deadline`): the same files decode writes for its own
+//! DEGRADED frames, written from the supervisor process.
+
+use flowssc_model::ModelConfig;
+use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
+use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SetupError, StandbySink};
+use flowssc_wire::{FrameHeader, Stage};
+
+use crate::files::LabelWriter;
+use crate::manifest::{FrameStatus, Manifest};
+
+/// Writes the standby's frames under `model.out`.
+pub struct StandbyFiles {
+    out: KittiRoot,
+    grid: [usize; 3],
+    labels: LabelWriter,
+    manifest: Manifest,
+}
+
+impl StandbyFiles {
+    /// The writer of a live `compute = "model"` pipeline with `flow.frame-deadline` and
+    /// `model.out` (the ones with a standby that writes files); `None` otherwise.
+    pub fn for_config(config: &PipelineConfig) -> Result<Option<Self>, SetupError> {
+        let Some(out) = &config.model.out else {
+            return Ok(None);
+        };
+        let standby = config.mode == Mode::Live && !config.flow.frame_deadline.is_zero();
+        if config.compute != ComputeKind::Model || !standby {
+            return Ok(None);
+        }
+        let cfg = ModelConfig::load(&config.model.config).map_err(|e| SetupError {
+            stage: Stage::Decode,
+            message: format!("model.config: {e}"),
+        })?;
+        Ok(Some(Self {
+            out: KittiRoot::new(out),
+            grid: cfg.grid.size,
+            labels: LabelWriter::new(cfg.grid.size),
+            manifest: Manifest::new(KittiRoot::new(out)),
+        }))
+    }
+}
+
+impl StandbySink for StandbyFiles {
+    fn publishing(&mut self, header: &FrameHeader, labels: &[u8]) -> Result<(), String> {
+        let frame = u32::try_from(header.frame_id).map_err(|_| {
+            format!(
+                "scene {} frame {}: frame id exceeds u32",
+                header.scene, header.frame_id
+            )
+        })?;
+        let (seq, frame) = (sequence_name(header.scene), frame_name(frame));
+        if header.is_dropped() {
+            return self
+                .manifest
+                .record(&seq, &frame, FrameStatus::Dropped(header.reason()));
+        }
+        let dims: Vec<usize> = header.dims().iter().map(|&d| d as usize).collect();
+        if dims != self.grid {
+            return Err(format!(
+                "scene {} frame {}: DEGRADED grid of shape {dims:?}, expected {:?}: no .label written",
+                header.scene, header.frame_id, self.grid
+            ));
+        }
+        self.labels
+            .write(&self.out.prediction_path(&seq, &frame), labels)?;
+        self.manifest.record(&seq, &frame, FrameStatus::Degraded)
+    }
+}
