@@ -75,6 +75,7 @@ impl<C: StageCompute> Transform<'_, C> {
                 *out.user_header_mut() = header;
                 self.publisher.send(out)?;
                 self.health.count_dropped(reason, 1);
+                self.health.count_tombstone(reason);
             }
             Err(e) => {
                 tracing::warn!(seq = sequence, %reason, "cannot send the tombstone: {e}");

@@ -70,6 +70,12 @@ impl HealthReporter {
         self.beat.dropped[reason as usize] += n;
     }
 
+    /// Counts a tombstone this process published (without sending a heartbeat; the one that
+    /// ends the frame carries it).
+    pub fn count_tombstone(&mut self, reason: DropReason) {
+        self.beat.tombstones[reason as usize] += 1;
+    }
+
     /// Records `sequence` as the last one that went out, without sending a heartbeat (e.g.
     /// the tombstones of frames that never arrived).
     pub fn mark_sequence(&mut self, sequence: u64) {

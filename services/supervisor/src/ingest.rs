@@ -171,6 +171,7 @@ impl<S: FrameSource> Ingest<'_, S> {
         let mut sample = self.publisher.loan(0)?;
         *sample.user_header_mut() = header;
         self.publisher.send(sample)?;
+        self.health.count_tombstone(err.reason);
         // A replayed frame's drop was counted when it was first sent.
         self.health.mark_sequence(header.sequence);
         if first_time {

@@ -24,6 +24,10 @@ pub struct StageReport {
     /// reason name, reasons with a count only).
     #[serde(serialize_with = "reason_counts")]
     pub dropped: [u64; DROP_REASONS],
+    /// Tombstones the stage published, by reason (JSON like `dropped`); at decode, with
+    /// `frames_out`, every frame that went out.
+    #[serde(serialize_with = "reason_counts")]
+    pub tombstones: [u64; DROP_REASONS],
     /// How often the supervisor restarted the stage.
     pub restarts: u32,
     /// Every process id that ran the stage, in start order.
@@ -38,6 +42,7 @@ impl StageReport {
             frames_out: 0,
             frames_degraded: 0,
             dropped: [0; DROP_REASONS],
+            tombstones: [0; DROP_REASONS],
             restarts: 0,
             pids: Vec::new(),
         }
@@ -163,8 +168,10 @@ impl Outcomes {
 /// The run's frame totals, each sequence number once. `frames_in`: the sequence numbers ingest
 /// sent (numbered from 0, never reused for another frame). Dataset mode: the first outcome decode
 /// acknowledged for each (a replayed frame is not counted again, nor its drop by a stage that
-/// processed it twice). Live mode has no replays and every lost frame is counted once, where it
-/// was lost (see `GapCounter`): the stages' counters.
+/// processed it twice). Live mode (no replays): what decode published, grids and tombstones by
+/// reason (every sequence number goes out once, see `GapCounter`; a tombstone that a later
+/// restart lost on its way is then counted as `restart` there, not twice), and `late` results
+/// from every stage.
 pub(crate) fn frame_totals(
     mode: Mode,
     ledger: &Ledger,
@@ -186,11 +193,11 @@ pub(crate) fn frame_totals(
         if s.stage == Stage::Decode {
             totals.frames_out = s.frames_out;
             totals.frames_degraded = s.frames_degraded;
-        }
-        for (t, d) in totals.dropped.iter_mut().zip(s.dropped) {
-            *t += d;
+            totals.dropped = s.tombstones;
         }
     }
+    let late = DropReason::Late as usize;
+    totals.dropped[late] = stages.iter().map(|s| s.dropped[late]).sum();
     totals
 }
 
@@ -304,6 +311,9 @@ impl Ledger {
             report.frames_out += beat.frames_out;
             report.frames_degraded += beat.frames_degraded;
             for (t, d) in report.dropped.iter_mut().zip(beat.dropped) {
+                *t += d;
+            }
+            for (t, d) in report.tombstones.iter_mut().zip(beat.tombstones) {
                 *t += d;
             }
         }
@@ -431,5 +441,31 @@ mod tests {
             ),
             "{report}"
         );
+    }
+
+    #[test]
+    fn live_totals_are_what_decode_put_out_plus_late_results() {
+        let mut ingest = StageReport::new(Stage::Ingest);
+        ingest.frames_out = 9;
+        let mut coarse = StageReport::new(Stage::Coarse);
+        // Refused by coarse, and its tombstone lost with a restarted refine: decode counted
+        // that frame as `restart`, so the coarse count is not added again.
+        coarse.dropped[DropReason::CoarseInput as usize] = 1;
+        let mut decode = StageReport::new(Stage::Decode);
+        decode.frames_out = 6;
+        decode.frames_degraded = 2;
+        decode.dropped[DropReason::Late as usize] = 2;
+        decode.tombstones[DropReason::Restart as usize] = 3;
+        let mut ledger = Ledger::default();
+        let mut b = beat(Stage::Ingest, 1, 1, 9, 0);
+        b.last_sequence = 8;
+        ledger.record(b);
+        let stages = [ingest, coarse, decode];
+        let t = frame_totals(Mode::Live, &ledger, &Outcomes::default(), &stages);
+        assert_eq!((t.frames_in, t.frames_out, t.frames_degraded), (9, 6, 2));
+        assert_eq!(t.dropped[DropReason::Restart as usize], 3);
+        assert_eq!(t.dropped[DropReason::CoarseInput as usize], 0);
+        assert_eq!((t.frames_dropped(), t.in_flight()), (3, 0));
+        assert_eq!(t.dropped[DropReason::Late as usize], 2);
     }
 }

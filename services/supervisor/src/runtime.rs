@@ -215,6 +215,7 @@ impl<C: StageCompute> Transform<'_, C> {
             Ok(mut out) => {
                 *out.user_header_mut() = *header;
                 self.publisher.send(out)?;
+                self.health.count_tombstone(header.reason());
                 Ok(true)
             }
             // Nothing goes downstream; dataset mode recovers through ingest's replay.

@@ -49,6 +49,11 @@ pub struct Heartbeat {
     /// Frames this process dropped, indexed by [`DropReason`] code. A drop is counted by the
     /// process where it happened, not by the stages that forward its tombstone.
     pub dropped: [u64; DROP_REASONS],
+    /// Header-only tombstones this process published, indexed by [`DropReason`] code: the
+    /// frames it passed on as dropped (its own drops, forwarded ones and, at the last stage in
+    /// live mode, those of frames that never arrived). At the last stage, `frames_out` plus these
+    /// is every sequence number that went out.
+    pub tombstones: [u64; DROP_REASONS],
     /// Start of the frame being processed, ns since the Unix epoch; 0 when idle.
     pub busy_since_ns: u64,
     /// Sequence number of the last frame published, `u64::MAX` before the first.
@@ -72,6 +77,11 @@ impl Heartbeat {
     /// Frames dropped for `reason`.
     pub fn dropped_for(&self, reason: DropReason) -> u64 {
         self.dropped[reason as usize]
+    }
+
+    /// Tombstones published, all reasons.
+    pub fn tombstones_published(&self) -> u64 {
+        self.tombstones.iter().sum()
     }
 }
 

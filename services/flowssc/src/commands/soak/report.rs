@@ -47,8 +47,8 @@ pub struct SoakReport {
     pub frames_out: u64,
     /// Of those, DEGRADED (the coarse fallback).
     pub degraded: u64,
-    /// Frames the stages dropped (each counted once, by the stage where it was lost; `late`
-    /// results are not lost frames and not in here).
+    /// Frames dropped: the tombstones decode published, each sequence number once (the stage
+    /// where a frame was lost counted it; `late` results are not lost frames, not in here).
     pub dropped: u64,
     /// Drop counts per reason (reasons with a count only; `late` included).
     pub dropped_by_reason: std::collections::BTreeMap<&'static str, u64>,

@@ -201,10 +201,11 @@ impl Verifier {
             if b.stage == Stage::Decode as u32 {
                 c.published += b.frames_out;
                 c.decode_last = c.decode_last.max(last);
+                for (sum, n) in c.dropped.iter_mut().zip(b.tombstones) {
+                    *sum += n;
+                }
             }
-            for (sum, n) in c.dropped.iter_mut().zip(b.dropped) {
-                *sum += n;
-            }
+            c.dropped[DropReason::Late as usize] += b.dropped_for(DropReason::Late);
         }
         c
     }
@@ -224,7 +225,8 @@ pub struct Counters {
     pub frames_in: u64,
     /// Grids decode published (DEGRADED included).
     pub published: u64,
-    /// Drops per reason code, every stage.
+    /// Frames dropped per reason code: the tombstones decode published (each sequence number
+    /// once), plus `late` results discarded by any stage.
     pub dropped: [u64; DROP_REASONS],
     /// Highest sequence number an ingest published.
     pub ingest_last: Option<u64>,
