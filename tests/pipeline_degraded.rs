@@ -138,6 +138,21 @@ impl Live {
     }
 
     /// Every output had the expected payload, and sequence numbers only increased.
+    /// Every sequence number from the first one received to the last went out, as a grid or a
+    /// tombstone (the consumer keeps receiving and its buffer never overflows).
+    fn assert_every_frame_accounted(&self) {
+        for pair in self.outs.windows(2) {
+            assert_eq!(
+                pair[1].sequence,
+                pair[0].sequence + 1,
+                "sequence numbers between {} and {} never went out: {:?}",
+                pair[0].sequence,
+                pair[1].sequence,
+                self.outs
+            );
+        }
+    }
+
     fn assert_outputs_sound(&self) {
         for o in &self.outs {
             assert!(
@@ -278,6 +293,7 @@ fn after_an_ingest_restart_live_sequence_numbers_keep_increasing() {
     let (ingest, _) = report_row(&log, "ingest");
     assert!(ingest[3] >= 1, "ingest restarts {ingest:?}\n{log}");
     live.assert_outputs_sound();
+    live.assert_every_frame_accounted();
     live.assert_clean();
 }
 
@@ -298,6 +314,8 @@ fn after_a_decode_restart_live_sequence_numbers_keep_increasing() {
     let log = live.stop();
     let (decode, _) = report_row(&log, "decode");
     assert!(decode[3] >= 1, "decode restarts {decode:?}\n{log}");
+    // What the killed decode never published goes out as `restart` tombstones.
+    live.assert_every_frame_accounted();
     live.assert_outputs_sound();
     live.assert_clean();
 }
