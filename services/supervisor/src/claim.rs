@@ -115,22 +115,21 @@ impl OutputClaim {
         unsafe { &*self.next }
     }
 
-    /// Claims `sequence` for publishing: `true` when no number at or above it was claimed
-    /// before (every number below it becomes unclaimable), `false` when another publisher (or
-    /// this one) already went past it.
-    pub fn claim(&self, sequence: u64) -> bool {
-        let Some(after) = sequence.checked_add(1) else {
-            return false;
-        };
+    /// Claims `sequence` for publishing: `Some(first)` when no number at or above it was
+    /// claimed before, where `first..sequence` are the numbers nobody claimed and nobody can
+    /// claim any more (the winner accounts for them, e.g. with tombstones); `None` when another
+    /// publisher (or this one) already went past it.
+    pub fn claim(&self, sequence: u64) -> Option<u64> {
+        let after = sequence.checked_add(1)?;
         let cell = self.cell();
         let mut current = cell.load(Ordering::Acquire);
         while current <= sequence {
             match cell.compare_exchange_weak(current, after, Ordering::AcqRel, Ordering::Acquire) {
-                Ok(_) => return true,
+                Ok(_) => return Some(current),
                 Err(now) => current = now,
             }
         }
-        false
+        None
     }
 
     /// Whether `sequence` can no longer be claimed (it, or a later number, was claimed).
@@ -172,14 +171,14 @@ mod tests {
         let supervisor = OutputClaim::create(&t).unwrap();
         let decode = OutputClaim::open(&t).unwrap().expect("the file exists");
         assert_eq!(decode.next(), 0);
-        assert!(decode.claim(0));
-        assert!(!supervisor.claim(0), "0 was won by the other mapping");
-        assert!(supervisor.claim(3));
+        assert_eq!(decode.claim(0), Some(0));
+        assert_eq!(supervisor.claim(0), None, "0 was won by the other mapping");
+        assert_eq!(supervisor.claim(3), Some(1), "1 and 2 are skipped");
         assert!(decode.is_taken(1) && decode.is_taken(3) && !decode.is_taken(4));
-        assert!(!decode.claim(2), "below a claimed number");
-        assert!(decode.claim(4));
+        assert_eq!(decode.claim(2), None, "below a claimed number");
+        assert_eq!(decode.claim(4), Some(4));
         assert_eq!(supervisor.next(), 5);
-        assert!(!decode.claim(u64::MAX));
+        assert_eq!(decode.claim(u64::MAX), None);
         drop(decode);
         let path = claim_path(&t);
         assert!(path.exists(), "an opener leaves the file");
@@ -196,7 +195,9 @@ mod tests {
                 .map(|_| {
                     s.spawn(|| {
                         let mine = OutputClaim::open(&t).unwrap().unwrap();
-                        (0..2000).filter(|&seq| mine.claim(seq)).collect::<Vec<_>>()
+                        (0..2000)
+                            .filter(|&seq| mine.claim(seq).is_some())
+                            .collect::<Vec<_>>()
                     })
                 })
                 .collect();

@@ -142,9 +142,14 @@ impl<C: StageCompute> Transform<'_, C> {
     /// was stalled, or before it started): they count as published, their refined results
     /// come late, and the next gap starts after them.
     pub(crate) fn follow_claim(&mut self) {
-        let Some(next) = self.claim.as_ref().map(OutputClaim::next) else {
-            return;
-        };
+        if let Some(next) = self.claim.as_ref().map(OutputClaim::next) {
+            self.continue_after(next);
+        }
+    }
+
+    /// Continues after `next` - 1 if that is beyond this process's last frame (see
+    /// [`Transform::follow_claim`]).
+    fn continue_after(&mut self, next: u64) {
         let own_next = self.live_last.map_or(0, |last| last + 1);
         if next <= own_next {
             return;
@@ -165,14 +170,23 @@ impl<C: StageCompute> Transform<'_, C> {
     }
 
     /// Claims `sequence` for this process's output before any of it goes out (its gap's
-    /// tombstones too); `false` when the standby went past it (the frame is then late). Always
-    /// `true` without a claim file.
+    /// tombstones too: the gap then starts where the claim's skipped range starts, so the
+    /// standby's frames are never tombstoned again); `false` when the standby went past it
+    /// (the frame is then late). Always `true` without a claim file.
     pub(crate) fn claim_output(&mut self, sequence: u64) -> bool {
-        let won = self.claim.as_ref().is_none_or(|c| c.claim(sequence));
-        if !won {
-            self.follow_claim();
+        let Some(claim) = &self.claim else {
+            return true;
+        };
+        match claim.claim(sequence) {
+            Some(first_skipped) => {
+                self.continue_after(first_skipped);
+                true
+            }
+            None => {
+                self.follow_claim();
+                false
+            }
         }
-        won
     }
 
     /// Right before this process sends `sequence`, which it claimed: `false` when the standby

@@ -20,10 +20,11 @@ use std::time::Duration;
 use flowssc_wire::iceoryx2::port::listener::Listener;
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
-    CoarseHop, FrameHeader, Hop, IpcNode, LabelsHop, Stage, TensorPublisher, TensorSample,
-    TensorService, TensorSubscriber, WireError, flags, now_ns, open_tensor_service,
+    CoarseHop, DropReason, FrameHeader, Hop, IpcNode, LabelsHop, Stage, TensorPublisher,
+    TensorSample, TensorService, TensorSubscriber, WireError, flags, now_ns, open_tensor_service,
 };
 
+use crate::account::UNKNOWN_FRAME_ID;
 use crate::claim::OutputClaim;
 use crate::config::{Mode, PipelineConfig};
 use crate::degrade::Fallback;
@@ -128,10 +129,54 @@ impl<'a> Standby<'a> {
         }
         let now = now_ns();
         while let Some(sample) = self.held.next_due(None, now) {
-            if claim.claim(sample.user_header().sequence) {
+            let input = *sample.user_header();
+            if let Some(first_skipped) = claim.claim(input.sequence) {
+                for sequence in first_skipped..input.sequence {
+                    self.publish_vanished(&input, sequence, decode_silent_for)?;
+                }
                 self.publish(&sample, decode_silent_for)?;
             }
         }
+        Ok(())
+    }
+
+    /// The output publisher, created on first use.
+    fn publisher(&mut self, silent: Duration) -> Result<&TensorPublisher<LabelsHop>, WireError> {
+        if self.publisher.is_none() {
+            tracing::warn!(
+                ?silent,
+                "decode is silent past the frame deadline: the supervisor's standby publishes DEGRADED coarse frames"
+            );
+            self.publisher = Some(self.ports.labels.publisher()?);
+        }
+        Ok(self.publisher.as_ref().expect("created above"))
+    }
+
+    /// Publishes the tombstone of `sequence`, a number the standby's claim skipped (it never
+    /// reached the standby: latest-frame-wins overflow, or a frame its hold let go), with
+    /// reason `overload`, so every sequence number still goes out once.
+    fn publish_vanished(
+        &mut self,
+        next: &FrameHeader,
+        sequence: u64,
+        silent: Duration,
+    ) -> Result<(), WireError> {
+        let mut header = FrameHeader {
+            frame_id: UNKNOWN_FRAME_ID,
+            sequence,
+            ack_floor: sequence,
+            scene: next.scene,
+            dtype: <LabelsHop as Hop>::DTYPE as u32,
+            model_id: next.model_id,
+            ..FrameHeader::default()
+        };
+        header.mark_dropped(DropReason::Overload);
+        header.stage_end_ns[Stage::Decode.index()] = now_ns();
+        let publisher = self.publisher(silent)?;
+        let mut out = publisher.loan(0)?;
+        *out.user_header_mut() = header;
+        publisher.send(out)?;
+        self.published += 1;
         Ok(())
     }
 
@@ -142,13 +187,7 @@ impl<'a> Standby<'a> {
         coarse: &TensorSample<CoarseHop>,
         silent: Duration,
     ) -> Result<(), WireError> {
-        if self.publisher.is_none() {
-            tracing::warn!(
-                ?silent,
-                "decode is silent past the frame deadline: the supervisor's standby publishes DEGRADED coarse frames"
-            );
-            self.publisher = Some(self.ports.labels.publisher()?);
-        }
+        self.publisher(silent)?;
         let publisher = self.publisher.as_ref().expect("created above");
         let input = *coarse.user_header();
         let index = Stage::Decode.index();
