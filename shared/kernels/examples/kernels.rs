@@ -5,9 +5,10 @@
 //! as `MxKxN`). Per thread count and shape it runs ROUNDS rounds of, interleaved: the f32 FMA
 //! peak, our f32 GEMM, faer's f32 matmul, our f16-weight GEMM, the `vdpbf16ps` peak and our bf16
 //! GEMM, all in one rayon pool of that size, and prints the best rate of each and its ratio to the
-//! best peak of the same run. Rates are per wall second (best of ROUNDS); on 1 thread also per
-//! on-CPU second of the calling thread (`CLOCK_THREAD_CPUTIME_ID`), which survives other
-//! processes taking the CPU away.
+//! best peak of the same run. Rates are per wall second (best of ROUNDS) and per on-CPU second
+//! (1 thread: the calling thread's `CLOCK_THREAD_CPUTIME_ID`; more: the process's CPU time over
+//! the thread count, rayon's idle spinning included), which survives other processes taking the
+//! CPU away.
 //!
 //! `... --example kernels -- tiles` instead runs register tiles of R broadcast rows x V zmm
 //! columns (12 x 2, 6 x 4, 4 x 6, 8 x 3) over L1-resident operands against the FMA peak: the
@@ -57,6 +58,7 @@ fn main() {
     };
     println!("isa {}", Isa::active().name());
     for &t in &threads {
+        THREADS.store(t, std::sync::atomic::Ordering::Relaxed);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(t)
             .build()
@@ -166,11 +168,7 @@ fn probe(threads: usize, rounds: usize, m: usize, k: usize, n: usize) {
     }
     black_box(&c);
     let line = |name: &str, b: Best, p: Best| {
-        let cpu = if threads == 1 {
-            format!("  cpu {:6.1} ({:.3})", b.cpu, b.cpu / p.cpu)
-        } else {
-            String::new()
-        };
+        let cpu = format!("  cpu {:6.1} ({:.3})", b.cpu, b.cpu / p.cpu);
         println!(
             "t={threads} {m:>5}x{k:>4}x{n:>4} {name:<5} wall {:6.1} GFLOP/s ({:.3} of peak {:.1}){cpu}",
             b.wall,
@@ -214,7 +212,7 @@ fn peak(threads: usize, dot: bool) -> Best {
         let wall = w.elapsed().as_secs_f64() * 1e9;
         let cpu = cpu_ns() - c;
         best.wall = best.wall.max(per_thread * threads as f64 / wall);
-        best.cpu = best.cpu.max(per_thread / cpu);
+        best.cpu = best.cpu.max(per_thread * threads as f64 / cpu);
     }
     best
 }
@@ -245,16 +243,26 @@ fn dot_loop(iters: u64) {
     black_box(acc);
 }
 
-/// On-CPU nanoseconds of the calling thread so far.
+/// Threads of the pool being measured (set before each pool runs).
+static THREADS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(1);
+
+/// On-CPU nanoseconds so far: of the calling thread on 1 thread, else of the whole process
+/// divided by the pool's threads (so rates stay per thread busy, idle spinning included).
 fn cpu_ns() -> f64 {
+    let threads = THREADS.load(std::sync::atomic::Ordering::Relaxed);
+    let clock = if threads == 1 {
+        libc::CLOCK_THREAD_CPUTIME_ID
+    } else {
+        libc::CLOCK_PROCESS_CPUTIME_ID
+    };
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: `ts` is a valid timespec to write; the clock id is a constant Linux knows.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
-    ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64
+    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime failed");
+    (ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64) / threads as f64
 }
 
 /// Deterministic pseudo-random values in [-1, 1).

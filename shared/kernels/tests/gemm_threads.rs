@@ -30,15 +30,21 @@ fn one_and_two_threads_give_identical_bits() {
     let p = Problem::new(7, (300, 1100, 800), (3, 1), spec);
     for dtype in DTYPES {
         let w = p.pack(dtype);
-        for isa in Isa::available() {
-            let one = in_pool(1, || p.run(isa, &w, false));
+        for (isa, bf16_a) in Isa::available()
+            .into_iter()
+            .flat_map(|isa| [(isa, false), (isa, true)])
+        {
+            let one = in_pool(1, || p.run(isa, &w, bf16_a));
             for threads in [2, 3] {
-                let other = in_pool(threads, || p.run(isa, &w, false));
+                let other = in_pool(threads, || p.run(isa, &w, bf16_a));
                 let same = one
                     .iter()
                     .zip(&other)
                     .all(|(a, b)| a.to_bits() == b.to_bits());
-                assert!(same, "{isa} {dtype:?}: 1 and {threads} threads differ");
+                assert!(
+                    same,
+                    "{isa} {dtype:?} bf16 A {bf16_a}: 1 and {threads} threads differ"
+                );
             }
         }
     }

@@ -24,13 +24,13 @@ type Acc<const R: usize, const P: usize> = [[[__m512; 2]; P]; R];
 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,f16c,fma")]
 pub(crate) unsafe fn kernel<const W: u8, const R: usize, const P: usize>(t: &Tile) {
     let hi_mask = _mm512_set1_epi32(0xFFFF_0000_u32 as i32);
-    // SAFETY: the driver hands a scratch tile of R x P * NR f32, an A panel of R x kb f32 and
+    // SAFETY: the driver hands a scratch tile of R x P * NR f32, R rows of kb f32 of A and
     // `P` weight slices of kb rows `panel_stride` bytes apart (Tile's contract); every load
     // below stays inside them.
     unsafe {
         let mut acc = start::<R, P>(t);
         prefetch_c(t);
-        let mut a = t.a as *const f32;
+        let mut a = t.a;
         let mut b = t.b;
         let pair_bytes = 2 * NR * if W == W_F32 { 4 } else { 2 };
         for _ in 0..t.kb / 2 {
@@ -43,13 +43,13 @@ pub(crate) unsafe fn kernel<const W: u8, const R: usize, const P: usize>(t: &Til
                     *v = load_b::<W>(b.add(p * t.panel_stride), parity, hi_mask);
                 }
                 for (r, row) in acc.iter_mut().enumerate() {
-                    let av = _mm512_set1_ps(*a.add(r));
+                    let av = _mm512_set1_ps((a.add(r * t.a_row) as *const f32).read_unaligned());
                     for (panel, bp) in row.iter_mut().zip(&bv) {
                         panel[0] = _mm512_fmadd_ps(av, bp[0], panel[0]);
                         panel[1] = _mm512_fmadd_ps(av, bp[1], panel[1]);
                     }
                 }
-                a = a.add(R);
+                a = a.add(t.a_unit);
             }
             b = b.add(pair_bytes);
         }
@@ -97,9 +97,10 @@ unsafe fn load_b<const W: u8>(b: *const u8, parity: usize, hi_mask: __m512i) -> 
 /// See [`super::tile::Microkernel`]; the CPU must support AVX-512 F/BW and `avx512_bf16`.
 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,avx512bf16,f16c,fma")]
 pub(crate) unsafe fn kernel_dpbf16<const R: usize, const P: usize>(t: &Tile) {
-    let a = t.a as *const i32;
+    let a = t.a;
     let pairs = t.kb / 2;
-    // SAFETY: as in `kernel`, with A holding R rows of kb bf16 (read as kb / 2 pairs).
+    // SAFETY: as in `kernel`, with A holding R rows of kb bf16 (read as kb / 2 pairs, 4-byte
+    // units).
     unsafe {
         let mut acc = start::<R, P>(t);
         prefetch_c(t);
@@ -116,7 +117,8 @@ pub(crate) unsafe fn kernel_dpbf16<const R: usize, const P: usize>(t: &Tile) {
                 ];
             }
             for (r, row) in acc.iter_mut().enumerate() {
-                let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(*a.add(kp * R + r)));
+                let unit = a.add(kp * t.a_unit + r * t.a_row) as *const i32;
+                let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(unit.read_unaligned()));
                 for (panel, bp) in row.iter_mut().zip(&bv) {
                     panel[0] = _mm512_dpbf16_ps(panel[0], av, bp[0]);
                     panel[1] = _mm512_dpbf16_ps(panel[1], av, bp[1]);

@@ -40,15 +40,18 @@ struct Choice {
     /// Weight panels per tile of `kernel`.
     panels: usize,
     packed_a: PackedA,
+    /// Whether the kernels read A in place when it needs no conversion (Tile's strides).
+    in_place: bool,
     kernel: Microkernel,
     /// The one-panel kernel for a last panel that does not fill a tile of `panels`.
     edge: Microkernel,
 }
 
 fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
-    let f32a = |mr, panels, kernel, edge| Choice {
+    let f32a = |mr, panels, in_place, kernel, edge| Choice {
         mr,
         panels,
+        in_place,
         packed_a: if dtype == WeightDtype::Bf16 {
             PackedA::F32RoundedBf16
         } else {
@@ -68,6 +71,7 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
                     mr: R,
                     panels: P,
                     packed_a: PackedA::Bf16,
+                    in_place: true,
                     kernel: avx512::kernel_dpbf16::<R, P>,
                     edge: avx512::kernel_dpbf16::<R, 1>,
                 };
@@ -77,21 +81,21 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
                     avx512::kernel::<W_BF16, R, P> as Microkernel,
                     avx512::kernel::<W_BF16, R, 1> as Microkernel,
                 );
-                return f32a(R, P, kernel, edge);
+                return f32a(R, P, true, kernel, edge);
             }
             (Isa::Avx512 | Isa::Avx512Bf16, _) => {
                 let (kernel, edge) = (
                     avx512::kernel::<W_F32, R, P> as Microkernel,
                     avx512::kernel::<W_F32, R, 1> as Microkernel,
                 );
-                return f32a(R, P, kernel, edge);
+                return f32a(R, P, true, kernel, edge);
             }
             (Isa::Avx2, _) => {
                 let kernel: Microkernel = match dtype {
                     WeightDtype::F32 | WeightDtype::F16 => avx2::kernel::<W_F32>,
                     WeightDtype::Bf16 => avx2::kernel::<W_BF16>,
                 };
-                return f32a(avx2::MR, 1, kernel, kernel);
+                return f32a(avx2::MR, 1, false, kernel, kernel);
             }
             _ => {}
         }
@@ -100,7 +104,7 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
         WeightDtype::F32 | WeightDtype::F16 => scalar::kernel::<W_F32>,
         WeightDtype::Bf16 => scalar::kernel::<W_BF16>,
     };
-    f32a(scalar::MR, 1, kernel, kernel)
+    f32a(scalar::MR, 1, false, kernel, kernel)
 }
 
 /// The per-thread buffers: the packed A block, the parked accumulators, the widened f16 slices
@@ -227,19 +231,40 @@ unsafe fn run_block<T: ActivationElem>(
     for kb_index in 0..k_blocks {
         let k0 = kb_index * KC;
         let kb = KC.min(kp - k0);
-        let abuf = grow(&mut ws.a, row_panels * choice.mr * kb * esize);
-        let job = PackJob {
-            isa,
-            kind: choice.packed_a,
-            mr: choice.mr,
-            i0,
-            rows,
-            k0,
-            valid: kb.min(k - k0),
-            kb,
-            stage: grow(&mut ws.stage, choice.mr * kb * esize),
+        let valid = kb.min(k - k0);
+        // Full row panels of a K block without padding read A where it is, when it needs no
+        // conversion; the rest is packed.
+        let in_place = choice.in_place && T::is_copy(choice.packed_a) && valid == kb;
+        let direct_panels = if in_place { rows / choice.mr } else { 0 };
+        let packed_rows = rows - direct_panels * choice.mr;
+        let abuf = grow(
+            &mut ws.a,
+            packed_rows.div_ceil(choice.mr) * choice.mr * kb * esize,
+        );
+        if packed_rows > 0 {
+            let job = PackJob {
+                isa,
+                kind: choice.packed_a,
+                mr: choice.mr,
+                i0: i0 + direct_panels * choice.mr,
+                rows: packed_rows,
+                k0,
+                valid,
+                kb,
+                stage: grow(&mut ws.stage, choice.mr * kb * esize),
+            };
+            pack_a(job, p, abuf);
+        }
+        let a_of = |ip: usize| -> (*const u8, usize, usize) {
+            if ip < direct_panels {
+                let elem = std::mem::size_of::<T>();
+                let row = &p.a[(i0 + ip * choice.mr) * p.lda + k0..];
+                (row.as_ptr() as *const u8, 4, p.lda * elem)
+            } else {
+                let panel = (ip - direct_panels) * choice.mr * kb * esize;
+                (abuf[panel..].as_ptr(), choice.mr * 4, 4)
+            }
         };
-        pack_a(job, p, abuf);
         for group in 0..col_groups {
             let first_panel = group * choice.panels;
             let panels = choice.panels.min(col_panels - first_panel);
@@ -257,9 +282,12 @@ unsafe fn run_block<T: ActivationElem>(
             };
             for ip in 0..row_panels {
                 let r0 = i0 + ip * choice.mr;
+                let (a, a_unit, a_row) = a_of(ip);
                 let tile = Tile {
                     kb,
-                    a: abuf[ip * choice.mr * kb * esize..].as_ptr(),
+                    a,
+                    a_unit,
+                    a_row,
                     b,
                     panel_stride,
                     rows: choice.mr.min(p.m - r0),

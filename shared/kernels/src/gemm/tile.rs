@@ -33,10 +33,16 @@ pub(crate) struct TileEpilogue {
 pub(crate) struct Tile {
     /// K steps in this block (even).
     pub kb: usize,
-    /// Packed A panel, K-major: f32 element `(r, k)` at `k * mr + r`; for the `vdpbf16ps`
-    /// kernel bf16 pairs, pair `(r, k / 2)` (4 bytes) at `(k / 2) * mr + r`. Rows past `rows` and
-    /// columns past K are zero.
+    /// A's rows for this tile: 4-byte unit `u` (an f32, or a bf16 pair for the `vdpbf16ps`
+    /// kernel) of row `r` at byte `u * a_unit + r * a_row`. Packed panels (K-major: `a_unit =
+    /// 4 mr`, `a_row = 4`) have zero rows past `rows` and zero columns past K; the AVX-512
+    /// kernels may also get A in place (`a_unit = 4`, `a_row` = A's row stride in bytes), then
+    /// with all `mr` rows and `kb` columns valid. The other kernels always get packed panels.
     pub a: *const u8,
+    /// Bytes from one K unit of a row of A to the next.
+    pub a_unit: usize,
+    /// Bytes from one row of A to the next.
+    pub a_row: usize,
     /// The first weight panel at this block's first K row (see `PackedWeights`); f16 panels
     /// arrive here already widened to f32 (same layout).
     pub b: *const u8,
