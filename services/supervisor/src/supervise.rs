@@ -185,11 +185,13 @@ impl Supervisor {
     }
 
     fn on_heartbeat(&mut self, beat: Heartbeat) {
-        // Every beat of a process we spawned counts, also one read after the process died.
-        if self
-            .slots
-            .iter()
-            .any(|s| s.stage as u32 == beat.stage && s.pids.contains(&beat.pid))
+        // Every beat of a process we spawned counts, also one read after the process died,
+        // and this process's own (the standby publishing for decode).
+        if beat.pid == std::process::id()
+            || self
+                .slots
+                .iter()
+                .any(|s| s.stage as u32 == beat.stage && s.pids.contains(&beat.pid))
         {
             self.ledger.record(beat);
         }

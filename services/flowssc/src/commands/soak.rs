@@ -289,6 +289,12 @@ pub fn run(args: SoakArgs) -> Result<()> {
     verifier.drain(&ports)?;
 
     let report = build_report(&args, ran, &verifier, &chaos, shm_before, clean_exit);
+    let report = SoakReport {
+        restarts: report
+            .restarts
+            .saturating_sub(verifier.beats_from(supervisor.id())),
+        ..report
+    };
     cleanup_dead_nodes(ports.node());
     drop(ports);
     if let Err(e) = release_namespace(&config.transport) {

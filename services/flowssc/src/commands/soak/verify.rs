@@ -210,6 +210,12 @@ impl Verifier {
         c
     }
 
+    /// How many (stage, pid) heartbeat senders are the process `pid` (the supervisor's standby
+    /// reports for decode from the supervisor process: not a stage restart).
+    pub fn beats_from(&self, pid: u32) -> u64 {
+        self.beats.keys().filter(|(_, p)| *p == pid).count() as u64
+    }
+
     /// Every stage process that sent a heartbeat.
     pub fn processes(&self) -> impl Iterator<Item = (Stage, i32)> + '_ {
         self.beats
