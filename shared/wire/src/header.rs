@@ -66,8 +66,11 @@ pub struct FrameHeader {
     pub frame_id: u64,
     /// Ingest's sequence number: 0, 1, 2, ... in send order, the same for a replayed frame.
     pub sequence: u64,
-    /// Oldest sequence number ingest had not yet seen completed when it sent this frame
-    /// (dataset mode uses it to keep the output in order after restarts).
+    /// Dataset mode: the oldest sequence number ingest had not yet seen completed when it sent
+    /// this frame (keeps the output in order after restarts). Live mode: the frame's own
+    /// sequence number, or, on the first frame a restarted stage publishes, the first number
+    /// its predecessor did not publish (the numbers from there to this frame vanished with the
+    /// restart: decode counts them as `restart`).
     pub ack_floor: u64,
     /// Capture (or read) time, nanoseconds since the Unix epoch.
     pub capture_ns: u64,
