@@ -38,8 +38,9 @@ fn process_state(pid: i32) -> Option<char> {
     stat.rsplit_once(')')?.1.trim_start().chars().next()
 }
 
-/// Every frame had its expected payload (DEGRADED: its coarse labels), and sequence numbers
-/// only increased (none published twice).
+/// Every frame had its expected payload (DEGRADED: its coarse labels), sequence numbers only
+/// increased (none published twice), and every number from the first received to the last
+/// went out (a grid, a DEGRADED grid or a tombstone), whoever published it.
 fn assert_sound(consumer: &Consumer, log: &str) {
     for f in &consumer.frames {
         assert!(f.correct, "wrong payload: {:?}\n{log}", f.header);
@@ -51,6 +52,13 @@ fn assert_sound(consumer: &Consumer, log: &str) {
             "sequence {} after {}: published twice or out of order: {seqs:?}\n{log}",
             pair[1],
             pair[0]
+        );
+    }
+    if let (Some(first), Some(last)) = (seqs.first(), seqs.last()) {
+        assert_eq!(
+            seqs.len() as u64,
+            last - first + 1,
+            "sequence numbers missing: {seqs:?}\n{log}"
         );
     }
 }

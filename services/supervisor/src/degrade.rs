@@ -23,6 +23,20 @@ use crate::runtime::{StageError, Transform};
 /// arrives later is dropped as `late`; an older one was counted as a gap already).
 const DEGRADED_MEMORY: usize = 64;
 
+/// Decode's side of the output claim shared with the supervisor's standby.
+pub(crate) struct DecodeClaim {
+    shared: OutputClaim,
+    /// The last sequence number this process claimed for itself.
+    mine: Option<u64>,
+}
+
+impl DecodeClaim {
+    /// Decode's handle on the claim file.
+    pub(crate) fn new(shared: OutputClaim) -> Self {
+        Self { shared, mine: None }
+    }
+}
+
 /// The held coarse samples of the frames decode has not published yet.
 pub(crate) struct Fallback<'a> {
     subscriber: &'a TensorSubscriber<CoarseHop>,
@@ -142,7 +156,7 @@ impl<C: StageCompute> Transform<'_, C> {
     /// was stalled, or before it started): they count as published, their refined results
     /// come late, and the next gap starts after them.
     pub(crate) fn follow_claim(&mut self) {
-        if let Some(next) = self.claim.as_ref().map(OutputClaim::next) {
+        if let Some(next) = self.claim.as_ref().map(|c| c.shared.next()) {
             self.continue_after(next);
         }
     }
@@ -169,39 +183,56 @@ impl<C: StageCompute> Transform<'_, C> {
         self.gaps = GapCounter::resumed(next);
     }
 
-    /// Claims `sequence` for this process's output before any of it goes out (its gap's
-    /// tombstones too: the gap then starts where the claim's skipped range starts, so the
-    /// standby's frames are never tombstoned again); `false` when the standby went past it
-    /// (the frame is then late). Always `true` without a claim file.
-    pub(crate) fn claim_output(&mut self, sequence: u64) -> bool {
+    /// At a frame's receipt: claims every number below `sequence` that nobody claimed yet
+    /// (the frame's gap, which decode then tombstones: the gap starts where the claimed range
+    /// starts, so the standby's frames are never tombstoned again); `false` when the standby
+    /// already published `sequence` (the frame is then late). Always `true` without a claim.
+    pub(crate) fn reserve_output(&mut self, sequence: u64) -> bool {
         let Some(claim) = &self.claim else {
             return true;
         };
-        match claim.claim(sequence) {
-            Some(first_skipped) => {
-                self.continue_after(first_skipped);
+        let shared = &claim.shared;
+        match sequence.checked_sub(1) {
+            Some(below) if shared.next() <= below => match shared.claim(below) {
+                Some(first) => self.continue_after(first),
+                None => self.follow_claim(),
+            },
+            _ => self.follow_claim(),
+        }
+        !self
+            .claim
+            .as_ref()
+            .is_some_and(|c| c.shared.is_taken(sequence) && c.mine != Some(sequence))
+    }
+
+    /// Right before `sequence` goes out: claims it; `false` when the standby published it
+    /// meanwhile (this process was stopped while computing it; the result is then late). The
+    /// window between the claim and the send is a few instructions, so the output stays in
+    /// order. Always `true` without a claim.
+    pub(crate) fn claim_at_send(&mut self, sequence: u64) -> bool {
+        let Some(claim) = &mut self.claim else {
+            return true;
+        };
+        if claim.mine == Some(sequence) {
+            return true;
+        }
+        match claim.shared.claim(sequence) {
+            Some(first) => {
+                if first < sequence {
+                    tracing::debug!(first, seq = sequence, "numbers skipped at send");
+                }
+                claim.mine = Some(sequence);
                 true
             }
             None => {
+                tracing::debug!(
+                    seq = sequence,
+                    "the standby published this frame while it was computed"
+                );
                 self.follow_claim();
                 false
             }
         }
-    }
-
-    /// Right before this process sends `sequence`, which it claimed: `false` when the standby
-    /// published a later frame meanwhile (this process was stopped while computing), so
-    /// sending it now would put the output out of order; the result is then late.
-    pub(crate) fn still_in_order(&mut self, sequence: u64) -> bool {
-        let in_order = self.claim.as_ref().is_none_or(|c| c.next() == sequence + 1);
-        if !in_order {
-            tracing::debug!(
-                seq = sequence,
-                "standby went past this frame while it was computed"
-            );
-            self.follow_claim();
-        }
-        in_order
     }
 
     /// Tells the compute about a frame it did not compute, just before it goes out (decode
@@ -218,7 +249,8 @@ impl<C: StageCompute> Transform<'_, C> {
     fn publish_degraded(&mut self, coarse: &TensorSample<CoarseHop>) -> Result<(), StageError> {
         let input = *coarse.user_header();
         if self.live_last.is_some_and(|last| input.sequence <= last)
-            || !self.claim_output(input.sequence)
+            || !self.reserve_output(input.sequence)
+            || !self.claim_at_send(input.sequence)
         {
             return Ok(());
         }

@@ -14,6 +14,7 @@ use flowssc_wire::{
 use crate::claim::OutputClaim;
 use crate::compute::{ComputeError, StageCompute};
 use crate::config::{Mode, PipelineConfig};
+use crate::degrade::DecodeClaim;
 use crate::degrade::Fallback;
 use crate::health::HealthReporter;
 use crate::order::{GapCounter, OrderGate};
@@ -86,7 +87,7 @@ pub(crate) struct Transform<'a, C: StageCompute> {
     /// The deadline fallback (live mode at the last stage with `flow.frame-deadline`).
     pub(crate) fallback: Option<Fallback<'a>>,
     /// The output claim shared with the supervisor's standby (same condition).
-    pub(crate) claim: Option<OutputClaim>,
+    pub(crate) claim: Option<DecodeClaim>,
 }
 
 impl<C: StageCompute> Transform<'_, C> {
@@ -142,7 +143,7 @@ impl<C: StageCompute> Transform<'_, C> {
             self.health.idle()?;
             return Ok(true);
         }
-        if self.live_out && !self.claim_output(input.sequence) {
+        if self.live_out && !self.reserve_output(input.sequence) {
             drop(sample);
             self.health.dropped(DropReason::Late)?;
             return Ok(true);
@@ -190,7 +191,7 @@ impl<C: StageCompute> Transform<'_, C> {
         if self.checksum {
             header.seal_checksum(bytemuck::cast_slice(out.payload()));
         }
-        if self.live_out && !self.still_in_order(input.sequence) {
+        if self.live_out && !self.claim_at_send(input.sequence) {
             drop(out);
             self.health.dropped(DropReason::Late)?;
             return Ok(true);
@@ -210,6 +211,10 @@ impl<C: StageCompute> Transform<'_, C> {
     /// sample could be loaned (counted as a transport drop).
     pub(crate) fn send_tombstone(&mut self, header: &mut FrameHeader) -> Result<bool, StageError> {
         header.stage_end_ns[self.stage.index()] = now_ns();
+        if self.live_out && !self.claim_at_send(header.sequence) {
+            // The supervisor's standby published this frame meanwhile.
+            return Ok(false);
+        }
         self.pass_on(header, &[]);
         match self.publisher.loan(0) {
             Ok(mut out) => {
@@ -311,7 +316,7 @@ pub fn run_transform<C: StageCompute>(
             .and_then(|next| next.checked_sub(1)),
         restart_from: live_resume.filter(|_| !last),
         claim: match &fallback {
-            Some(_) => OutputClaim::open(transport)?,
+            Some(_) => OutputClaim::open(transport)?.map(DecodeClaim::new),
             None => None,
         },
         fallback,
