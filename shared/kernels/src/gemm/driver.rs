@@ -283,6 +283,12 @@ unsafe fn run_block<T: ActivationElem>(
             for ip in 0..row_panels {
                 let r0 = i0 + ip * choice.mr;
                 let (a, a_unit, a_row) = a_of(ip);
+                if group == 0 && ip + 1 < direct_panels {
+                    // The first pass over in-place rows of A reads them from memory: fetch the
+                    // next tile's rows into L2 while this one computes.
+                    let (next, _, row) = a_of(ip + 1);
+                    prefetch_rows(next, choice.mr, row, kb * std::mem::size_of::<T>());
+                }
                 let tile = Tile {
                     kb,
                     a,
@@ -306,6 +312,24 @@ unsafe fn run_block<T: ActivationElem>(
             }
         }
     }
+}
+
+/// Prefetches `rows` rows of `bytes` bytes, `stride` bytes apart from `start`, into L2.
+fn prefetch_rows(start: *const u8, rows: usize, stride: usize, bytes: usize) {
+    #[cfg(target_arch = "x86_64")]
+    for r in 0..rows {
+        let row = start.wrapping_add(r * stride) as *const i8;
+        for line in (0..bytes).step_by(64) {
+            // SAFETY: a prefetch never faults (and these bytes lie inside A anyway).
+            unsafe {
+                std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T1 }>(
+                    row.wrapping_add(line),
+                )
+            };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (start, rows, stride, bytes);
 }
 
 /// Widens the f16 weight slices at `b` (`kb` rows of `panels` panels, `panel_bytes` apart) into
