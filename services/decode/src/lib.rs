@@ -5,7 +5,9 @@
 //! `OUT/sequences/SS/render/NNNNNN.png` on a render thread off the publish path; it prints each
 //! frame's stage latencies (the run's summary is the supervisor's `RunReport`). A frame published
 //! DEGRADED (live mode, `flow.frame-deadline`) gets its coarse labels written the same way, and
-//! every output frame gets a row in `OUT/sequences/SS/frames.csv` (see [`manifest`]).
+//! every output frame gets a row in `OUT/sequences/SS/frames.csv` (see [`manifest`]). Files
+//! are written in [`StageCompute::publishing`], once the frame surely goes out, so a refined
+//! result that turns out late never overwrites a DEGRADED one.
 
 mod files;
 pub mod manifest;
@@ -46,6 +48,8 @@ pub struct ModelDecode {
     renderer: Option<Renderer>,
     /// Camera images for the pictures (a KITTI source with the built-in coarse predictor).
     camera_root: Option<KittiRoot>,
+    /// Wall time of the last frame's decoder pass (for its per-frame line).
+    decode_ms: f64,
 }
 
 impl ModelDecode {
@@ -91,6 +95,7 @@ impl ModelDecode {
             camera_root: (config.source.kind == SourceKind::Kitti
                 && config.model.coarse_from.is_none())
             .then(|| KittiRoot::new(&config.source.root)),
+            decode_ms: 0.0,
         })
     }
 
@@ -154,15 +159,12 @@ impl StageCompute for ModelDecode {
             .map_err(|e| fail(e.to_string()))?;
         out_header.set_shape(&self.grid);
         out_header.model_id = self.model_id;
-        let written = self
-            .write_frame(in_header, output, FrameStatus::Ok)
-            .map_err(fail)?;
-        let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
-        self.report(in_header, decode_ms, &written);
+        // The files are written once the frame surely goes out (`publishing`).
+        self.decode_ms = t0.elapsed().as_secs_f64() * 1e3;
         Ok(())
     }
 
-    fn passed_on(&mut self, header: &FrameHeader, output: &[u8]) -> Result<(), ComputeError> {
+    fn publishing(&mut self, header: &FrameHeader, output: &[u8]) -> Result<(), ComputeError> {
         let status = if header.is_dropped() {
             FrameStatus::Dropped(header.reason())
         } else if header.has_flag(flags::DEGRADED) {
@@ -179,11 +181,16 @@ impl StageCompute for ModelDecode {
             }
             FrameStatus::Degraded
         } else {
-            return Ok(());
+            FrameStatus::Ok
         };
-        self.write_frame(header, output, status)
-            .map(|_| ())
-            .map_err(|message| ComputeError::new(header.frame_id, header.reason(), message))
+        let written = self
+            .write_frame(header, output, status)
+            .map_err(|message| ComputeError::new(header.frame_id, header.reason(), message))?;
+        if status == FrameStatus::Ok {
+            let decode_ms = self.decode_ms;
+            self.report(header, decode_ms, &written);
+        }
+        Ok(())
     }
 }
 

@@ -48,11 +48,13 @@ pub trait StageCompute {
         output: &mut [<Self::Out as Hop>::Elem],
     ) -> Result<(), ComputeError>;
 
-    /// Called just before the stage publishes a frame it did not compute: a DEGRADED fallback
-    /// (`output` is the grid as it goes out) or a DROPPED tombstone (`output` empty); `header`
-    /// is the outgoing one. An error is logged and the frame still goes out. The default does
-    /// nothing; decode writes the `.label` file and the frame manifest of `model.out`.
-    fn passed_on(
+    /// Called just before a frame goes out, once it surely does (live mode: its sequence
+    /// number is claimed, see `claim.rs`): a grid [`StageCompute::compute`] wrote, a DEGRADED
+    /// fallback (`output` is the grid as it goes out) or a DROPPED tombstone (`output` empty);
+    /// `header` is the outgoing one. An error is logged and the frame still goes out. The
+    /// default does nothing; decode writes the `.label` file and the frame manifest of
+    /// `model.out` here, so a result that turns out late never overwrites a published one.
+    fn publishing(
         &mut self,
         header: &FrameHeader,
         output: &[<Self::Out as Hop>::Elem],

@@ -235,11 +235,10 @@ impl<C: StageCompute> Transform<'_, C> {
         }
     }
 
-    /// Tells the compute about a frame it did not compute, just before it goes out (decode
-    /// writes its DEGRADED `.label` and the manifest row); a failure is logged, the frame
-    /// still goes out.
+    /// Tells the compute about a frame just before it goes out (decode writes its `.label` and
+    /// the manifest row); a failure is logged, the frame still goes out.
     pub(crate) fn pass_on(&mut self, header: &FrameHeader, output: &[<C::Out as Hop>::Elem]) {
-        if let Err(e) = self.compute.passed_on(header, output) {
+        if let Err(e) = self.compute.publishing(header, output) {
             tracing::warn!(stage = %self.stage, seq = header.sequence, "{e}");
         }
     }

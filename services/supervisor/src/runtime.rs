@@ -196,6 +196,7 @@ impl<C: StageCompute> Transform<'_, C> {
             self.health.dropped(DropReason::Late)?;
             return Ok(true);
         }
+        self.pass_on(&header, out.payload());
         *out.user_header_mut() = header;
         self.publisher.send(out)?;
         // Counters first: the acknowledgement may end the run (the supervisor's report reads

@@ -219,12 +219,12 @@ impl<C: StageCompute> StageCompute for Faulty<C> {
         self.inner.compute(in_header, input, out_header, output)
     }
 
-    fn passed_on(
+    fn publishing(
         &mut self,
         header: &FrameHeader,
         output: &[<Self::Out as Hop>::Elem],
     ) -> Result<(), ComputeError> {
-        self.inner.passed_on(header, output)
+        self.inner.publishing(header, output)
     }
 }
 
