@@ -5,10 +5,19 @@ use super::{Case, PeakKind};
 use crate::Isa;
 use crate::gemm::{Epilogue, PackedWeights, WeightDtype, gemm};
 
-/// Token counts of the model (M).
+/// Token counts of the issue's shapes (M).
 const TOKENS: [usize; 2] = [1296, 5184];
-/// (K, N) of the model's linear layers: attention projections, MLP up and MLP down.
+/// (K, N) of the issue's shapes: attention projections, MLP up and MLP down at width 768.
 const LAYERS: [(usize, usize); 3] = [(768, 768), (768, 3072), (3072, 768)];
+/// (M, K, N) of the configs' other linear layers (`config/models/*.toml`): the paper DiT's
+/// fused qkv (5184 tokens, 768 -> 2304), the edge DiT's MLP (1296 tokens, 256 -> 1024 -> 256)
+/// and the paper VecSet encoder's projections (20,480 queries, 256 -> 256).
+const MODEL_SHAPES: [(usize, usize, usize); 4] = [
+    (5184, 768, 2304),
+    (1296, 256, 1024),
+    (1296, 1024, 256),
+    (20480, 256, 256),
+];
 
 /// Deterministic pseudo-random values in [-1, 1).
 fn values(len: usize, seed: u32) -> Vec<f32> {
@@ -30,36 +39,37 @@ fn shape(m: usize, k: usize, n: usize) -> String {
 /// The gemm cases at model shapes: ours in f32, bf16 and f16 weights, and faer's f32.
 pub fn cases() -> Vec<Case> {
     let mut cases = Vec::new();
-    for m in TOKENS {
-        for (k, n) in LAYERS {
-            let flops = 2.0 * (m * k * n) as f64;
-            for dtype in [WeightDtype::F32, WeightDtype::Bf16, WeightDtype::F16] {
-                let peak = if dtype == WeightDtype::Bf16 {
-                    PeakKind::Bf16Dot
-                } else {
-                    PeakKind::F32Fma
-                };
-                let run = ours(m, k, n, dtype);
-                cases.push(Case::new(
-                    "gemm",
-                    dtype.label(),
-                    shape(m, k, n),
-                    flops,
-                    peak,
-                    run,
-                ));
-            }
-            let run = faer_f32(m, k, n);
-            let case = Case::new(
-                "gemm-faer",
-                "f32",
+    let issue = TOKENS
+        .into_iter()
+        .flat_map(|m| LAYERS.into_iter().map(move |(k, n)| (m, k, n)));
+    for (m, k, n) in issue.chain(MODEL_SHAPES) {
+        let flops = 2.0 * (m * k * n) as f64;
+        for dtype in [WeightDtype::F32, WeightDtype::Bf16, WeightDtype::F16] {
+            let peak = if dtype == WeightDtype::Bf16 {
+                PeakKind::Bf16Dot
+            } else {
+                PeakKind::F32Fma
+            };
+            let run = ours(m, k, n, dtype);
+            cases.push(Case::new(
+                "gemm",
+                dtype.label(),
                 shape(m, k, n),
                 flops,
-                PeakKind::F32Fma,
+                peak,
                 run,
-            );
-            cases.push(case);
+            ));
         }
+        let run = faer_f32(m, k, n);
+        let case = Case::new(
+            "gemm-faer",
+            "f32",
+            shape(m, k, n),
+            flops,
+            PeakKind::F32Fma,
+            run,
+        );
+        cases.push(case);
     }
     cases
 }
