@@ -33,10 +33,12 @@ pub(crate) unsafe fn kernel<const W: u8, const R: usize, const P: usize>(t: &Til
         let mut a = t.a;
         let mut b = t.b;
         let pair_bytes = 2 * NR * if W == W_F32 { 4 } else { 2 };
+        let mut ahead = Ahead::new(t, pair_bytes);
         for _ in 0..t.kb / 2 {
             for p in 0..P {
-                prefetch_b(b.add(p * t.panel_stride), pair_bytes);
+                prefetch_b(ahead.at.wrapping_add(p * t.panel_stride), pair_bytes);
             }
+            ahead.step();
             for parity in 0..2 {
                 let mut bv = [[_mm512_setzero_ps(); 2]; P];
                 for (p, v) in bv.iter_mut().enumerate() {
@@ -105,12 +107,12 @@ pub(crate) unsafe fn kernel_dpbf16<const R: usize, const P: usize>(t: &Tile) {
         let mut acc = start::<R, P>(t);
         prefetch_c(t);
         let mut b = t.b;
+        let mut ahead = Ahead::new(t, 128);
         for kp in 0..pairs {
             let mut bv: [[__m512bh; 2]; P] = std::mem::zeroed();
             for (p, v) in bv.iter_mut().enumerate() {
-                let src = b.add(p * t.panel_stride);
-                prefetch_b(src, 128);
-                let src = src as *const __m512i;
+                prefetch_b(ahead.at.wrapping_add(p * t.panel_stride), 128);
+                let src = b.add(p * t.panel_stride) as *const __m512i;
                 *v = [
                     std::mem::transmute::<__m512i, __m512bh>(_mm512_loadu_si512(src)),
                     std::mem::transmute::<__m512i, __m512bh>(_mm512_loadu_si512(src.add(1))),
@@ -124,6 +126,7 @@ pub(crate) unsafe fn kernel_dpbf16<const R: usize, const P: usize>(t: &Tile) {
                     panel[1] = _mm512_dpbf16_ps(panel[1], av, bp[1]);
                 }
             }
+            ahead.step();
             b = b.add(128);
         }
         finish::<R, P>(t, &acc);
@@ -134,15 +137,43 @@ pub(crate) unsafe fn kernel_dpbf16<const R: usize, const P: usize>(t: &Tile) {
 /// percent faster than 6 for weight slices streamed from L2).
 const PREFETCH_PAIRS: usize = 16;
 
-/// Prefetches the weights `PREFETCH_PAIRS` K pairs ahead (past the slice end this only touches
-/// later rows of the same panel, which stay inside the packed buffer or are never dereferenced:
-/// prefetches do not fault).
+/// The weight pair to prefetch: `PREFETCH_PAIRS` ahead of the one being multiplied, wrapping
+/// around to the start of the slice near its end, which is where the next row tile of the same
+/// panels starts (the slice has left L1 by then).
+struct Ahead {
+    at: *const u8,
+    start: *const u8,
+    end: *const u8,
+    pair_bytes: usize,
+}
+
+impl Ahead {
+    fn new(t: &Tile, pair_bytes: usize) -> Self {
+        let pairs = t.kb / 2;
+        let start = t.b;
+        Ahead {
+            at: start.wrapping_add((PREFETCH_PAIRS % pairs.max(1)) * pair_bytes),
+            start,
+            end: start.wrapping_add(pairs * pair_bytes),
+            pair_bytes,
+        }
+    }
+
+    #[inline]
+    fn step(&mut self) {
+        self.at = self.at.wrapping_add(self.pair_bytes);
+        if self.at >= self.end {
+            self.at = self.start;
+        }
+    }
+}
+
+/// Prefetches the `pair_bytes` weights at `b` (prefetches never fault).
 #[target_feature(enable = "avx512f")]
 #[inline]
 fn prefetch_b(b: *const u8, pair_bytes: usize) {
-    let ahead = b.wrapping_add(PREFETCH_PAIRS * pair_bytes) as *const i8;
     for line in (0..pair_bytes).step_by(64) {
-        _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(line));
+        _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(line) as *const i8);
     }
 }
 
