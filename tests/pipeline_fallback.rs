@@ -14,12 +14,13 @@ use flowssc_supervisor::{Mode, PipelineConfig, claim_path};
 use flowssc_wire::flags;
 use pipeline_support::*;
 
+/// A live test pipeline with a frame deadline and the default hold of one coarse frame
+/// (`transport.coarse.max-borrowed` = 2) in decode's fallback and in the standby.
 fn live_config(tag: &str, decode_deadline: Duration) -> PipelineConfig {
     let mut c = test_config(tag, 0);
     c.mode = Mode::Live;
     c.source.rate_hz = 20.0;
     c.flow.frame_deadline = Duration::from_millis(300);
-    c.transport.coarse.max_borrowed = 8;
     c.stages.decode.deadline = decode_deadline;
     c
 }

@@ -3,9 +3,9 @@
 //! kernel) or dead and restarting. The standby subscribes to the coarse service all along and
 //! holds the frames nobody claimed yet, borrowed in place, like decode's fallback. While decode
 //! has been silent (no heartbeat) for longer than `flow.frame-deadline` +
-//! `flow.heartbeat-interval`, it publishes each held frame whose deadline passed on the output
-//! service as that frame's coarse labels flagged DEGRADED (a DROPPED tombstone stays a
-//! tombstone).
+//! `flow.heartbeat-interval`, it publishes the held frames, then each coarse frame as it
+//! arrives, on the output service as that frame's coarse labels flagged DEGRADED (a DROPPED
+//! tombstone stays a tombstone).
 //!
 //! No sequence number goes out twice: the standby and decode each claim a frame's sequence
 //! number before publishing it ([`OutputClaim`]); only numbers above every earlier claim can be
@@ -114,28 +114,47 @@ impl<'a> Standby<'a> {
         }
     }
 
-    /// Takes the queued coarse frames in (frames already claimed are released); while decode
-    /// has been silent for longer than the standby's bound (`decode_silent_for`), publishes
-    /// each held frame past its deadline that nobody claimed yet, oldest first, DEGRADED.
+    /// While decode is heard from (silent no longer than the standby's bound), takes the
+    /// queued coarse frames in and lets go of those already claimed. While it is not, publishes
+    /// DEGRADED what it holds, oldest first, then each coarse frame as it arrives: none waits
+    /// for its deadline (decode is already past it, and a waiting frame would be let go for a
+    /// newer one once the hold is full).
     pub(crate) fn poll(&mut self, decode_silent_for: Duration) -> Result<(), WireError> {
-        let claim = &self.ports.claim;
-        let claimed = claim.next().checked_sub(1);
-        self.held.take_in(claimed)?;
+        let ports = self.ports;
+        let claimed = ports.claim.next().checked_sub(1);
+        if decode_silent_for <= self.silence {
+            self.held.take_in(claimed)?;
+            if let Some(last) = claimed {
+                self.held.release_through(last);
+            }
+            return Ok(());
+        }
         if let Some(last) = claimed {
             self.held.release_through(last);
         }
-        if decode_silent_for <= self.silence {
-            return Ok(());
+        while let Some(sample) = self.held.next_due(Some(u64::MAX), 0) {
+            self.publish_claimed(&sample, decode_silent_for)?;
         }
-        let now = now_ns();
-        while let Some(sample) = self.held.next_due(None, now) {
-            let input = *sample.user_header();
-            if let Some(first_skipped) = claim.claim(input.sequence) {
-                for sequence in first_skipped..input.sequence {
-                    self.publish_vanished(&input, sequence, decode_silent_for)?;
-                }
-                self.publish(&sample, decode_silent_for)?;
+        ports.coarse.clear_events()?;
+        while let Some(sample) = ports.coarse.receive()? {
+            self.publish_claimed(&sample, decode_silent_for)?;
+        }
+        Ok(())
+    }
+
+    /// Publishes `sample`'s frame if the standby wins its sequence number, after a tombstone
+    /// for each number the claim skipped.
+    fn publish_claimed(
+        &mut self,
+        sample: &TensorSample<CoarseHop>,
+        silent: Duration,
+    ) -> Result<(), WireError> {
+        let input = *sample.user_header();
+        if let Some(first_skipped) = self.ports.claim.claim(input.sequence) {
+            for sequence in first_skipped..input.sequence {
+                self.publish_vanished(&input, sequence, silent)?;
             }
+            self.publish(sample, silent)?;
         }
         Ok(())
     }
