@@ -65,6 +65,8 @@ mod activation_tests;
 mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
+#[cfg(target_arch = "x86_64")]
+mod avx512_pack;
 mod driver;
 mod epilogue;
 mod pack;

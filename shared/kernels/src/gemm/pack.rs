@@ -36,6 +36,19 @@ pub(crate) trait ActivationElem: bytemuck::Pod + Sync {
 
     /// Whether packing as `kind` keeps the bytes unchanged.
     fn is_copy(kind: PackedA) -> bool;
+
+    /// Packs the leading columns of a full 6-row panel (rows `src[r * lda..]`, `valid` columns)
+    /// straight into `panel` where a vector path exists; returns the columns done (0: none).
+    fn pack6_fast(
+        _src: &[Self],
+        _lda: usize,
+        _valid: usize,
+        _kind: PackedA,
+        _isa: Isa,
+        _panel: &mut [u32],
+    ) -> usize {
+        0
+    }
 }
 
 impl ActivationElem for f32 {
@@ -66,6 +79,23 @@ impl ActivationElem for f32 {
 
     fn is_copy(kind: PackedA) -> bool {
         kind == PackedA::F32
+    }
+
+    fn pack6_fast(
+        src: &[f32],
+        lda: usize,
+        valid: usize,
+        kind: PackedA,
+        isa: Isa,
+        panel: &mut [u32],
+    ) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if kind == PackedA::Bf16 && isa == Isa::Avx512Bf16 {
+            // SAFETY: the caller selected this path only where the CPU supports it.
+            return unsafe { super::avx512_pack::pack6_bf16(src, lda, valid, panel) };
+        }
+        let _ = (src, lda, valid, kind, isa, panel);
+        0
     }
 }
 
@@ -122,13 +152,21 @@ pub(crate) fn pack_a<T: ActivationElem>(job: PackJob<'_>, p: &Problem<'_, T>, ds
     for (panel_index, panel) in dst.chunks_exact_mut(job.mr * units).enumerate() {
         let first = panel_index * job.mr;
         let rows = job.mr.min(job.rows - first);
-        let start = (job.i0 + first) * p.lda + job.k0;
+        let mut start = (job.i0 + first) * p.lda + job.k0;
+        let mut valid = job.valid;
+        let mut panel = panel;
+        if job.mr == 6 && rows == 6 && !T::is_copy(job.kind) {
+            let done = T::pack6_fast(&p.a[start..], p.lda, valid, job.kind, job.isa, panel);
+            start += done;
+            valid -= done;
+            panel = &mut panel[done * esize / 4 * 6..];
+        }
         let (src, stride): (&[u8], usize) = if T::is_copy(job.kind) {
             (&a[start * elem..], p.lda * elem)
         } else {
             let stride = job.kb * esize;
             for r in 0..rows {
-                let row = &p.a[start + r * p.lda..][..job.valid];
+                let row = &p.a[start + r * p.lda..][..valid];
                 T::pack_row(row, job.kind, job.isa, &mut job.stage[r * stride..]);
             }
             (&job.stage[..], stride)
@@ -137,7 +175,7 @@ pub(crate) fn pack_a<T: ActivationElem>(job: PackJob<'_>, p: &Problem<'_, T>, ds
             src,
             stride,
             rows,
-            valid: job.valid,
+            valid,
             esize,
         };
         match job.mr {
