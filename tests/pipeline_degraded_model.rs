@@ -166,6 +166,11 @@ fn degraded_frames_are_the_coarse_labels_and_the_others_the_refined_ones() {
             "no refined frame after the held one\n{log}"
         );
     }
+    // The consumer node is gone: release the prefix (its node-counter file) and check nothing
+    // of the pipeline is left in /dev/shm.
+    let _ = flowssc_wire::release_namespace(&config.transport);
+    let left = shm_files(&config.transport.prefix);
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
     for g in got.iter().filter(|g| !g.header.is_dropped()) {
         let h = &g.header;
         let degraded = h.has_flag(flags::DEGRADED);
