@@ -16,7 +16,6 @@ use flowssc_wire::{
 
 use crate::claim::OutputClaim;
 use crate::compute::StageCompute;
-use crate::order::GapCounter;
 use crate::runtime::{StageError, Transform};
 
 /// How many recently degraded sequence numbers are remembered (a refined result of one that
@@ -180,7 +179,7 @@ impl<C: StageCompute> Transform<'_, C> {
             fallback.release_through(next - 1);
         }
         self.live_last = Some(next - 1);
-        self.gaps = GapCounter::resumed(next);
+        self.gaps.skip_to(next);
     }
 
     /// At a frame's receipt: claims every number below `sequence` that nobody claimed yet

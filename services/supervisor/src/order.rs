@@ -54,6 +54,18 @@ impl Gap {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+
+    /// The reasons of the `skipped` numbers before a frame that carries the restart hint
+    /// `restart_from` (its own sequence number when none): numbers from the hint on were lost
+    /// inside a restarted stage (`restart`), earlier ones were superseded (`overload`).
+    pub fn split(skipped: Range<u64>, restart_from: u64) -> Self {
+        let (start, end) = (skipped.start, skipped.end.max(skipped.start));
+        let at = restart_from.clamp(start, end);
+        Self {
+            overload: start..at,
+            restart: at..end,
+        }
+    }
 }
 
 /// Live-mode accounting at the last stage, which publishes increasing sequence numbers only:
@@ -96,13 +108,24 @@ impl GapCounter {
             Some(own) => own.min(restart_from),
             None => restart_from,
         };
-        let split = hint.clamp(self.next, sequence);
-        let gap = Gap {
-            overload: self.next..split,
-            restart: split..sequence,
-        };
+        let gap = Gap::split(self.next..sequence, hint);
         self.next = sequence + 1;
         gap
+    }
+
+    /// Every number below `next` went out from another publisher (the supervisor's standby,
+    /// which tombstoned what it skipped itself): the next gap starts at `next`. A restarted
+    /// last stage whose first gap is still to come keeps counting that gap from `next` on as
+    /// `restart` (its frames were lost with the old process); any other stage's next gap is
+    /// `overload` unless the frame after it carries a restart hint.
+    pub fn skip_to(&mut self, next: u64) {
+        if next <= self.next {
+            return;
+        }
+        self.next = next;
+        if let Some(own) = &mut self.resumed_at {
+            *own = (*own).max(next);
+        }
     }
 }
 
@@ -167,5 +190,63 @@ mod tests {
         );
         let mut c = GapCounter::resumed(20);
         assert!(c.observe(20, 20).is_empty());
+    }
+
+    #[test]
+    fn a_split_puts_numbers_from_the_restart_hint_on_as_restart() {
+        let g = Gap::split(3..9, 9);
+        assert_eq!((g.overload, g.restart.is_empty()), (3..9, true), "no hint");
+        assert_eq!(
+            Gap::split(3..9, 5),
+            Gap {
+                overload: 3..5,
+                restart: 5..9
+            }
+        );
+        let g = Gap::split(3..9, 0);
+        assert_eq!(
+            (g.overload.is_empty(), g.restart),
+            (true, 3..9),
+            "hint before"
+        );
+        assert!(Gap::split(4..4, 2).is_empty());
+        assert!(Gap::split(4..4, 7).is_empty());
+    }
+
+    #[test]
+    fn after_the_standby_a_stalled_stage_counts_overload_and_a_restarted_one_restart() {
+        // A stalled decode (never restarted) caught up with the standby's claim at 10: its
+        // next gap is superseded frames, not a restart.
+        let mut c = GapCounter::default();
+        assert!(c.observe(0, 0).is_empty());
+        c.skip_to(10);
+        assert_eq!(c.next(), 10);
+        let g = c.observe(13, 13);
+        assert_eq!((g.overload, g.restart.is_empty()), (10..13, true));
+        // ... unless the frame carries a restart hint of an upstream stage.
+        c.skip_to(20);
+        assert_eq!(
+            c.observe(24, 22),
+            Gap {
+                overload: 20..22,
+                restart: 22..24
+            }
+        );
+        // A restarted decode (resumed at 5) whose lost frames the standby covered up to 8:
+        // what its first gap still misses from 8 on was lost with the old process.
+        let mut r = GapCounter::resumed(5);
+        r.skip_to(8);
+        let g = r.observe(11, 11);
+        assert_eq!((g.overload.is_empty(), g.restart), (true, 8..11));
+        assert_eq!(r.observe(14, 14).overload, 12..14, "later gaps: overload");
+        // Catching up to an older claim changes nothing.
+        let mut s = GapCounter::resumed(30);
+        s.skip_to(12);
+        assert_eq!((s.next(), s.observe(33, 33).restart), (30, 30..33));
+        // The restart of a resumed stage already counted: a later standby episode is overload.
+        let mut t = GapCounter::resumed(5);
+        assert!(t.observe(5, 5).is_empty());
+        t.skip_to(9);
+        assert_eq!(t.observe(10, 10).overload, 9..10);
     }
 }
