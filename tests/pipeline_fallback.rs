@@ -2,8 +2,9 @@
 //! transform): while decode itself is stopped (SIGSTOP), DEGRADED frames (each one its frame's
 //! coarse labels) keep arriving at an output consumer; after SIGCONT, or after the supervisor
 //! restarts the stalled decode, refined frames resume. No sequence number comes out twice or
-//! out of order, every payload is the expected one, and neither shared memory nor the output
-//! claim file is left behind. Every wait is on a condition with a generous bound; no timing
+//! out of order, every payload is the expected one, the run report counts every output
+//! exactly once, the standby's included, and neither shared memory nor the output claim file
+//! is left behind. Every wait is on a condition with a generous bound; no timing
 //! is asserted.
 
 mod pipeline_support;
@@ -64,6 +65,63 @@ fn assert_sound(consumer: &Consumer, log: &str) {
     }
 }
 
+/// The numbers after `key` in `text` ("... 12 out" -> `number_before(text, " out")`).
+fn number_before(text: &str, key: &str) -> u64 {
+    let at = text
+        .find(key)
+        .unwrap_or_else(|| panic!("no `{key}` in {text}"));
+    let digits: String = text[..at]
+        .chars()
+        .rev()
+        .take_while(char::is_ascii_digit)
+        .collect();
+    digits.chars().rev().collect::<String>().parse().unwrap()
+}
+
+/// The run report in the supervisor's log counts what went out exactly: its grids, DEGRADED
+/// grids and tombstones are the consumer's (every sequence number once, whoever published
+/// it), and its standby line names the standby's share: some DEGRADED grids, no more grids or
+/// tombstones than the consumer got.
+fn assert_report_counts(consumer: &Consumer, log: &str) {
+    let summary = log
+        .lines()
+        .find(|l| l.starts_with("run stopped:"))
+        .unwrap_or_else(|| panic!("no run report:\n{log}"));
+    let (out, degraded_out, dropped) = (
+        number_before(summary, " out ("),
+        number_before(summary, " degraded)"),
+        number_before(summary, " dropped"),
+    );
+    let got = |p: fn(&Received) -> bool| consumer.frames.iter().filter(|f| p(f)).count() as u64;
+    let tombstones = got(|f| f.header.is_dropped());
+    let grids = consumer.frames.len() as u64 - tombstones;
+    assert_eq!(
+        (out, degraded_out, dropped),
+        (grids, got(degraded), tombstones),
+        "the report's (out, degraded, dropped) are not what went out: {summary}\n{log}"
+    );
+    assert_eq!(
+        out + dropped,
+        consumer.sequences().len() as u64,
+        "{summary}"
+    );
+    let standby = log
+        .lines()
+        .find(|l| l.contains("standby: the supervisor published"))
+        .unwrap_or_else(|| panic!("the report does not name the standby:\n{log}"));
+    let (total, standby_grids, standby_tombstones) = (
+        number_before(standby, " of decode's outputs"),
+        number_before(standby, " DEGRADED grids"),
+        number_before(standby, " tombstones;"),
+    );
+    assert_eq!(total, standby_grids + standby_tombstones, "{standby}");
+    assert!(standby_grids >= 5, "{standby}\n{log}");
+    assert!(
+        standby_grids <= degraded_out && standby_tombstones <= dropped,
+        "{standby}\n{summary}"
+    );
+}
+
 /// Stops decode, waits for DEGRADED frames from the standby while it is stopped, then
 /// `recover`s it and waits for refined frames again; returns the supervisor's log.
 fn stop_decode_then(tag: &str, decode_deadline: Duration, resume: bool) {
@@ -119,6 +177,7 @@ fn stop_decode_then(tag: &str, decode_deadline: Duration, resume: bool) {
         );
     }
     assert_sound(&consumer, &log);
+    assert_report_counts(&consumer, &log);
     assert!(
         !claim_path(&config.transport).exists(),
         "the output claim file was left behind"

@@ -12,6 +12,13 @@
 //! won, so a decode that resumes (SIGCONT) or restarts continues after what the standby
 //! published and drops its own results for those frames as `late`.
 //!
+//! The standby reports what it publishes like a decode process would: heartbeats of stage
+//! decode from the supervisor's pid (DEGRADED grids in `frames_out`, tombstones by reason), so
+//! the run report's decode row and totals, and a soak's accounting, include its frames. A
+//! number its claim skipped goes out as a tombstone with the reason of the frame after it
+//! ([`Gap::split`]): `restart` from that frame's restart hint on (lost inside a restarted
+//! stage), `overload` before it (superseded while the standby held other frames).
+//!
 //! The one copy on this fault path: the coarse payload into the output loan (the coarse chunk
 //! belongs to the coarse publisher; the output must be a labels sample).
 
@@ -20,14 +27,17 @@ use std::time::Duration;
 use flowssc_wire::iceoryx2::port::listener::Listener;
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
-    CoarseHop, DropReason, FrameHeader, Hop, IpcNode, LabelsHop, Stage, TensorPublisher,
-    TensorSample, TensorService, TensorSubscriber, WireError, flags, now_ns, open_tensor_service,
+    CoarseHop, DropReason, FrameHeader, Heartbeat, Hop, IpcNode, LabelsHop, MessageService, Stage,
+    TensorPublisher, TensorSample, TensorService, TensorSubscriber, WireError, flags, now_ns,
+    open_health, open_tensor_service,
 };
 
 use crate::account::UNKNOWN_FRAME_ID;
 use crate::claim::OutputClaim;
 use crate::config::{Mode, PipelineConfig};
 use crate::degrade::Fallback;
+use crate::health::HealthReporter;
+use crate::order::Gap;
 use crate::runtime::StageError;
 
 /// Where the standby's frames are also written (e.g. `model.out`'s `.label` files and
@@ -43,6 +53,7 @@ pub(crate) struct StandbyPorts {
     coarse: TensorSubscriber<CoarseHop>,
     _coarse_service: TensorService<CoarseHop>,
     labels: TensorService<LabelsHop>,
+    health: MessageService<Heartbeat>,
     claim: OutputClaim,
 }
 
@@ -63,6 +74,7 @@ impl StandbyPorts {
             coarse: coarse_service.subscriber()?,
             _coarse_service: coarse_service,
             labels: open_tensor_service::<LabelsHop>(node, transport)?,
+            health: open_health(node, transport)?,
             claim,
         }))
     }
@@ -85,8 +97,8 @@ pub(crate) struct Standby<'a> {
     checksum: bool,
     /// How long decode must be silent before the standby publishes.
     silence: Duration,
-    /// Frames the standby published (DEGRADED grids and tombstones).
-    published: u64,
+    /// Its counters as decode's, and their heartbeat sender: created with the publisher.
+    health: Option<HealthReporter>,
     sink: Option<Box<dyn StandbySink>>,
 }
 
@@ -109,7 +121,7 @@ impl<'a> Standby<'a> {
             publisher: None,
             checksum: config.flow.checksum,
             silence: config.flow.frame_deadline + config.flow.heartbeat_interval,
-            published: 0,
+            health: None,
             sink,
         }
     }
@@ -151,33 +163,54 @@ impl<'a> Standby<'a> {
     ) -> Result<(), WireError> {
         let input = *sample.user_header();
         if let Some(first_skipped) = self.ports.claim.claim(input.sequence) {
-            for sequence in first_skipped..input.sequence {
-                self.publish_vanished(&input, sequence, silent)?;
+            let gap = Gap::split(first_skipped..input.sequence, input.ack_floor);
+            for (range, reason) in [
+                (gap.overload, DropReason::Overload),
+                (gap.restart, DropReason::Restart),
+            ] {
+                for sequence in range {
+                    self.publish_vanished(&input, sequence, reason, silent)?;
+                }
             }
             self.publish(sample, silent)?;
         }
         Ok(())
     }
 
-    /// The output publisher, created on first use.
+    /// The output publisher (and the heartbeat sender of the standby's counters), created on
+    /// first use.
     fn publisher(&mut self, silent: Duration) -> Result<&TensorPublisher<LabelsHop>, WireError> {
         if self.publisher.is_none() {
             tracing::warn!(
                 ?silent,
                 "decode is silent past the frame deadline: the supervisor's standby publishes DEGRADED coarse frames"
             );
+            let sender = self.ports.health.sender()?;
+            self.health = Some(HealthReporter::new(sender, Stage::Decode));
             self.publisher = Some(self.ports.labels.publisher()?);
         }
         Ok(self.publisher.as_ref().expect("created above"))
     }
 
+    /// The standby's counters as decode's (`None` before it published anything).
+    pub(crate) fn counters(&self) -> Option<Heartbeat> {
+        self.health.as_ref().map(|h| *h.current())
+    }
+
+    /// The standby's counters, created with the publisher.
+    fn health(&mut self) -> &mut HealthReporter {
+        self.health.as_mut().expect("created with the publisher")
+    }
+
     /// Publishes the tombstone of `sequence`, a number the standby's claim skipped (it never
-    /// reached the standby: latest-frame-wins overflow, or a frame its hold let go), with
-    /// reason `overload`, so every sequence number still goes out once.
+    /// reached the standby: lost inside a restarted stage, `restart`; or superseded by
+    /// latest-frame-wins overflow or a frame its hold let go, `overload`), so every sequence
+    /// number still goes out once.
     fn publish_vanished(
         &mut self,
         next: &FrameHeader,
         sequence: u64,
+        reason: DropReason,
         silent: Duration,
     ) -> Result<(), WireError> {
         let mut header = FrameHeader {
@@ -189,13 +222,17 @@ impl<'a> Standby<'a> {
             model_id: next.model_id,
             ..FrameHeader::default()
         };
-        header.mark_dropped(DropReason::Overload);
+        header.mark_dropped(reason);
         header.stage_end_ns[Stage::Decode.index()] = now_ns();
         let publisher = self.publisher(silent)?;
         let mut out = publisher.loan(0)?;
         *out.user_header_mut() = header;
         publisher.send(out)?;
-        self.published += 1;
+        // The heartbeat that ends the next frame carries these counts.
+        let health = self.health();
+        health.count_dropped(reason, 1);
+        health.count_tombstone(reason);
+        health.mark_sequence(sequence);
         Ok(())
     }
 
@@ -232,7 +269,13 @@ impl<'a> Standby<'a> {
         }
         *out.user_header_mut() = header;
         publisher.send(out)?;
-        self.published += 1;
+        let health = self.health();
+        if input.is_dropped() {
+            health.count_tombstone(input.reason());
+            health.forwarded(input.sequence)?;
+        } else {
+            health.published(input.sequence, true)?;
+        }
         tracing::info!(
             seq = input.sequence,
             dropped = input.is_dropped(),
@@ -244,9 +287,10 @@ impl<'a> Standby<'a> {
 
 impl Drop for Standby<'_> {
     fn drop(&mut self) {
-        if self.published > 0 {
+        if let Some(c) = self.counters() {
             tracing::info!(
-                frames = self.published,
+                frames = c.frames_out,
+                tombstones = c.tombstones_published(),
                 "the standby published frames while decode was silent"
             );
         }

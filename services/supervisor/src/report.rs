@@ -28,6 +28,11 @@ pub struct StageReport {
     /// `frames_out`, every frame that went out.
     #[serde(serialize_with = "reason_counts")]
     pub tombstones: [u64; DROP_REASONS],
+    /// Of `frames_out`, those the supervisor's standby published for decode while decode was
+    /// silent (DEGRADED grids).
+    pub standby_frames_out: u64,
+    /// Of the tombstones, those the standby published, all reasons.
+    pub standby_tombstones: u64,
     /// How often the supervisor restarted the stage.
     pub restarts: u32,
     /// Every process id that ran the stage, in start order.
@@ -43,6 +48,8 @@ impl StageReport {
             frames_degraded: 0,
             dropped: [0; DROP_REASONS],
             tombstones: [0; DROP_REASONS],
+            standby_frames_out: 0,
+            standby_tombstones: 0,
             restarts: 0,
             pids: Vec::new(),
         }
@@ -273,6 +280,18 @@ impl core::fmt::Display for RunReport {
                 reasons_text(&s.dropped)
             )?;
         }
+        for s in &self.stages {
+            if s.standby_frames_out + s.standby_tombstones > 0 {
+                writeln!(
+                    f,
+                    "  standby: the supervisor published {} of {}'s outputs while it was silent ({} DEGRADED grids, {} tombstones; in its row)",
+                    s.standby_frames_out + s.standby_tombstones,
+                    s.stage.name(),
+                    s.standby_frames_out,
+                    s.standby_tombstones,
+                )?;
+            }
+        }
         Ok(())
     }
 }
@@ -304,10 +323,16 @@ impl Ledger {
             .max()
     }
 
-    /// Adds the counters of every recorded process of `report.stage` to `report`.
-    pub(crate) fn add_to(&self, report: &mut StageReport) {
+    /// Adds the counters of every recorded process of `report.stage` to `report`; those of
+    /// `standby_pid` (the supervisor's own, its standby publishing for decode) also to the
+    /// report's standby counts.
+    pub(crate) fn add_to(&self, report: &mut StageReport, standby_pid: u32) {
         let code = report.stage as u32;
-        for ((_, _), beat) in self.latest.range((code, 0)..=(code, u32::MAX)) {
+        for (&(_, pid), beat) in self.latest.range((code, 0)..=(code, u32::MAX)) {
+            if pid == standby_pid {
+                report.standby_frames_out += beat.frames_out;
+                report.standby_tombstones += beat.tombstones_published();
+            }
             report.frames_out += beat.frames_out;
             report.frames_degraded += beat.frames_degraded;
             for (t, d) in report.dropped.iter_mut().zip(beat.dropped) {
@@ -344,10 +369,58 @@ mod tests {
         ledger.record(beat(Stage::Decode, 11, 2, 7, 2)); // the restarted process
         ledger.record(beat(Stage::Refine, 12, 9, 100, 0));
         let mut r = StageReport::new(Stage::Decode);
-        ledger.add_to(&mut r);
+        ledger.add_to(&mut r, 99);
         assert_eq!(r.frames_out, 11);
         assert_eq!(r.dropped[DropReason::Late as usize], 3);
         assert_eq!(r.frames_dropped(), 3);
+        assert_eq!((r.standby_frames_out, r.standby_tombstones), (0, 0));
+    }
+
+    #[test]
+    fn the_standby_counts_in_decodes_row_and_is_named_in_the_summary() {
+        let mut ledger = Ledger::default();
+        let mut decode = beat(Stage::Decode, 10, 7, 5, 0);
+        decode.tombstones[DropReason::Overload as usize] = 1;
+        ledger.record(decode);
+        let mut standby = beat(Stage::Decode, 99, 4, 3, 0);
+        standby.frames_degraded = 3;
+        standby.tombstones[DropReason::Overload as usize] = 2;
+        standby.tombstones[DropReason::Restart as usize] = 1;
+        ledger.record(standby);
+        let mut r = StageReport::new(Stage::Decode);
+        ledger.add_to(&mut r, 99);
+        assert_eq!((r.frames_out, r.frames_degraded), (8, 3));
+        assert_eq!(r.tombstones[DropReason::Overload as usize], 3);
+        assert_eq!((r.standby_frames_out, r.standby_tombstones), (3, 3));
+        let mut ingest = StageReport::new(Stage::Ingest);
+        ingest.frames_out = 12;
+        let stages = [ingest, r];
+        let mut b = beat(Stage::Ingest, 1, 1, 12, 0);
+        b.last_sequence = 11;
+        ledger.record(b);
+        let frames = frame_totals(Mode::Live, &ledger, &Outcomes::default(), &stages);
+        assert_eq!((frames.frames_out, frames.frames_dropped()), (8, 4));
+        assert_eq!(frames.in_flight(), 0, "every number accounted for");
+        let report = RunReport {
+            outcome: RunOutcome::Stopped,
+            frames,
+            stages: stages.to_vec(),
+        };
+        let text = report.to_string();
+        assert!(
+            text.contains("standby: the supervisor published 6 of decode's outputs while it was silent (3 DEGRADED grids, 3 tombstones; in its row)"),
+            "{text}"
+        );
+        let json = serde_json::to_value(&report).unwrap();
+        assert_eq!(json["stages"][1]["standby_frames_out"], 3);
+        assert!(
+            !RunReport {
+                stages: vec![StageReport::new(Stage::Decode)],
+                ..report
+            }
+            .to_string()
+            .contains("standby")
+        );
     }
 
     #[test]

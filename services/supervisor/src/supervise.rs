@@ -367,7 +367,7 @@ impl Supervisor {
                     report.restarts = slot.failures;
                     report.pids = slot.pids.clone();
                 }
-                self.ledger.add_to(&mut report);
+                self.ledger.add_to(&mut report, std::process::id());
                 report
             })
             .collect::<Vec<_>>();
@@ -448,6 +448,10 @@ impl Supervisor {
                 }
             }
         });
+        // The standby's final counters, whether or not its last heartbeat was read back.
+        if let Some(beat) = standby.as_ref().and_then(Standby::counters) {
+            self.ledger.record(beat);
+        }
         if let Some(e) = failure {
             return Err(e);
         }

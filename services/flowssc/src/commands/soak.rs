@@ -57,6 +57,11 @@ pub struct SoakArgs {
     /// Print the report as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// `flow.frame-deadline` (e.g. `300ms`): frames not out by capture + this go out DEGRADED,
+    /// and the supervisor's standby publishes while decode is silent (default: the config's;
+    /// 0 = off).
+    #[arg(long, value_parser = humantime::parse_duration)]
+    pub frame_deadline: Option<Duration>,
     /// What the stages compute.
     #[arg(long, value_enum, default_value = "test-transform")]
     pub compute: SoakCompute,
@@ -98,6 +103,9 @@ fn soak_config(args: &SoakArgs, work: &Path) -> Result<PipelineConfig> {
         None => soak_defaults(model),
     };
     c.mode = Mode::Live;
+    if let Some(deadline) = args.frame_deadline {
+        c.flow.frame_deadline = deadline;
+    }
     let default_rate = if model { 2.0 } else { 50.0 };
     c.source.rate_hz = args.rate.unwrap_or(if c.source.rate_hz > 0.0 {
         c.source.rate_hz
@@ -293,6 +301,7 @@ pub fn run(args: SoakArgs) -> Result<()> {
         restarts: report
             .restarts
             .saturating_sub(verifier.beats_from(supervisor.id())),
+        standby_published: verifier.standby_published(supervisor.id()),
         ..report
     };
     cleanup_dead_nodes(ports.node());
@@ -395,6 +404,7 @@ fn build_report(
         }),
         restarts: processes.len().saturating_sub(Stage::ALL.len()) as u64,
         recovery_ms: Percentiles::of(recovery),
+        standby_published: 0,
         shm_files_before: shm_before,
         shm_files_after: 0,
         supervisor_clean_exit: clean_exit,

@@ -84,6 +84,9 @@ pub struct SoakReport {
     pub restarts: u64,
     /// Time from a fault to the first delivered frame captured after it, ms.
     pub recovery_ms: Percentiles,
+    /// Of decode's outputs (grids and tombstones, in `published` and `dropped`), those the
+    /// supervisor's standby published while decode was silent (`--frame-deadline`).
+    pub standby_published: u64,
     /// Shared-memory files of the soak's prefix before the run.
     pub shm_files_before: usize,
     /// ... and after shutdown (must not exceed `shm_files_before`).
@@ -130,8 +133,15 @@ impl core::fmt::Display for SoakReport {
         )?;
         writeln!(
             f,
-            "  faults: {} kills, {} stalls; restarts {}; recovery ms p50 {:.1} p99 {:.1} max {:.1} ({} samples)",
-            self.kills, self.stalls, self.restarts, r.p50, r.p99, r.max, r.count
+            "  faults: {} kills, {} stalls; restarts {}; recovery ms p50 {:.1} p99 {:.1} max {:.1} ({} samples); standby published {}",
+            self.kills,
+            self.stalls,
+            self.restarts,
+            r.p50,
+            r.p99,
+            r.max,
+            r.count,
+            self.standby_published
         )?;
         writeln!(
             f,

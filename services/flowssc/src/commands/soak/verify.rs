@@ -216,6 +216,16 @@ impl Verifier {
         self.beats.keys().filter(|(_, p)| *p == pid).count() as u64
     }
 
+    /// Outputs (grids and tombstones) the supervisor process `pid` published for decode: its
+    /// standby's, counted in decode's counters.
+    pub fn standby_published(&self, pid: u32) -> u64 {
+        self.beats
+            .iter()
+            .filter(|((stage, p), _)| *p == pid && *stage == Stage::Decode as u32)
+            .map(|(_, b)| b.frames_out + b.tombstones_published())
+            .sum()
+    }
+
     /// Every stage process that sent a heartbeat.
     pub fn processes(&self) -> impl Iterator<Item = (Stage, i32)> + '_ {
         self.beats
