@@ -137,6 +137,11 @@ fn stop_decode_then(tag: &str, decode_deadline: Duration, resume: bool) {
         pipeline.log()
     );
     let decode = pipeline.stage_pid("decode").expect("decode node");
+    // Not right after the frame that woke the consumer: decode counts a frame in the heartbeat
+    // it sends just after the frame (microseconds later), and a decode stopped in between and
+    // then killed as stalled would never report that frame (README, accounting: left out).
+    // Frames come every 50 ms and take decode far less, so halfway it is idle.
+    std::thread::sleep(Duration::from_millis(25));
     send_signal(decode, libc::SIGSTOP);
     let stopped_at = consumer.frames.len();
     let arrived = consumer.wait_until(|got| count(got, stopped_at, degraded) >= 5);
