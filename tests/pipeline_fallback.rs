@@ -137,10 +137,11 @@ fn stop_decode_then(tag: &str, decode_deadline: Duration, resume: bool) {
         pipeline.log()
     );
     let decode = pipeline.stage_pid("decode").expect("decode node");
-    // Not right after the frame that woke the consumer: decode counts a frame in the heartbeat
-    // it sends just after the frame (microseconds later), and a decode stopped in between and
-    // then killed as stalled would never report that frame (README, accounting: left out).
-    // Frames come every 50 ms and take decode far less, so halfway it is idle.
+    // Decode's heartbeat counting a frame goes out before the frame's wake-up
+    // (`TensorPublisher::send_quiet`), but a consumer draining its queue may take a frame sent
+    // after the one that woke it, in the microseconds before that frame's heartbeat: a decode
+    // stopped there and then killed as stalled would never report it (README, accounting:
+    // left out). Frames come every 50 ms and take decode far less, so halfway it is idle.
     std::thread::sleep(Duration::from_millis(25));
     send_signal(decode, libc::SIGSTOP);
     let stopped_at = consumer.frames.len();

@@ -73,7 +73,7 @@ impl<C: StageCompute> Transform<'_, C> {
         match self.publisher.loan(0) {
             Ok(mut out) => {
                 *out.user_header_mut() = header;
-                self.publisher.send(out)?;
+                self.publisher.send_quiet(out)?;
                 self.health.count_dropped(reason, 1);
                 self.health.count_tombstone(reason);
             }

@@ -287,7 +287,7 @@ impl<C: StageCompute> Transform<'_, C> {
         }
         self.pass_on(&header, out.payload());
         *out.user_header_mut() = header;
-        self.publisher.send(out)?;
+        self.publisher.send_quiet(out)?;
         if let Some(fallback) = &mut self.fallback {
             fallback.mark_degraded(input.sequence);
         }

@@ -94,7 +94,11 @@ impl<C: StageCompute> Transform<'_, C> {
     /// Processes every queued input sample.
     fn drain(&mut self) -> Result<(), StageError> {
         self.subscriber.clear_events()?;
-        while self.process_one()? {}
+        // Each frame's heartbeat (which counts it) goes out before the wake-up of its consumers.
+        while self.process_one()? {
+            self.publisher.wake()?;
+        }
+        self.publisher.wake()?;
         Ok(())
     }
 
@@ -198,7 +202,7 @@ impl<C: StageCompute> Transform<'_, C> {
         }
         self.pass_on(&header, out.payload());
         *out.user_header_mut() = header;
-        self.publisher.send(out)?;
+        self.publisher.send_quiet(out)?;
         // Counters first: the acknowledgement may end the run (the supervisor's report reads
         // the heartbeats).
         self.health
@@ -220,7 +224,7 @@ impl<C: StageCompute> Transform<'_, C> {
         match self.publisher.loan(0) {
             Ok(mut out) => {
                 *out.user_header_mut() = *header;
-                self.publisher.send(out)?;
+                self.publisher.send_quiet(out)?;
                 self.health.count_tombstone(header.reason());
                 Ok(true)
             }
@@ -363,7 +367,9 @@ pub fn run_transform<C: StageCompute>(
         let step = if id.has_event_from(&input_guard) {
             transform.drain()
         } else if is(&coarse_guard, &id) || is(&deadline_guard, &id) {
-            transform.degrade_due(None)
+            transform
+                .degrade_due(None)
+                .and_then(|()| transform.publisher.wake().map_err(StageError::from))
         } else if id.has_event_from(&tick_guard) {
             if supervisor.is_some_and(|pid| !parent_is(pid)) {
                 orphaned = true;

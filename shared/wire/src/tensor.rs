@@ -125,6 +125,7 @@ impl<H: Hop> TensorService<H> {
             max_len: self.qos.max_len,
             publisher,
             notifier,
+            wake_pending: std::cell::Cell::new(false),
         })
     }
 
@@ -155,6 +156,8 @@ pub struct TensorPublisher<H: Hop> {
     max_len: usize,
     publisher: Publisher<ipc::Service, [H::Elem], FrameHeader>,
     notifier: Notifier<ipc::Service>,
+    /// Samples went out through [`TensorPublisher::send_quiet`] and no wake-up followed yet.
+    wake_pending: std::cell::Cell<bool>,
 }
 
 impl<H: Hop> TensorPublisher<H> {
@@ -190,13 +193,33 @@ impl<H: Hop> TensorPublisher<H> {
 
     /// Sends a written sample and wakes the subscribers; returns the number of receivers. The
     /// header's `dtype` is set to the hop's ([`Hop::DTYPE`]) whatever the caller wrote there.
-    pub fn send(&self, mut sample: TensorSampleMut<H>) -> Result<usize, WireError> {
+    pub fn send(&self, sample: TensorSampleMut<H>) -> Result<usize, WireError> {
+        let receivers = self.send_quiet(sample)?;
+        self.wake()?;
+        Ok(receivers)
+    }
+
+    /// Sends a written sample without waking the subscribers yet: a subscriber that polls sees
+    /// it, one that blocks on the listener wakes at the next [`TensorPublisher::wake`]. A stage
+    /// uses it to put its heartbeat (which counts the frame) out before the wake-up, so a
+    /// consumer woken by a frame always finds it in the supervisor's ledger. Returns the number
+    /// of receivers.
+    pub fn send_quiet(&self, mut sample: TensorSampleMut<H>) -> Result<usize, WireError> {
         sample.user_header_mut().dtype = H::DTYPE as u32;
         let receivers = sample
             .send()
             .map_err(|e| WireError::ipc("send a sample", &self.name, e))?;
-        notify(&self.notifier, &self.name)?;
+        self.wake_pending.set(true);
         Ok(receivers)
+    }
+
+    /// Wakes the subscribers if samples went out through [`TensorPublisher::send_quiet`] since
+    /// the last wake-up (one notification for all of them).
+    pub fn wake(&self) -> Result<(), WireError> {
+        if self.wake_pending.replace(false) {
+            notify(&self.notifier, &self.name)?;
+        }
+        Ok(())
     }
 }
 
