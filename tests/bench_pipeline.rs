@@ -154,6 +154,7 @@ fn check(report: &Value) -> Vec<(String, BTreeMap<u64, String>)> {
     for key in [
         "transport_overhead_over_frame_time",
         "pipelined_over_ideal",
+        "pipelined_throughput_over_ideal",
         "e2e_p99_over_p50",
     ] {
         assert!(report["targets"][key].as_f64().is_some(), "targets.{key}");

@@ -155,8 +155,12 @@ pub struct Targets {
     pub stage_cpu_s_per_frame: f64,
     /// `cores / stage_cpu_s_per_frame`, frames/s.
     pub ideal_fps: f64,
-    /// Pipelined throughput over `ideal_fps` (target >= 0.9).
+    /// Pipelined steady rate (`steady_fps`: first to last output, the pipeline full) over
+    /// `ideal_fps` (target >= 0.9).
     pub pipelined_over_ideal: f64,
+    /// Pipelined `throughput_fps` (first ingest start to last output, the pipeline's fill
+    /// included: short runs read low) over `ideal_fps`.
+    pub pipelined_throughput_over_ideal: f64,
     /// Pipelined end-to-end p99 over p50 (target <= 1.2).
     pub e2e_p99_over_p50: f64,
 }
@@ -305,7 +309,8 @@ impl BenchReport {
         let find = |name| layouts.iter().find(|l| l.name == name);
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
-        let (mut overhead, mut overhead_min, mut fps, mut p99_p50) = (0.0, 0.0, 0.0, 0.0);
+        let (mut overhead, mut overhead_min, mut fps, mut steady, mut p99_p50) =
+            (0.0, 0.0, 0.0, 0.0, 0.0);
         if let Some(p) = find("pipelined") {
             let period_ms = ratio(1e3, p.throughput_fps);
             let worst = |f: fn(&Percentiles) -> f64| {
@@ -314,6 +319,7 @@ impl BenchReport {
             overhead = ratio(worst(|o| o.p50), period_ms);
             overhead_min = ratio(worst(|o| o.min), period_ms);
             fps = p.throughput_fps;
+            steady = p.steady_fps;
             p99_p50 = ratio(p.e2e_ms.p99, p.e2e_ms.p50);
         }
         let cpu = find("sequential").map_or(0.0, |s| s.cpu_s_per_frame);
@@ -325,7 +331,8 @@ impl BenchReport {
             cores,
             stage_cpu_s_per_frame: cpu,
             ideal_fps: ideal,
-            pipelined_over_ideal: ratio(fps, ideal),
+            pipelined_over_ideal: ratio(steady, ideal),
+            pipelined_throughput_over_ideal: ratio(fps, ideal),
             e2e_p99_over_p50: p99_p50,
         };
         Self {

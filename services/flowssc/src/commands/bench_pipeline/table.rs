@@ -131,8 +131,12 @@ impl BenchReport {
         )?;
         writeln!(
             s,
-            "  pipelined throughput / (cores {} / stage CPU {:.3} s per frame = {:.2} fps): {:.2} (target >= 0.9)",
-            t.cores, t.stage_cpu_s_per_frame, t.ideal_fps, t.pipelined_over_ideal
+            "  pipelined steady rate / (cores {} / stage CPU {:.3} s per frame = {:.2} fps): {:.2} (target >= 0.9; {:.2} with the pipeline's fill)",
+            t.cores,
+            t.stage_cpu_s_per_frame,
+            t.ideal_fps,
+            t.pipelined_over_ideal,
+            t.pipelined_throughput_over_ideal
         )?;
         let input = if t.rate_hz > 0.0 {
             format!("steady input at {} Hz", t.rate_hz)
