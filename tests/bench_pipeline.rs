@@ -137,6 +137,13 @@ fn check(report: &Value) -> Vec<(String, BTreeMap<u64, String>)> {
                     "{name}: no {stage} process in {roles:?}"
                 );
             }
+            for p in l["processes"].as_array().unwrap() {
+                let (cpu, rss) = (p["cpu_s"].as_f64(), p["peak_rss_mib"].as_f64());
+                assert!(
+                    cpu.is_some_and(|c| c > 0.0) && rss.is_some_and(|r| r > 0.0),
+                    "{name}: {p}"
+                );
+            }
         }
         assert!(roles.contains(&"bench"), "{name}: {roles:?}");
         let sums = checksums(l);

@@ -2,6 +2,22 @@
 
 use flowssc_wire::{DropReason, Heartbeat, MessageSender, Stage, StageState, WireError, now_ns};
 
+/// CPU microseconds (user + system) and peak RSS KiB of this process so far; zeros if
+/// `getrusage` fails.
+fn own_usage() -> (u64, u64) {
+    // SAFETY: rusage is plain old data; zeroed is a valid value for getrusage to overwrite.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: RUSAGE_SELF is valid and `usage` is a live, writable rusage.
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
+        return (0, 0);
+    }
+    let us = |t: libc::timeval| t.tv_sec.max(0) as u64 * 1_000_000 + t.tv_usec.max(0) as u64;
+    (
+        us(usage.ru_utime) + us(usage.ru_stime),
+        usage.ru_maxrss.max(0) as u64,
+    )
+}
+
 /// Counters and the heartbeat sender of one stage process.
 pub struct HealthReporter {
     sender: MessageSender<Heartbeat>,
@@ -23,11 +39,12 @@ impl HealthReporter {
         }
     }
 
-    /// Sends a heartbeat in `state`.
+    /// Sends a heartbeat in `state`, with this process's CPU time and peak RSS so far.
     pub fn send(&mut self, state: StageState) -> Result<(), WireError> {
         self.beat.state = state as u32;
         self.beat.beat += 1;
         self.beat.timestamp_ns = now_ns();
+        (self.beat.cpu_us, self.beat.peak_rss_kib) = own_usage();
         self.sender.send(self.beat)
     }
 

@@ -41,7 +41,7 @@ pub use order::{Gap, GapCounter, OrderGate};
 pub use process::{
     ProcessError, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,
 };
-pub use report::{FrameTotals, RunReport, StageReport};
+pub use report::{FrameTotals, ProcessFigures, RunReport, StageReport};
 pub use runtime::{StageError, StageExit, node_name, run_transform};
 pub use supervise::{RunOutcome, SuperviseError, Supervisor};
 

@@ -37,6 +37,20 @@ pub struct StageReport {
     pub restarts: u32,
     /// Every process id that ran the stage, in start order.
     pub pids: Vec<u32>,
+    /// CPU time and peak RSS of each stage process, from its last heartbeat the supervisor
+    /// read (the supervisor's own standby is not in it).
+    pub processes: Vec<ProcessFigures>,
+}
+
+/// CPU time and peak RSS of one stage process, as its last heartbeat reported them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct ProcessFigures {
+    /// Process id.
+    pub pid: u32,
+    /// User + system CPU time, microseconds.
+    pub cpu_us: u64,
+    /// Peak resident set, KiB.
+    pub peak_rss_kib: u64,
 }
 
 impl StageReport {
@@ -52,6 +66,7 @@ impl StageReport {
             standby_tombstones: 0,
             restarts: 0,
             pids: Vec::new(),
+            processes: Vec::new(),
         }
     }
 
@@ -332,6 +347,12 @@ impl Ledger {
             if pid == standby_pid {
                 report.standby_frames_out += beat.frames_out;
                 report.standby_tombstones += beat.tombstones_published();
+            } else {
+                report.processes.push(ProcessFigures {
+                    pid,
+                    cpu_us: beat.cpu_us,
+                    peak_rss_kib: beat.peak_rss_kib,
+                });
             }
             report.frames_out += beat.frames_out;
             report.frames_degraded += beat.frames_degraded;
@@ -374,6 +395,31 @@ mod tests {
         assert_eq!(r.dropped[DropReason::Late as usize], 3);
         assert_eq!(r.frames_dropped(), 3);
         assert_eq!((r.standby_frames_out, r.standby_tombstones), (0, 0));
+    }
+
+    #[test]
+    fn each_stage_process_reports_its_latest_cpu_and_rss_but_the_standby_does_not() {
+        let mut ledger = Ledger::default();
+        let with_usage = |pid, n, cpu_us, peak_rss_kib| Heartbeat {
+            cpu_us,
+            peak_rss_kib,
+            ..beat(Stage::Decode, pid, n, 0, 0)
+        };
+        ledger.record(with_usage(10, 1, 500, 4000));
+        ledger.record(with_usage(10, 2, 900, 4100));
+        ledger.record(with_usage(11, 1, 300, 3900));
+        ledger.record(with_usage(99, 1, 7000, 90000)); // the supervisor's standby
+        let mut r = StageReport::new(Stage::Decode);
+        ledger.add_to(&mut r, 99);
+        let figures = |pid, cpu_us, peak_rss_kib| ProcessFigures {
+            pid,
+            cpu_us,
+            peak_rss_kib,
+        };
+        assert_eq!(
+            r.processes,
+            [figures(10, 900, 4100), figures(11, 300, 3900)]
+        );
     }
 
     #[test]

@@ -58,6 +58,10 @@ pub struct Heartbeat {
     pub busy_since_ns: u64,
     /// Sequence number of the last frame published, `u64::MAX` before the first.
     pub last_sequence: u64,
+    /// User + system CPU time of the sender so far, microseconds (`getrusage`).
+    pub cpu_us: u64,
+    /// Peak resident set of the sender so far, KiB (`getrusage`'s `ru_maxrss`).
+    pub peak_rss_kib: u64,
     /// Process id of the sender.
     pub pid: u32,
     /// [`Stage`](crate::Stage) code of the sender.

@@ -6,13 +6,13 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use flowssc_supervisor::{Launcher, Supervisor};
+use flowssc_supervisor::{Launcher, RunReport, Supervisor};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
     LabelsHop, TensorSubscriber, create_node, open_tensor_service, release_namespace,
 };
 
-use super::measurement::{FrameRecord, ProcSampler, own_cpu_seconds, shm_files};
+use super::measurement::{FrameRecord, ProcSampler, ProcessUsage, own_cpu_seconds, shm_files};
 use super::report::LayoutRun;
 use super::setup::BenchSetup;
 
@@ -55,10 +55,11 @@ pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
         Ok((records, report))
     })();
     let wall_s = start.elapsed().as_secs_f64();
-    let (processes, shm_peak) = sampler.finish();
+    let (sampled, shm_peak) = sampler.finish();
     // The bench's own node kept the prefix in use when the supervisor tried to release it.
     let released = release_namespace(&transport);
     let (records, report) = outcome?;
+    let processes = with_heartbeat_figures(sampled, &report);
     released?;
     let left = shm_files(&transport.prefix);
     Ok(LayoutRun {
@@ -121,4 +122,31 @@ fn drain(subscriber: &TensorSubscriber<LabelsHop>, records: &mut Vec<FrameRecord
         records.push(FrameRecord::now(*sample.user_header(), sample.payload()));
     }
     Ok(())
+}
+
+/// The sampled stage processes, completed from the stages' own last heartbeats: a process the
+/// 50 ms sampler never saw alive (a short run on a loaded machine) is added with its role, and
+/// each figure is the larger of the two (the sampler's last look may predate the heartbeat's, or
+/// follow it).
+fn with_heartbeat_figures(mut sampled: Vec<ProcessUsage>, report: &RunReport) -> Vec<ProcessUsage> {
+    for stage in &report.stages {
+        for figures in &stage.processes {
+            let cpu_s = figures.cpu_us as f64 * 1e-6;
+            let peak_rss_mib = figures.peak_rss_kib as f64 / 1024.0;
+            match sampled.iter_mut().find(|p| p.pid == figures.pid) {
+                Some(p) => {
+                    p.cpu_s = p.cpu_s.max(cpu_s);
+                    p.peak_rss_mib = p.peak_rss_mib.max(peak_rss_mib);
+                    p.role = stage.stage.name().to_owned();
+                }
+                None => sampled.push(ProcessUsage {
+                    role: stage.stage.name().to_owned(),
+                    pid: figures.pid,
+                    cpu_s,
+                    peak_rss_mib,
+                }),
+            }
+        }
+    }
+    sampled
 }
