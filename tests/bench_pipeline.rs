@@ -6,6 +6,7 @@
 use std::collections::BTreeMap;
 use std::process::Command;
 
+use flowssc_scene::image_io::{RgbImage, write_png};
 use serde_json::Value;
 
 const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
@@ -58,12 +59,18 @@ fn checksums(layout: &Value) -> BTreeMap<u64, String> {
 /// Runs `flowssc bench pipeline --json` on `data` with its own prefix and `warmup` warm-up
 /// frames; returns the report.
 fn bench(data: &str, tag: &str, warmup: u64) -> Value {
+    bench_with(data, tag, warmup, &[])
+}
+
+/// [`bench`] with extra arguments (`--config FILE`).
+fn bench_with(data: &str, tag: &str, warmup: u64, extra: &[&str]) -> Value {
     let prefix = format!("fbp{}{tag}_", std::process::id());
     let frames = FRAMES.to_string();
     let out = Command::new(BIN)
         .args(["bench", "pipeline", "--model", "tiny", "--json"])
         .args(["--frames", &frames, "--prefix", &prefix, "--data", data])
         .args(["--warmup", &warmup.to_string()])
+        .args(extra)
         .current_dir(ROOT)
         .env("FLOWSSC_LOG", "warn")
         .output()
@@ -225,6 +232,56 @@ fn an_unreadable_frame_is_dropped_with_its_reason_in_every_layout() {
         );
         let delivered: Vec<u64> = sums.keys().copied().collect();
         assert_eq!(delivered, [0, 2, 3, 5], "{name}");
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn every_layout_applies_the_exact_image_shape_rule() {
+    // Frame 0 is a small image, frames 1 and 2 the demo's (1226 x 370). By the per-sequence rule
+    // frame 0 would set the size and 1, 2 be refused; with `source.exact-image-shape` and the
+    // demo size configured, every layout refuses frame 0 (twice in the loop of 6) instead.
+    let root = std::env::temp_dir().join(format!("flowssc-bp-exact-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let seq = root.join("sequences/08");
+    std::fs::create_dir_all(seq.join("image_2")).unwrap();
+    let demo = format!("{ROOT}/data/demo/sequences/08");
+    std::fs::copy(format!("{demo}/calib.txt"), seq.join("calib.txt")).unwrap();
+    write_png(&seq.join("image_2/000000.png"), &RgbImage::new(320, 96)).unwrap();
+    for frame in ["000001", "000002"] {
+        let png = format!("{demo}/image_2/{frame}.png");
+        std::fs::copy(png, seq.join(format!("image_2/{frame}.png"))).unwrap();
+    }
+    let config = root.join("pipeline.toml");
+    let default = std::fs::read_to_string(format!("{ROOT}/config/pipeline.toml")).unwrap();
+    let exact = default
+        .replace("exact-image-shape = false", "exact-image-shape = true")
+        .replace(
+            "image-shape = [3, 376, 1241]",
+            "image-shape = [3, 370, 1226]",
+        );
+    assert!(
+        exact.contains("exact-image-shape = true") && exact.contains("[3, 370, 1226]"),
+        "config/pipeline.toml's [source] lines changed: {default}"
+    );
+    std::fs::write(&config, exact).unwrap();
+    let report = bench_with(
+        root.to_str().unwrap(),
+        "exact",
+        0,
+        &["--config", config.to_str().unwrap()],
+    );
+    let outputs = check(&report);
+    for (l, (name, sums)) in report["layouts"].as_array().unwrap().iter().zip(&outputs) {
+        assert_eq!(
+            l["dropped"]["reasons"]["image-shape"].as_u64(),
+            Some(2),
+            "{name}: {}",
+            l["dropped"]
+        );
+        assert_eq!(l["dropped"]["total"].as_u64(), Some(2), "{name}");
+        let delivered: Vec<u64> = sums.keys().copied().collect();
+        assert_eq!(delivered, [1, 2, 4, 5], "{name}");
     }
     let _ = std::fs::remove_dir_all(&root);
 }

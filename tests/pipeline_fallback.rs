@@ -40,6 +40,18 @@ fn process_state(pid: i32) -> Option<char> {
     stat.rsplit_once(')')?.1.trim_start().chars().next()
 }
 
+/// Polls `done` until it holds or [`PATIENCE`] passes; returns whether it held.
+fn wait_for_condition(mut done: impl FnMut() -> bool) -> bool {
+    let give_up = std::time::Instant::now() + PATIENCE;
+    while !done() {
+        if std::time::Instant::now() > give_up {
+            return false;
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    true
+}
+
 /// Every frame had its expected payload (DEGRADED: its coarse labels), sequence numbers only
 /// increased (none published twice), and every number from the first received to the last
 /// went out (a grid, a DEGRADED grid or a tombstone), whoever published it.
@@ -141,8 +153,19 @@ fn stop_decode_then(tag: &str, decode_deadline: Duration, resume: bool) {
     // (`TensorPublisher::send_quiet`), but a consumer draining its queue may take a frame sent
     // after the one that woke it, in the microseconds before that frame's heartbeat: a decode
     // stopped there and then killed as stalled would never report it (README, accounting:
-    // left out). Frames come every 50 ms and take decode far less, so halfway it is idle.
-    std::thread::sleep(Duration::from_millis(25));
+    // left out). So stop decode only once a new frame has arrived here and decode's main thread
+    // is asleep again (blocked waiting for its next input, its sends and heartbeat done).
+    let seen = consumer.frames.len();
+    assert!(
+        consumer.wait_until(|got| got.len() > seen),
+        "no new frame before the stop\n{}",
+        pipeline.log()
+    );
+    assert!(
+        wait_for_condition(|| process_state(decode) == Some('S')),
+        "decode never went back to waiting for input: {:?}",
+        process_state(decode)
+    );
     send_signal(decode, libc::SIGSTOP);
     let stopped_at = consumer.frames.len();
     let arrived = consumer.wait_until(|got| count(got, stopped_at, degraded) >= 5);

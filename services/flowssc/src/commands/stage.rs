@@ -97,13 +97,10 @@ fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
                 CameraSource::new(&s.root, s.repeat, s.frames, t.image.max_len)?,
             ),
         )?,
-        Stage::Ingest => {
-            let mut source = KittiSource::new(&s.root, s.frames, t.image.max_len)?;
-            if let (true, [_, height, width]) = (s.exact_image_shape, s.image_shape) {
-                source = source.with_exact_size(width as u32, height as u32);
-            }
-            run_ingest(config, FaultySource::new(f, source))?
-        }
+        Stage::Ingest => run_ingest(
+            config,
+            FaultySource::new(f, kitti_source(config, s.frames)?),
+        )?,
         Stage::Coarse => run_transform(
             config,
             stage,
@@ -120,6 +117,19 @@ fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
             Faulty::new(f, stage, ModelDecode::new(config)?),
         )?,
     })
+}
+
+/// The KITTI source a pipeline config describes (root, at most `frames` frames or all of them
+/// with 0, and its image-size rule: `source.exact-image-shape` or each sequence's first frame).
+/// The ingest stage, `bench pipeline`'s other layouts and the soak's reference chain all read
+/// frames through it, so they refuse the same frames.
+pub(crate) fn kitti_source(config: &PipelineConfig, frames: u64) -> Result<KittiSource> {
+    let s = &config.source;
+    let mut source = KittiSource::new(&s.root, frames, config.transport.image.max_len)?;
+    if let (true, [_, height, width]) = (s.exact_image_shape, s.image_shape) {
+        source = source.with_exact_size(width as u32, height as u32);
+    }
+    Ok(source)
 }
 
 /// Supervises the pipeline of the config file `config_path` until it finishes or is stopped.

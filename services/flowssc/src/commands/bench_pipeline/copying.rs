@@ -12,7 +12,6 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use flowssc_coarse::ModelCoarse;
 use flowssc_decode::ModelDecode;
-use flowssc_ingest::KittiSource;
 use flowssc_refine::ModelRefine;
 use flowssc_supervisor::socket_runtime::{
     accept, await_ready, connect, listen, read_frame, run_socket_ingest, run_socket_transform,
@@ -199,7 +198,7 @@ pub fn run_stage(args: SocketStageArgs) -> Result<()> {
     }
     let frames = match stage {
         Stage::Ingest => {
-            let source = KittiSource::new(&config.source.root, 0, t.image.max_len)?;
+            let source = crate::commands::stage::kitti_source(&config, 0)?;
             let frames = flowssc_supervisor::FrameSource::frame_count(&source).unwrap_or(0);
             await_ready(stage, &mut output)?;
             run_socket_ingest(source, frames, config.source.rate_hz, output)?

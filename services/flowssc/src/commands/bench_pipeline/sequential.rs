@@ -7,7 +7,6 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use flowssc_coarse::ModelCoarse;
 use flowssc_decode::ModelDecode;
-use flowssc_ingest::KittiSource;
 use flowssc_refine::ModelRefine;
 use flowssc_supervisor::{FrameSource, StageCompute};
 use flowssc_wire::{FrameHeader, Hop, ImageHop, Stage, now_ns};
@@ -19,7 +18,7 @@ use super::setup::BenchSetup;
 /// Runs the sequential layout.
 pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
     let config = &setup.config;
-    let mut source = KittiSource::new(&config.source.root, 0, config.transport.image.max_len)?;
+    let mut source = crate::commands::stage::kitti_source(config, 0)?;
     let mut coarse = ModelCoarse::new(config)?;
     let mut refine = ModelRefine::new(config)?;
     let mut decode = ModelDecode::new(config)?;

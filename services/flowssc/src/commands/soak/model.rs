@@ -67,9 +67,8 @@ where
 impl ModelChain {
     /// The chain for the pipeline config (its source root, model and weights).
     pub fn new(config: &PipelineConfig) -> Result<Self> {
-        let t = &config.transport;
         Ok(Self {
-            source: KittiSource::new(&config.source.root, config.source.frames, t.image.max_len)?,
+            source: crate::commands::stage::kitti_source(config, config.source.frames)?,
             coarse: ModelCoarse::new(config)?,
             refine: ModelRefine::new(config)?,
             decode: ModelDecode::new(config)?,
