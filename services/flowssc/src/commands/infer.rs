@@ -13,6 +13,7 @@ use flowssc_scene::kitti::{KittiRoot, list_frames};
 use flowssc_scene::npy::{NpyDtype, write_grid};
 use flowssc_scene::voxel_io::write_label;
 
+use crate::commands::infer_timings::{FrameTimings, TimingsReport, mean_of, write_report};
 use crate::engine::{CoarseInput, Engine, StageMs, StageTimes, resolve_weights};
 
 /// Arguments of `flowssc infer`.
@@ -65,6 +66,10 @@ pub struct InferArgs {
     /// coarse and refined grids in the isometric view, with a legend).
     #[arg(long)]
     pub png: bool,
+    /// Also write every frame's stage timings (wall and on-CPU ms, with the means) as JSON to
+    /// this file, for scripts (`reference/flowssc_ref/bench_peers.py`).
+    #[arg(long)]
+    pub timings_json: Option<PathBuf>,
 }
 
 /// Runs the subcommand.
@@ -98,6 +103,7 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
     let mut total = StageTimes::default();
     let mut warm = StageTimes::default();
     let mut frames_done = 0usize;
+    let mut timings = Vec::new();
     let max_frames = args.max_frames.unwrap_or(usize::MAX);
     for seq in &sequences {
         let mut frames = list_frames(&data.sequence_dir(seq).join("image_2"), "png")?;
@@ -177,6 +183,9 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
                 t.cpu.total(),
                 path.display()
             );
+            if args.timings_json.is_some() {
+                timings.push(FrameTimings::new(seq, frame, result.tokens, &t, steps));
+            }
             total.add(&t);
             if frames_done > 0 {
                 warm.add(&t);
@@ -210,6 +219,26 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
             frames_done - 1,
             summary(&warm.scaled((frames_done - 1) as f64), steps)
         );
+    }
+    if let Some(path) = &args.timings_json {
+        let report = TimingsReport {
+            model: cfg.name.clone(),
+            dtype: cfg.runtime.dtype,
+            threads: rayon::current_num_threads(),
+            steps,
+            seed: args.seed,
+            isa: format!("{:?}", flowssc_kernels::Isa::active()),
+            weights: weights.display().to_string(),
+            coarse_source: if args.coarse_from.is_some() {
+                "external"
+            } else {
+                "image"
+            },
+            mean: mean_of(&timings).expect("at least one frame ran"),
+            warm_mean: timings.get(1..).and_then(mean_of),
+            frames: timings,
+        };
+        write_report(path, &report)?;
     }
     if args.report_rss {
         match peak_rss_kib() {
