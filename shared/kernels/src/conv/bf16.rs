@@ -11,12 +11,18 @@ const CONVERT_CHUNK: usize = 1024;
 
 /// Scratch memory of the convolution kernels, owned by the caller and reused across calls.
 ///
-/// Only the bf16 paths use it: they convert the f32 input to bf16 pairs (`Cin` padded to even)
-/// before the microkernels run. The buffer grows to the largest input seen and is never shrunk,
-/// so a workspace reused across a model's layers allocates only on its first calls.
+/// The bf16 paths convert the f32 input to bf16 pairs (`Cin` padded to even) before the
+/// microkernels run; direct convs with padding hold a zero-padded copy of their input here; the
+/// transposed head its features transposed into voxel blocks. Buffers grow to the largest input
+/// seen and are never shrunk, so a workspace reused across a model's layers allocates only on
+/// its first calls.
 #[derive(Debug, Default)]
 pub struct ConvWorkspace {
     pairs: Vec<u32>,
+    /// Features transposed into blocks of voxels (the transposed argmax head).
+    planar: Vec<u32>,
+    /// The direct convs' zero-padded input (f32 bits or bf16 pairs), see `padded.rs`.
+    pub(super) padded: Vec<u32>,
 }
 
 impl ConvWorkspace {
@@ -27,7 +33,30 @@ impl ConvWorkspace {
 
     /// Bytes currently held.
     pub fn capacity_bytes(&self) -> usize {
-        self.pairs.capacity() * std::mem::size_of::<u32>()
+        let words = self.pairs.capacity() + self.planar.capacity() + self.padded.capacity();
+        words * std::mem::size_of::<u32>()
+    }
+
+    /// The first `len` words of the planar buffer (grown once, contents unspecified).
+    pub(crate) fn planar(&mut self, len: usize) -> &mut [u32] {
+        if self.planar.len() < len {
+            self.planar.resize(len, 0);
+        }
+        &mut self.planar[..len]
+    }
+
+    /// [`ConvWorkspace::convert`] of `input`, and the first `planar_len` words of the planar
+    /// buffer beside it.
+    pub(crate) fn convert_with_planar(
+        &mut self,
+        isa: Isa,
+        input: &[f32],
+        cin: usize,
+        planar_len: usize,
+    ) -> (&[u32], &mut [u32]) {
+        self.planar(planar_len);
+        let pairs_len = self.convert(isa, input, cin).len();
+        (&self.pairs[..pairs_len], &mut self.planar[..planar_len])
     }
 
     /// Converts `positions` rows of `cin` f32 channels into `ceil(cin / 2)` pair words per row
@@ -51,7 +80,7 @@ impl ConvWorkspace {
 }
 
 /// Converts whole rows of `cin` channels.
-fn convert_rows(isa: Isa, src: &[f32], dst: &mut [u32], cin: usize) {
+pub(super) fn convert_rows(isa: Isa, src: &[f32], dst: &mut [u32], cin: usize) {
     #[cfg(target_arch = "x86_64")]
     if isa == Isa::Avx512Bf16 && cin.is_multiple_of(2) {
         // SAFETY: the ISA is supported (an `Isa` is only handed out for this CPU's paths), and

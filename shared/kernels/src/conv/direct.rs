@@ -5,8 +5,9 @@ use rayon::prelude::*;
 use super::bf16::ConvWorkspace;
 use super::epilogue::{Activation, Residual};
 use super::error::{ConvError, check_isa, check_len};
-use super::micro::{ACC_COLS, MAX_MR, Micro, bf16_kernel, f32_kernel};
+use super::micro::{ACC_COLS, MAX_MR, bf16_kernel, f32_kernel};
 use super::pack::{PANEL, PanelData, Panels, WeightDtype, bias_or_zeros};
+use super::padded::padded_dims;
 use super::spec::ConvSpec;
 use super::tile::{Tables, TileGemm, with_tables};
 use crate::Isa;
@@ -23,13 +24,6 @@ const BLOCK_TILES: usize = 4;
 /// stay in registers (what small `Cin`, e.g. an RGB stem conv, needs).
 const ONE_PASS_WEIGHT_BYTES: usize = 16 << 10;
 
-/// Where a tile's input rows come from.
-struct TileRows<'a, E> {
-    input: &'a [E],
-    row_len: usize,
-    zero: *const E,
-}
-
 /// A convolution with packed weights, folded bias and a fused epilogue.
 #[derive(Clone, Debug)]
 pub struct Conv {
@@ -37,8 +31,6 @@ pub struct Conv {
     panels: Panels,
     bias: Vec<f32>,
     act: Activation,
-    /// A row of zeros standing in for padded input (f32 zeros and zero bf16 pairs alike).
-    zero_row: Vec<u32>,
 }
 
 impl Conv {
@@ -66,7 +58,6 @@ impl Conv {
             panels,
             bias,
             act,
-            zero_row: vec![0; cin],
         })
     }
 
@@ -112,9 +103,10 @@ impl Conv {
         if out_len == 0 {
             return Ok(());
         }
+        let pad = self.spec.padding;
         let job = Job {
             spec: &self.spec,
-            in_dims: input_dims,
+            in_dims: padded_dims(input_dims, pad),
             out_dims,
             residual,
         };
@@ -129,10 +121,11 @@ impl Conv {
                     &self.bias,
                     self.act,
                 );
-                job.run(&gemm, input, cin, self.zero_row.as_ptr().cast(), output);
+                let padded = workspace.padded_f32(input, input_dims, pad, cin);
+                job.run(&gemm, padded, cin, output);
             }
             PanelData::Bf16(b) => {
-                let pairs = workspace.convert(isa, input, cin);
+                let pairs = workspace.padded_pairs(isa, input, input_dims, pad, cin);
                 let k = cin.div_ceil(2);
                 let gemm = TileGemm::new(
                     isa,
@@ -143,7 +136,7 @@ impl Conv {
                     &self.bias,
                     self.act,
                 );
-                job.run(&gemm, pairs, k, self.zero_row.as_ptr(), output);
+                job.run(&gemm, pairs, k, output);
             }
         }
         Ok(())
@@ -153,6 +146,7 @@ impl Conv {
 /// One forward call's shapes.
 struct Job<'a> {
     spec: &'a ConvSpec,
+    /// Dims of the zero-padded input.
     in_dims: [usize; 3],
     out_dims: [usize; 3],
     residual: Option<Residual<'a>>,
@@ -160,7 +154,7 @@ struct Job<'a> {
 
 /// A read-only pointer that may cross into rayon tasks.
 pub(crate) struct SharedPtr<E>(pub *const E);
-// SAFETY: the pointee (a zero row owned by the `Conv`) is only read while the call runs.
+// SAFETY: the pointee (a zero row owned by the operator) is only read while the call runs.
 unsafe impl<E> Send for SharedPtr<E> {}
 // SAFETY: as above.
 unsafe impl<E> Sync for SharedPtr<E> {}
@@ -173,41 +167,36 @@ impl<E> SharedPtr<E> {
 }
 
 impl Job<'_> {
-    /// Computes every output tile: `input` rows of `row_len` elements, `zero` a row of as many
-    /// zeros.
+    /// Computes every output tile from the zero-padded `input` (rows of `row_len` elements).
     fn run<E: Sync>(
         &self,
         gemm: &TileGemm<'_, E>,
         input: &[E],
         row_len: usize,
-        zero: *const E,
         output: &mut [f32],
     ) {
         let cout = self.spec.out_channels;
-        let kernel: Micro<E> = gemm.kernel;
-        let mr = kernel.mr;
+        let mr = gemm.kernel.mr;
         let positions = output.len() / cout;
         let tiles = positions.div_ceil(mr);
         let chunk = tiles.div_ceil(TARGET_TASKS) * mr;
-        let zero = SharedPtr(zero);
         output
             .par_chunks_mut(chunk * cout)
             .enumerate()
             .for_each(|(task, out_chunk)| {
-                let first = task * chunk;
-                self.run_chunk(gemm, input, row_len, zero.get(), first, out_chunk);
+                self.run_chunk(gemm, input, row_len, task * chunk, out_chunk);
             });
     }
 
     /// The tiles of output positions `first ..` covered by `out_chunk`, in blocks of
-    /// [`BLOCK_TILES`] tiles: for each panel group, tap by tap, every tile of the block
-    /// accumulates that tap, so the tap's weights stay in L1 across the block.
+    /// [`BLOCK_TILES`] tiles. Small weights: each tile runs all taps in one microkernel call
+    /// (accumulators stay in registers). Large weights: for each panel group, tap by tap, every
+    /// tile of the block accumulates that tap, so the tap's weights stay in L1 across the block.
     fn run_chunk<E>(
         &self,
         gemm: &TileGemm<'_, E>,
         input: &[E],
         row_len: usize,
-        zero: *const E,
         first: usize,
         out_chunk: &mut [f32],
     ) {
@@ -218,66 +207,48 @@ impl Job<'_> {
         let out_base = out_chunk.as_mut_ptr();
         let tile_acc = mr * ACC_COLS;
         let mut acc = [0.0_f32; BLOCK_TILES * MAX_MR * ACC_COLS];
+        let mut bases = [[0_usize; MAX_MR]; BLOCK_TILES];
         let tile_weight_bytes =
             taps * gemm.k * gemm.kernel.max_panels * PANEL * std::mem::size_of::<E>();
         let one_pass = tile_weight_bytes <= ONE_PASS_WEIGHT_BYTES;
-        with_tables(taps * BLOCK_TILES, mr, |tables| {
+        with_tables(taps, 1, |tables| {
+            self.tap_offsets(row_len, tables);
+            let (offsets, tap_index) = (tables.rows.as_ptr(), tables.taps.as_ptr());
             for block in (first..end).step_by(mr * BLOCK_TILES) {
                 let block_end = end.min(block + mr * BLOCK_TILES);
                 let tiles = (block_end - block).div_ceil(mr);
-                let mut counts = [0; BLOCK_TILES];
-                for (b, count) in counts.iter_mut().enumerate().take(tiles) {
+                for (b, bases) in bases.iter_mut().enumerate().take(tiles) {
                     let start = block + b * mr;
                     let m_valid = mr.min(block_end - start);
-                    let rows = TileRows {
-                        input,
-                        row_len,
-                        zero,
-                    };
-                    *count = self.fill_tile(tables, b * taps, mr, start, m_valid, rows, one_pass);
+                    self.tile_bases(input, row_len, start, m_valid, &mut bases[..mr]);
                 }
                 for group in gemm.panel_groups() {
-                    let mut started = [false; BLOCK_TILES];
                     if one_pass {
-                        for b in 0..tiles {
-                            started[b] = counts[b] > 0;
-                            if !started[b] {
-                                continue;
-                            }
-                            // SAFETY: tile `b`'s `counts[b]` compact entries hold `mr` row
-                            // pointers of `row_len` elements and their tap indices; its
-                            // accumulator slice holds `mr` rows of ACC_COLS.
+                        for (b, bases) in bases.iter().enumerate().take(tiles) {
+                            // SAFETY: every base plus every tap offset is a row of `row_len`
+                            // elements of the padded input (`tile_bases`, `tap_offsets`);
+                            // tile `b`'s accumulator slice holds `mr` rows of ACC_COLS.
                             unsafe {
-                                let rows = tables.rows.as_ptr().add(b * taps * mr);
-                                let tap_list = tables.taps.as_ptr().add(b * taps);
                                 let acc = acc.as_mut_ptr().add(b * tile_acc);
-                                gemm.accumulate(rows, tap_list, counts[b], group, acc, false);
+                                let rows = bases.as_ptr();
+                                gemm.accumulate(rows, offsets, tap_index, taps, group, acc, false);
+                            }
+                        }
+                    } else {
+                        for tap in 0..taps {
+                            for (b, bases) in bases.iter().enumerate().take(tiles) {
+                                // SAFETY: as above, for the single tap entry `tap`.
+                                unsafe {
+                                    let acc = acc.as_mut_ptr().add(b * tile_acc);
+                                    let (offset, index) = (offsets.add(tap), tap_index.add(tap));
+                                    let rows = bases.as_ptr();
+                                    gemm.accumulate(rows, offset, index, 1, group, acc, tap > 0);
+                                }
                             }
                         }
                     }
-                    for tap in (0..taps).filter(|_| !one_pass) {
-                        let tap_index = tap as u32;
-                        for (b, started) in started.iter_mut().enumerate().take(tiles) {
-                            let entry = b * taps + tap;
-                            if tables.taps[entry] == 0 {
-                                continue;
-                            }
-                            // SAFETY: entry `entry` holds `mr` row pointers of `row_len`
-                            // elements (input rows or the zero row); tile `b`'s accumulator
-                            // slice holds `mr` rows of ACC_COLS.
-                            unsafe {
-                                let rows = tables.rows.as_ptr().add(entry * mr);
-                                let acc = acc.as_mut_ptr().add(b * tile_acc);
-                                gemm.accumulate(rows, &tap_index, 1, group, acc, *started);
-                            }
-                            *started = true;
-                        }
-                    }
-                    for (b, &started) in started.iter().enumerate().take(tiles) {
-                        let tile = &mut acc[b * tile_acc..(b + 1) * tile_acc];
-                        if !started {
-                            tile.fill(0.0);
-                        }
+                    for b in 0..tiles {
+                        let tile = &acc[b * tile_acc..(b + 1) * tile_acc];
                         let start = block + b * mr;
                         let m_valid = mr.min(block_end - start);
                         let mut out_rows = [std::ptr::null_mut(); MAX_MR];
@@ -301,34 +272,41 @@ impl Job<'_> {
         });
     }
 
-    /// Fills table entries from `entry0` on with the input rows of output positions
-    /// `start .. start + m_valid` for every tap (the zero row for padding and unused rows).
-    /// Unless `compact`, entry `entry0 + tap` belongs to `tap` and `tables.taps` flags whether
-    /// it has any real row; when `compact`, only taps with a real row get an entry, with their
-    /// index in `tables.taps`. Returns the number of entries with a real row.
-    #[allow(clippy::too_many_arguments)]
-    fn fill_tile<E>(
+    /// Element offsets of every kernel tap `(kx, ky, kz)` from a position's base row in the
+    /// padded input, into `tables.rows`, with the tap indices `0 ..` in `tables.taps`.
+    fn tap_offsets(&self, row_len: usize, tables: &mut Tables) {
+        let [_, d1, d2] = self.in_dims;
+        let [k0, k1, k2] = self.spec.kernel;
+        let mut tap = 0;
+        for kx in 0..k0 {
+            for ky in 0..k1 {
+                for kz in 0..k2 {
+                    tables.rows[tap] = ((kx * d1 + ky) * d2 + kz) * row_len;
+                    tables.taps[tap] = tap as u32;
+                    tap += 1;
+                }
+            }
+        }
+    }
+
+    /// Base row addresses (tap `(0, 0, 0)` in the padded input) of output positions
+    /// `start .. start + m_valid`; rows beyond `m_valid` repeat the last valid one, so every
+    /// row the microkernel reads is real input (their results are never stored).
+    fn tile_bases<E>(
         &self,
-        tables: &mut Tables,
-        entry0: usize,
-        mr: usize,
+        input: &[E],
+        row_len: usize,
         start: usize,
         m_valid: usize,
-        TileRows {
-            input,
-            row_len,
-            zero,
-        }: TileRows<'_, E>,
-        compact: bool,
-    ) -> usize {
-        let spec = self.spec;
+        bases: &mut [usize],
+    ) {
         let [o1, o2] = [self.out_dims[1], self.out_dims[2]];
-        let mut origin = [[0_isize; 3]; MAX_MR];
+        let [s0, s1, s2] = self.spec.stride;
+        let [_, d1, d2] = self.in_dims;
         let mut o = [start / (o1 * o2), (start / o2) % o1, start % o2];
-        for origin in origin.iter_mut().take(m_valid) {
-            *origin = std::array::from_fn(|a| {
-                (o[a] * spec.stride[a]) as isize - spec.padding[a] as isize
-            });
+        for base in bases.iter_mut().take(m_valid) {
+            let index = ((o[0] * s0) * d1 + o[1] * s1) * d2 + o[2] * s2;
+            *base = input[index * row_len..].as_ptr() as usize;
             o[2] += 1;
             if o[2] == o2 {
                 o[2] = 0;
@@ -339,42 +317,9 @@ impl Job<'_> {
                 }
             }
         }
-        let [d0, d1, d2] = self.in_dims.map(|d| d as isize);
-        let [k0, k1, k2] = spec.kernel;
-        let mut entry = entry0;
-        let mut tap = 0;
-        let mut real = 0;
-        for kx in 0..k0 as isize {
-            for ky in 0..k1 as isize {
-                for kz in 0..k2 as isize {
-                    let rows = &mut tables.rows[entry * mr..(entry + 1) * mr];
-                    let mut any = false;
-                    for (m, slot) in rows.iter_mut().enumerate() {
-                        let mut row = zero;
-                        if m < m_valid {
-                            let [x, y, z] =
-                                [origin[m][0] + kx, origin[m][1] + ky, origin[m][2] + kz];
-                            if (0..d0).contains(&x) && (0..d1).contains(&y) && (0..d2).contains(&z)
-                            {
-                                let index = ((x * d1 + y) * d2 + z) as usize;
-                                row = input[index * row_len..].as_ptr();
-                                any = true;
-                            }
-                        }
-                        *slot = row as usize;
-                    }
-                    real += usize::from(any);
-                    if compact {
-                        tables.taps[entry] = tap;
-                        entry += usize::from(any);
-                    } else {
-                        tables.taps[entry] = u32::from(any);
-                        entry += 1;
-                    }
-                    tap += 1;
-                }
-            }
+        let last = bases[m_valid - 1];
+        for base in bases.iter_mut().skip(m_valid) {
+            *base = last;
         }
-        real
     }
 }

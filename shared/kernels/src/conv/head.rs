@@ -8,7 +8,7 @@ use super::direct::{SharedPtr, TARGET_TASKS};
 use super::error::{ConvError, check_isa, check_len};
 use super::micro::{MAX_MR, Micro, MicroArgs, bf16_kernel, f32_kernel};
 use super::pack::{PANEL, PanelData, Panels, WeightDtype, bias_or_zeros};
-use super::tile::{Tables, with_tables};
+use super::tile::{NO_OFFSET, Tables, with_tables};
 use crate::Isa;
 
 /// The most classes a head supports (labels are `u8`).
@@ -185,6 +185,7 @@ impl ArgmaxHead {
                 for panel in (0..self.panels.count).step_by(kernel.max_panels) {
                     let args = MicroArgs {
                         rows: tables.rows.as_ptr().cast::<*const E>(),
+                        offsets: NO_OFFSET.as_ptr(),
                         taps: tables.taps.as_ptr(),
                         ntaps: 1,
                         k: rows.row_len,

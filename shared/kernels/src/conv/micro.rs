@@ -12,9 +12,11 @@ pub(crate) const ACC_COLS: usize = 2 * PANEL;
 /// What one microkernel call reads and writes. `E` is the element of both operands: `f32`, or
 /// `u32` holding a pair of bf16 values (low half = even channel).
 pub(crate) struct MicroArgs<E> {
-    /// Row pointers, `[ntaps][mr]`: row `m` of tap entry `i` is `*rows.add(i * mr + m)`, each
-    /// valid for `k` elements.
+    /// Base pointers of the `mr` rows: row `m` of tap entry `i` is
+    /// `(*rows.add(m)).add(*offsets.add(i))`, valid for `k` elements.
     pub rows: *const *const E,
+    /// Element offset of each tap entry from the row bases.
+    pub offsets: *const usize,
     /// Tap index of each entry (selects the weights `b + tap * k * PANEL`).
     pub taps: *const u32,
     /// Number of tap entries.
@@ -58,7 +60,8 @@ impl<E> Micro<E> {
     ///
     /// # Safety
     /// Every pointer in `args` must be valid as documented on [`MicroArgs`], with `args.rows`
-    /// holding `ntaps * self.mr` pointers and `1 <= args.panels <= self.max_panels`.
+    /// holding `self.mr` base pointers, `args.offsets` and `args.taps` `ntaps` entries, and
+    /// `1 <= args.panels <= self.max_panels`.
     pub unsafe fn run(&self, args: &MicroArgs<E>) {
         // SAFETY: forwarded contract; the function was chosen for an ISA the CPU supports.
         unsafe { (self.run)(args) }
@@ -125,7 +128,7 @@ unsafe fn f32_scalar(a: &MicroArgs<f32>) {
             let tap = *a.taps.add(i) as usize;
             let b = a.b.add(tap * a.k * PANEL);
             for (m, acc_row) in acc.iter_mut().enumerate() {
-                let row = *a.rows.add(i * MR + m);
+                let row = (*a.rows.add(m)).add(*a.offsets.add(i));
                 for kk in 0..a.k {
                     let x = *row.add(kk);
                     let w = std::slice::from_raw_parts(b.add(kk * PANEL), PANEL);
@@ -168,7 +171,7 @@ unsafe fn bf16_scalar(a: &MicroArgs<u32>) {
             let tap = *a.taps.add(i) as usize;
             let b = a.b.add(tap * a.k * PANEL);
             for (m, acc_row) in acc.iter_mut().enumerate() {
-                let row = *a.rows.add(i * MR + m);
+                let row = (*a.rows.add(m)).add(*a.offsets.add(i));
                 for kk in 0..a.k {
                     let (x_lo, x_hi) = bf16_pair(*row.add(kk));
                     let w = std::slice::from_raw_parts(b.add(kk * PANEL), PANEL);
@@ -226,7 +229,7 @@ mod x86 {
             for i in 0..a.ntaps {
                 let mut rows = [std::ptr::null::<f32>(); MR];
                 for (m, row) in rows.iter_mut().enumerate() {
-                    *row = *a.rows.add(i * MR + m);
+                    *row = (*a.rows.add(m)).add(*a.offsets.add(i));
                 }
                 let b = a.b.add(*a.taps.add(i) as usize * a.k * PANEL);
                 for kk in 0..a.k {
@@ -269,7 +272,7 @@ mod x86 {
             for i in 0..a.ntaps {
                 let mut rows = [std::ptr::null::<f32>(); MR];
                 for (m, row) in rows.iter_mut().enumerate() {
-                    *row = *a.rows.add(i * MR + m);
+                    *row = (*a.rows.add(m)).add(*a.offsets.add(i));
                 }
                 let b = a.b.add(*a.taps.add(i) as usize * a.k * PANEL);
                 for kk in 0..a.k {
@@ -326,7 +329,7 @@ mod x86 {
             for i in 0..a.ntaps {
                 let mut rows = [std::ptr::null::<u32>(); MR];
                 for (m, row) in rows.iter_mut().enumerate() {
-                    *row = *a.rows.add(i * MR + m);
+                    *row = (*a.rows.add(m)).add(*a.offsets.add(i));
                 }
                 let b = a.b.add(*a.taps.add(i) as usize * a.k * PANEL);
                 for kk in 0..a.k {

@@ -1,4 +1,5 @@
-//! Channels-last convolutions: conv2d, conv3d, x2 transposed conv and a fused 1x1 + argmax head.
+//! Channels-last convolutions: conv2d, conv3d, x2 transposed conv and fused argmax heads (1x1,
+//! and transposed conv with kernel = stride).
 //!
 //! # Layouts
 //! - **conv3d** activations are `[X][Y][Z][C]` (row-major, `Z` the fastest spatial axis, channels
@@ -8,7 +9,8 @@
 //!   with `X = 1` and a kernel depth of 1, so both share one implementation.
 //! - Weights come in PyTorch's layout and are packed once ([`Conv::new`]):
 //!   `Conv3d` `[Cout][Cin][kX][kY][kZ]`, `Conv2d` `[Cout][Cin][kH][kW]`,
-//!   `ConvTranspose3d` `[Cin][Cout][kX][kY][kZ]`, the head `[n_classes][C]` (or `[n][C][1][1][1]`).
+//!   `ConvTranspose3d` `[Cin][Cout][kX][kY][kZ]`, the head `[n_classes][C]` (or `[n][C][1][1][1]`),
+//!   the transposed head `[C][n_classes][fX][fY][fZ]` ([`TransposedArgmaxHead`]).
 //!
 //! # Packing
 //! Output channels are cut into panels of [`PANEL`] (16) channels. An f32 panel stores, for each
@@ -20,18 +22,23 @@
 //!
 //! # Computation (implicit GEMM, brgemm style)
 //! An output tile is `MR` consecutive output positions (flattened, so tiles may span rows) times
-//! one or two panels. For each kernel tap the tile gathers `MR` input row pointers (a shared zero
-//! row stands in for padding; taps where every row is padding are skipped) and the microkernel
-//! accumulates `Cin` rank-1 updates in registers: 12 x 32 (AVX-512, f32 FMA or bf16
-//! `vdpbf16ps`), 6 x 16 (AVX2 + FMA), 4 x 16 (scalar). Direct convs work on blocks of 4 tiles
-//! tap by tap (accumulators parked in an L1 tile between taps), so each tap's weight slice is
-//! reused from L1 by 48 positions. No im2col is ever materialised. The epilogue (bias, optional
+//! one or two panels. A direct conv reads a zero-padded copy of its input (the halo written
+//! while the bf16 path converts the input anyway; f32 copies only when padding is non-zero), so
+//! the input row of output position `m` and kernel tap `t` is always `base[m] + offset[t]`: no
+//! bounds checks and no per-tap pointer tables. The microkernel accumulates `Cin` rank-1
+//! updates per tap in registers: 12 x 32 (AVX-512, f32 FMA or bf16 `vdpbf16ps`), 6 x 16
+//! (AVX2 + FMA), 4 x 16 (scalar). When a tile's weights (all taps) are small, the tile runs
+//! every tap in one microkernel call; otherwise direct convs work on blocks of 4 tiles tap by
+//! tap (accumulators parked in an L1 tile between taps), so each tap's weight slice is reused
+//! from L1 by 48 positions. No im2col is ever materialised. The epilogue (bias, optional
 //! residual, activation) runs on the tile while it is in L1.
 //!
 //! The bf16 path converts the f32 input once per call into a bf16 copy held by the caller's
 //! [`ConvWorkspace`] (grown once, reused), with `Cin` padded to even; the result is f32. bf16
 //! weights on a path without `avx512_bf16` run a portable scalar bf16 kernel with the same
-//! rounding of inputs (correct, slow).
+//! rounding of inputs (correct, slow). The fused heads ([`ArgmaxHead`], and
+//! [`TransposedArgmaxHead`] for a kernel = stride transposed conv, voxels on the vector lanes)
+//! never store logits.
 //!
 //! # Threading and determinism
 //! Work is split with rayon into chunks of output tiles whose size depends only on the problem
@@ -63,9 +70,12 @@ mod error;
 mod head;
 mod micro;
 mod pack;
+mod padded;
 mod spec;
 mod tile;
 mod transpose;
+mod transposed_head;
+mod transposed_head_micro;
 
 pub use bf16::ConvWorkspace;
 pub use direct::Conv;
@@ -75,3 +85,4 @@ pub use head::ArgmaxHead;
 pub use pack::{BatchNorm, PANEL, WeightDtype, fold_batch_norm};
 pub use spec::ConvSpec;
 pub use transpose::ConvTranspose;
+pub use transposed_head::TransposedArgmaxHead;

@@ -8,12 +8,15 @@ use super::micro::{ACC_COLS, MAX_MR, Micro, MicroArgs};
 use super::pack::{PANEL, Panels};
 use crate::Isa;
 
-/// Per-thread tile tables: row pointers (`[tap entry][mr]`, as addresses) and tap indices.
+/// Per-thread tile tables: row pointers or tap offsets (as `usize`) and tap indices.
 #[derive(Default)]
 pub(crate) struct Tables {
     pub rows: Vec<usize>,
     pub taps: Vec<u32>,
 }
+
+/// The tap offset of a single tap entry whose row pointers are the rows themselves.
+pub(crate) static NO_OFFSET: [usize; 1] = [0];
 
 thread_local! {
     static TABLES: RefCell<Tables> = RefCell::new(Tables::default());
@@ -79,17 +82,19 @@ impl<'a, E> TileGemm<'a, E> {
             .map(move |first| (first, step.min(count - first)))
     }
 
-    /// Accumulates `ntaps` tap entries (row pointers at `rows`, `[ntaps][mr]`, tap indices at
-    /// `taps`) for the panel group `(first, panels)` into `acc` (`[mr][ACC_COLS]`), starting
-    /// from zero or, when `accumulate`, from what `acc` holds.
+    /// Accumulates `ntaps` tap entries (row `m` of entry `i` at `rows[m] + offsets[i]`
+    /// elements, tap indices at `taps`) for the panel group `(first, panels)` into `acc`
+    /// (`[mr][ACC_COLS]`), starting from zero or, when `accumulate`, from what `acc` holds.
     ///
     /// # Safety
-    /// `rows` must hold `ntaps * kernel.mr` pointers each valid for `k` elements, `taps`
-    /// `ntaps` tap indices below `panels.taps`, and `acc` `kernel.mr` rows of `ACC_COLS`.
+    /// `rows` must hold `kernel.mr` base pointers and `offsets` `ntaps` offsets such that every
+    /// row of every entry is valid for `k` elements, `taps` `ntaps` tap indices below
+    /// `panels.taps`, and `acc` `kernel.mr` rows of `ACC_COLS`.
     #[allow(clippy::too_many_arguments)]
     pub unsafe fn accumulate(
         &self,
         rows: *const usize,
+        offsets: *const usize,
         taps: *const u32,
         ntaps: usize,
         (first, panels): (usize, usize),
@@ -98,6 +103,7 @@ impl<'a, E> TileGemm<'a, E> {
     ) {
         let args = MicroArgs {
             rows: rows.cast::<*const E>(),
+            offsets,
             taps,
             ntaps,
             k: self.k,
@@ -141,17 +147,17 @@ impl<'a, E> TileGemm<'a, E> {
         unsafe { store_tile(self.isa, acc, ACC_COLS, &out) };
     }
 
-    /// Computes one tile over the first `ntaps` tap entries in `tables` for every panel and
-    /// stores rows `0 .. m_valid` through the epilogue into `out_rows` / `residual`.
+    /// Computes one tile of the single tap entry in `tables` (`kernel.mr` row pointers, tap
+    /// index `tables.taps[0]`) for every panel and stores rows `0 .. m_valid` through the
+    /// epilogue into `out_rows` / `residual`.
     ///
     /// # Safety
-    /// `tables` must hold `ntaps` valid entries of `kernel.mr` row pointers, each valid for `k`
-    /// elements; the output / residual row pointers must be valid for all `panels.cols`
-    /// columns, and output rows must not overlap.
+    /// `tables` must hold `kernel.mr` row pointers, each valid for `k` elements; the output /
+    /// residual row pointers must be valid for all `panels.cols` columns, and output rows must
+    /// not overlap.
     pub unsafe fn tile(
         &self,
         tables: &Tables,
-        ntaps: usize,
         out_rows: [*mut f32; MAX_MR],
         residual: Option<([*const f32; MAX_MR], ResidualAt)>,
         m_valid: usize,
@@ -161,7 +167,8 @@ impl<'a, E> TileGemm<'a, E> {
             // SAFETY: the caller's contract covers the rows; `acc` holds MAX_MR x ACC_COLS.
             unsafe {
                 let (rows, taps) = (tables.rows.as_ptr(), tables.taps.as_ptr());
-                self.accumulate(rows, taps, ntaps, group, acc.as_mut_ptr(), false);
+                let offsets = NO_OFFSET.as_ptr();
+                self.accumulate(rows, offsets, taps, 1, group, acc.as_mut_ptr(), false);
                 self.store(acc.as_ptr(), group, out_rows, residual, m_valid);
             }
         }

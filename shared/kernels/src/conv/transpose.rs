@@ -279,7 +279,7 @@ impl ConvTranspose {
                         let res = residual.map(|(_, at)| (res_rows, at));
                         // SAFETY: one tap entry of `mr` input rows (or the zero row) of
                         // `row_len` elements; output rows are distinct voxels of this chunk.
-                        unsafe { gemm.tile(tables, 1, rows, res, m_valid) };
+                        unsafe { gemm.tile(tables, rows, res, m_valid) };
                     }
                 }
             }

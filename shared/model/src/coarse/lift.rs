@@ -117,11 +117,16 @@ pub fn lift(
                 let col = ((u + 0.5) / level.stride - 0.5) as f32;
                 let row = ((v + 0.5) / level.stride - 0.5) as f32;
                 let taps = bilinear_taps(row, col, level.rows, level.cols);
-                for (ch, out) in o.iter_mut().enumerate() {
-                    let f =
-                        |(r, c): (usize, usize)| level.data[(r * level.cols + c) * channels + ch];
-                    let sample = (taps.w[0] * f(taps.at[0]) + taps.w[1] * f(taps.at[1]))
-                        + (taps.w[2] * f(taps.at[2]) + taps.w[3] * f(taps.at[3]));
+                let [p0, p1, p2, p3] = taps.at.map(|(r, c)| {
+                    let start = (r * level.cols + c) * channels;
+                    &level.data[start..start + channels]
+                });
+                let [w0, w1, w2, w3] = taps.w;
+                // Channel slices zipped so the loop vectorises; the arithmetic (and its
+                // order) is the reference's, per channel.
+                let pixels = p0.iter().zip(p1).zip(p2.iter().zip(p3));
+                for (out, ((&f0, &f1), (&f2, &f3))) in o.iter_mut().zip(pixels) {
+                    let sample = (w0 * f0 + w1 * f1) + (w2 * f2 + w3 * f3);
                     if l == 0 {
                         *out = sample;
                     } else {

@@ -2,6 +2,7 @@
 //! FLoSP lifting into a 3D grid, a two-level 3D encoder-decoder, and a transposed-conv label head
 //! with the argmax fused.
 
+mod head;
 mod lift;
 mod preprocess;
 
@@ -12,7 +13,8 @@ pub use lift::{Projected, project, project_into};
 pub use preprocess::{IMAGENET_MEAN, IMAGENET_STD, adapt_projection, normalise_image};
 
 use crate::ModelConfig;
-use crate::nn::{Conv, ConvTranspose, ForwardError, Loader, TransposedHead, grow};
+use crate::nn::{Conv, ConvTranspose, ForwardError, Loader, grow};
+use head::LabelHead;
 
 /// One backbone level: an optional stride-2 conv, then residual blocks `(conv1, conv2)`.
 struct Level {
@@ -32,7 +34,7 @@ pub struct CoarsePredictor {
     enc1: Conv,
     up: ConvTranspose,
     dec0: Conv,
-    head: TransposedHead,
+    head: LabelHead,
     scratch: Scratch,
 }
 
@@ -47,7 +49,6 @@ struct Scratch {
     e0: Vec<f32>,
     projected: Projected,
     level_dims: Vec<[usize; 3]>,
-    tap_labels: Vec<u8>,
     conv: ConvWorkspace,
 }
 
@@ -111,7 +112,7 @@ impl CoarsePredictor {
             enc1: weights.conv("coarse.unet.enc1", conv3d(u1, u1, 1), relu)?,
             up: weights.conv_transpose("coarse.unet.up", 2, relu)?,
             dec0: weights.conv("coarse.unet.dec0", conv3d(u0, u0, 1), relu)?,
-            head: weights.transposed_head("coarse.head", cfg.coarse_factor())?,
+            head: LabelHead::new(weights, "coarse.head", cfg.coarse_factor())?,
             scratch: Scratch::default(),
         })
     }
@@ -236,13 +237,7 @@ impl CoarsePredictor {
         let dec = grow(&mut s.a, lvox * u0);
         self.dec0
             .forward(isa, &s.c[..lvox * u0], ldims, None, dec, &mut s.conv)?;
-        self.head.forward(
-            isa,
-            &s.a[..lvox * u0],
-            ldims,
-            labels,
-            &mut s.tap_labels,
-            &mut s.conv,
-        )
+        self.head
+            .forward(isa, &s.a[..lvox * u0], ldims, labels, &mut s.conv)
     }
 }
