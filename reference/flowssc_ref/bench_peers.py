@@ -22,6 +22,8 @@ Rows (what each compares; see reference/README.md):
 - vae_encoder local, full prediction: flowssc only (the frame's full coarse prediction).
 - dit_step: one DiT evaluation (t = 0, d = 1); flowssc's one-step sampler (with its noise).
 - vae_decoder: normalised latent to labels (argmax in every graph, so the work is equal).
+- torch f32 sdpa (encoder rows only): the reference's encoder with its attention through
+  `F.scaled_dot_product_attention` (what a tuned PyTorch port would use), same outputs.
 Outputs are checked on the same run: label agreement with the PyTorch f32 result, and max abs
 error of the latents and the DiT velocity (ONNX Runtime, bf16 autocast).
 """
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -42,7 +45,7 @@ from .config import REPO, Config
 from .peer_graphs import TorchStages, export_graphs, ort_sessions
 
 STAGES = ["coarse", "vae_encoder_global", "vae_encoder_local", "vae_encoder_local_full", "dit_step", "vae_decoder"]
-PEERS = ["flowssc f32", "flowssc bf16", "torch f32", "torch bf16", "onnxruntime f32"]
+PEERS = ["flowssc f32", "flowssc bf16", "torch f32", "torch bf16", "onnxruntime f32", "torch f32 sdpa"]
 # flowssc run kind -> (its stage key in the timings JSON -> our row).
 FLOWSSC_ROWS = {
     "image": {"coarse": "coarse", "vae_encoder": "vae_encoder_local_full", "dit_step": "dit_step", "vae_decoder": "vae_decoder"},
@@ -90,7 +93,7 @@ def measure(threads: int, a, torch_stages: TorchStages, graphs: dict, flowssc: F
     """One thread count: every stage of every peer, `a.runs` rounds. Returns (rows, errors)."""
     torch.set_num_threads(threads)
     calls = {stage: {} for stage in STAGES}
-    for peer, fns in (("torch f32", torch_stages.calls(False)), ("torch bf16", torch_stages.calls(True)), ("onnxruntime f32", ort_sessions(graphs, threads))):
+    for peer, fns in (("torch f32", torch_stages.calls(False)), ("torch bf16", torch_stages.calls(True)), ("onnxruntime f32", ort_sessions(graphs, threads)), ("torch f32 sdpa", torch_stages.sdpa_calls())):
         for stage, fn in fns.items():
             calls[stage][peer] = fn
     errors = {}
@@ -208,10 +211,13 @@ def main(argv: list[str] | None = None) -> dict:
     }
     print(json.dumps({"inputs": inputs, "checks": checks}, indent=1))
     result = {"config": cfg_name, "weights": str(weights), "runs": a.runs, "warmup": a.warmup, "seed": a.seed, "inputs": inputs, "checks": checks, "stages": STAGES, "peers": PEERS, "threads": {}, "errors": {}}
+    result["loadavg_1min"] = {}
     for t in threads:
+        before = os.getloadavg()[0]
         rows, errors = measure(t, a, torch_stages, graphs, flowssc)
+        load = result["loadavg_1min"][str(t)] = [before, os.getloadavg()[0]]
         result["threads"][str(t)], result["errors"][str(t)] = rows, errors
-        print(f"\n{cfg_name}, {t} thread(s), median of {a.runs}: wall ms (ratio to flowssc of the same dtype)\n{table(rows, 'wall_ms')}")
+        print(f"\n{cfg_name}, {t} thread(s), median of {a.runs}, load average {load[0]:.1f} -> {load[1]:.1f}: wall ms (ratio to flowssc of the same dtype)\n{table(rows, 'wall_ms')}")
         print(f"on-CPU ms, all threads (ratio)\n{table(rows, 'cpu_ms')}")
         for what, err in errors.items():
             print(f"  not run: {what}: {err}")

@@ -3,10 +3,12 @@ sessions, and the output checks that prove every peer did the same work as flows
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .coarse import preprocess
@@ -15,6 +17,33 @@ from .config import Config
 from .export_onnx import CoarseGraph, DecoderGraph, DitGraph, EncoderGraph
 from .model import FlowSSC
 from .noise import canvas_noise
+from .vae import CrossAttention
+
+
+def _sdpa_attention(self: CrossAttention, xq: torch.Tensor, ctx: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """CrossAttention.forward through `F.scaled_dot_product_attention` (PyTorch's fused CPU
+    kernel, no [heads, Nq, Nt] logits in memory); rows without any key give 0 as in the reference."""
+    nq, dim = xq.shape
+    dh = dim // self.heads
+    q = self.to_q(xq).reshape(nq, self.heads, dh).transpose(0, 1)
+    k = self.to_k(ctx).reshape(-1, self.heads, dh).transpose(0, 1)
+    v = self.to_v(ctx).reshape(-1, self.heads, dh).transpose(0, 1)
+    attn = F.scaled_dot_product_attention(q[None], k[None], v[None], attn_mask=None if mask is None else mask[None, None])
+    attn = torch.nan_to_num(attn[0], nan=0.0)
+    if mask is not None:
+        attn = attn * mask.any(dim=1)[None, :, None]
+    return self.to_out(attn.transpose(0, 1).reshape(nq, dim))
+
+
+@contextmanager
+def sdpa_attention():
+    """The VAE encoder's attention through SDPA while inside (the DiT has its own class)."""
+    original = CrossAttention.forward
+    CrossAttention.forward = _sdpa_attention
+    try:
+        yield
+    finally:
+        CrossAttention.forward = original
 
 
 class Labels(nn.Module):
@@ -68,6 +97,15 @@ class TorchStages:
             "vae_decoder": wrap(lambda: m.vae.decode(self.z)),
         }
 
+    def sdpa_calls(self) -> dict:
+        """The two encoder rows with the attention through SDPA (f32, inference mode)."""
+
+        def run(model):
+            with torch.inference_mode(), sdpa_attention():
+                return model.vae.encode(self.labels)
+
+        return {"vae_encoder_global": lambda: run(self.models["global"]), "vae_encoder_local": lambda: run(self.models["local"])}
+
     def chain(self, mode: str, bf16: bool) -> dict:
         """Thinned grid -> latent -> one sampler step -> labels, in PyTorch."""
         m = self.models["local"]
@@ -100,6 +138,7 @@ class TorchStages:
             scale = float(np.abs(ref["z"]).max())
             c = {"latent max abs (scale)": scale, "velocity max abs (scale)": float(np.abs(ref["v"]).max()), "torch bf16 labels vs torch f32": agree(bf["labels"], ref["labels"])}
             c["torch bf16 latent max abs error"] = float(np.abs(bf["z"] - ref["z"]).max())
+            c["torch sdpa latent max abs error"] = _try(lambda: float(np.abs(self.sdpa_calls()[f"vae_encoder_{mode}"]().numpy() - ref["z"]).max()))
             for dtype, got in ours.items():
                 c[f"flowssc {dtype} labels vs torch f32"] = agree(got[f"thin-{mode}"], ref["labels"])
             c.update(_try(lambda: self.ort_chain(runs, mode, ref), key="onnxruntime"))

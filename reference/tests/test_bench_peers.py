@@ -135,7 +135,9 @@ class TinyEndToEndTest(unittest.TestCase):
         self.assertEqual(res["errors"], {"1": {}})
         rows = res["threads"]["1"]
         for stage in bench_peers.STAGES:
-            peers = bench_peers.PEERS if stage != "vae_encoder_local_full" else ["flowssc f32", "flowssc bf16"]
+            peers = [p for p in bench_peers.PEERS if p != "torch f32 sdpa" or stage in ("vae_encoder_global", "vae_encoder_local")]
+            if stage == "vae_encoder_local_full":
+                peers = ["flowssc f32", "flowssc bf16"]
             self.assertEqual(sorted(rows[stage]), sorted(peers), stage)
             for peer in peers:
                 for key in ("wall_ms_median", "cpu_ms_median"):
@@ -154,6 +156,7 @@ class TinyEndToEndTest(unittest.TestCase):
             self.assertGreaterEqual(c["flowssc bf16 labels vs torch f32"], 0.99, c)
             self.assertGreaterEqual(c["onnxruntime labels vs torch f32"], 0.999, c)
             self.assertLessEqual(c["onnxruntime latent max abs error"], 1e-4 * max(c["latent max abs (scale)"], 1.0), c)
+            self.assertLessEqual(c["torch sdpa latent max abs error"], 1e-4 * max(c["latent max abs (scale)"], 1.0), c)
             self.assertLessEqual(c["onnxruntime velocity max abs error"], 1e-4 * max(c["velocity max abs (scale)"], 1.0), c)
         self.assertEqual(res["inputs"]["thin_every_kth"], 1, "tiny has fewer voxels than --tokens")
         self.assertEqual(res["inputs"]["thin_tokens"], res["inputs"]["coarse_tokens_full"][0])
