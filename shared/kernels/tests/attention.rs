@@ -507,3 +507,46 @@ fn leading_fully_masked_key_blocks_are_skipped_correctly() {
         });
     }
 }
+
+#[test]
+fn scores_jumping_far_above_the_first_blocks_maximum_are_handled() {
+    // Keys of the second block score far higher (up to ~150 in base 2: without the two-pass redo they would overflow f32) than those of the first,
+    // and the third block lower again: rows whose jump exceeds the fused pass's lag take the
+    // two-pass path and move their reference maximum, the others stay fused.
+    let (heads, head_dim, queries, keys) = (2, 16, 2 * QUERY_BLOCK + 5, 3 * KEY_BLOCK + 17);
+    let width = heads * head_dim;
+    let noise = random(keys * width, 31, 0.3);
+    let q: Vec<f32> = (0..queries * width)
+        .map(|i| 0.1 + 1.2 * (i / width) as f32 / queries as f32)
+        .collect();
+    let k: Vec<f32> = (0..keys * width)
+        .map(|i| {
+            let j = i / width;
+            let level = if (KEY_BLOCK..2 * KEY_BLOCK).contains(&j) {
+                20.0
+            } else {
+                0.3
+            };
+            level * (1.0 + noise[i])
+        })
+        .collect();
+    let v = random(keys * width, 32, 1.0);
+    let flags = vec![true; keys];
+    for precision in [Precision::F32, Precision::Bf16] {
+        let attn = Attention::new(heads, head_dim, queries, keys).with_precision(precision);
+        let want = reference(&attn, &q, &k, &v, &flags);
+        for isa in Isa::available() {
+            // Logits near 100 carry f32 rounding of ~1e-5 in the exponent whatever the kernel:
+            // a looser bound, still far below what an overflow (NaN, inf) would give.
+            let tol = Tier::of(isa, precision).tolerance().max(1e-4);
+            let got = run_dense(&attn, isa, &q, &k, &v, KeyMask::All);
+            for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                let err = (*g as f64 - w).abs();
+                assert!(
+                    err <= tol,
+                    "{isa} {precision:?}: out[{i}] = {g}, reference {w}"
+                );
+            }
+        }
+    }
+}

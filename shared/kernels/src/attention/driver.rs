@@ -107,45 +107,67 @@ unsafe fn task<K: Kernel>(
             // Every key of the block is masked: it would add exactly nothing.
             continue;
         }
+        let masked = bias[kb..kb + n].iter().any(|&b| b != 0.0);
         let k_block = &k[kb * l.q_row..][..n * l.q_row];
         let v_block = &v[kb / K::V_KEYS_PER_ROW * l.dh16..][..n / K::V_KEYS_PER_ROW * l.dh16];
         for r0 in (0..rows).step_by(MR) {
             let mr = MR.min(rows - r0);
-            let mut alpha = [0.0f32; MR];
+            let mut alpha = [1.0f32; MR];
+            let mut base = [0.0f32; MR];
+            base[..mr].copy_from_slice(&max[r0..r0 + mr]);
+            let mut sums = [0.0f32; MR];
+            let (q_rows, k_panels) = (q[r0 * l.q_row..].as_ptr(), k_block.as_ptr());
+            let block_bias = bias[kb..].as_ptr();
+            // The fused pass needs every row's reference maximum (finite once a valid key was
+            // seen); it declines when a row's probabilities add up to more than `MAX_BLOCK_SUM`.
             // SAFETY: `q` holds `mr` rows of `q_row` words from `r0`, `k_block` the K panels of
-            // `n` keys, `bias` `n` words from `kb`, `tile` `MR * KEY_BLOCK` words; `n` is a
-            // multiple of 64 and at most KEY_BLOCK.
-            unsafe {
-                K::scores(
-                    q[r0 * l.q_row..].as_ptr(),
-                    l.q_row,
-                    mr,
-                    k_block.as_ptr(),
-                    n,
-                    c,
-                    bias[kb..].as_ptr(),
-                    tile.as_mut_ptr(),
-                );
-            }
-            for (r, a) in alpha.iter_mut().enumerate().take(mr) {
-                let s = tile[r * KEY_BLOCK..][..n].as_mut_ptr();
-                // SAFETY: `s` holds the `n` scores of row `r`.
-                let block_max = unsafe { K::row_max(s, n) };
-                let old = max[r0 + r];
-                let new = old.max(block_max);
-                // Until a valid key is seen the maximum stays -inf: subtract 0 instead, so every
-                // probability (and the old output's weight) is exactly 0, never NaN.
-                let base = if new == f32::NEG_INFINITY { 0.0 } else { new };
-                // The maximum rarely moves after the first blocks: skip the call (2^0 = 1).
-                *a = if old == base {
-                    1.0
-                } else {
-                    (old - base).exp2()
+            // `n` keys, `bias` `n` words, `tile` `MR * KEY_BLOCK` words; `n` is a multiple of 64
+            // and at most KEY_BLOCK.
+            let fused = base[..mr].iter().all(|b| b.is_finite())
+                && unsafe {
+                    K::scores_exp(
+                        q_rows,
+                        l.q_row,
+                        mr,
+                        k_panels,
+                        n,
+                        c,
+                        block_bias,
+                        masked,
+                        &base,
+                        &mut sums,
+                        tile.as_mut_ptr(),
+                    )
                 };
+            if fused {
+                for (total, block_sum) in sum[r0..r0 + mr].iter_mut().zip(sums) {
+                    *total += block_sum;
+                }
+            } else {
                 // SAFETY: as above.
-                let block_sum = unsafe { K::exp_row(s, n, base) };
-                sum[r0 + r] = sum[r0 + r] * *a + block_sum;
-                max[r0 + r] = new;
+                unsafe {
+                    K::scores(
+                        q_rows,
+                        l.q_row,
+                        mr,
+                        k_panels,
+                        n,
+                        c,
+                        block_bias,
+                        tile.as_mut_ptr(),
+                    );
+                }
+                let rows = r0..r0 + mr;
+                // SAFETY: the tile holds the scores of `mr` rows of `n` keys.
+                unsafe {
+                    two_pass::<K>(
+                        &mut tile,
+                        n,
+                        &mut max[rows.clone()],
+                        &mut sum[rows],
+                        &mut alpha,
+                    )
+                };
             }
             // SAFETY: `tile` holds the probabilities of `mr` rows, `v_block` the packed V of `n`
             // keys; output rows `r0..r0 + mr` belong to this task (caller's contract).
@@ -169,5 +191,40 @@ unsafe fn task<K: Kernel>(
         // SAFETY: row `r < rows` of the task's output block (caller's contract).
         let row = unsafe { std::slice::from_raw_parts_mut(o.add(r * o_stride), dh) };
         row.iter_mut().for_each(|x| *x *= inv);
+    }
+}
+
+/// The softmax step of one row group in two passes (block maximum, then probabilities): moves
+/// each row's reference maximum to the block's when that is larger, rescaling the row's running
+/// sum and setting its output weight `alpha`.
+///
+/// # Safety
+/// Rows `0..max.len()` of `tile` (`KEY_BLOCK` words apart) must hold `n` scores each; the CPU
+/// must support `K`.
+unsafe fn two_pass<K: Kernel>(
+    tile: &mut [f32; MR * KEY_BLOCK],
+    n: usize,
+    max: &mut [f32],
+    sum: &mut [f32],
+    alpha: &mut [f32; MR],
+) {
+    for (r, ((m, total), a)) in max.iter_mut().zip(sum).zip(alpha).enumerate() {
+        let s = tile[r * KEY_BLOCK..][..n].as_mut_ptr();
+        // SAFETY: `s` holds the `n` scores of row `r` (contract).
+        let block_max = unsafe { K::row_max(s, n) };
+        let old = *m;
+        let new = old.max(block_max);
+        // Until a valid key is seen the maximum stays -inf: subtract 0 instead, so every
+        // probability (and the old output's weight) is exactly 0, never NaN.
+        let base = if new == f32::NEG_INFINITY { 0.0 } else { new };
+        *a = if old == base {
+            1.0
+        } else {
+            (old - base).exp2()
+        };
+        // SAFETY: as above.
+        let block_sum = unsafe { K::exp_row(s, n, base) };
+        *total = *total * *a + block_sum;
+        *m = new;
     }
 }

@@ -1,5 +1,7 @@
 //! The microkernel interface every dispatch path implements, and the shared `2^x` polynomials.
 
+use super::KEY_BLOCK;
+
 /// Query rows one microkernel call handles (the score tile is `MR x KEY_BLOCK`).
 pub(super) const MR: usize = 6;
 
@@ -20,6 +22,13 @@ pub(super) const EXP2_BF16: [f32; 4] = [1.0, 0.693_368_6, 0.242_217_84, 0.054_59
 
 /// Exponents below this give exactly zero (masked keys have score `-inf`).
 pub(super) const EXP2_FLOOR: f32 = -200.0;
+
+/// The most one row's probabilities of one key block may add up to in the fused pass
+/// ([`Kernel::scores_exp`]), `2^16`: so no probability exceeds it either (they are all positive),
+/// sums over millions of keys and the running output stay far from f32 overflow, and a row's
+/// reference maximum only has to move when a block's scores jump well above it (almost never
+/// after the first block; a false alarm only costs the two-pass redo).
+pub(super) const MAX_BLOCK_SUM: f32 = 65536.0;
 
 /// One dispatch path's microkernels over the packed workspace (see `pack.rs` for the layouts).
 ///
@@ -46,6 +55,44 @@ pub(super) trait Kernel {
         bias: *const f32,
         s: *mut f32,
     );
+
+    /// The fused pass for rows whose reference maximum is already known: writes the
+    /// probabilities `p[r][j] = 2^(c * (q_r . k_j) + bias[j] - base[r])` (in the format `pv`
+    /// reads) and adds each row's sum of them to `sums[r]`. Returns `false`, leaving `sums`
+    /// unchanged, when some row's sum exceeds [`MAX_BLOCK_SUM`] or is NaN (the caller then redoes
+    /// the block with [`Kernel::scores`]). Every `base[r]` (`r < rows`) must be finite; when
+    /// `masked` is false every bias word is 0 (no masked key in the block) and may be skipped.
+    ///
+    /// The default runs [`Kernel::scores`] and [`Kernel::exp_row`] in turn.
+    ///
+    /// # Safety
+    /// As for [`Kernel::scores`].
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn scores_exp(
+        q: *const f32,
+        q_row: usize,
+        rows: usize,
+        k: *const f32,
+        n: usize,
+        c: f32,
+        bias: *const f32,
+        masked: bool,
+        base: &[f32; MR],
+        sums: &mut [f32; MR],
+        s: *mut f32,
+    ) -> bool {
+        let _ = masked;
+        let mut block = [0.0f32; MR];
+        // SAFETY: the caller's contract is that of `scores`; row `r < rows` of the tile holds
+        // `n` scores.
+        unsafe {
+            Self::scores(q, q_row, rows, k, n, c, bias, s);
+            for (r, (&b, total)) in base.iter().zip(&mut block).enumerate().take(rows) {
+                *total = Self::exp_row(s.add(r * KEY_BLOCK), n, b);
+            }
+        }
+        commit_block_sums(rows, &block, sums)
+    }
 
     /// The maximum of `n` scores.
     ///
@@ -76,4 +123,20 @@ pub(super) trait Kernel {
         o: *mut f32,
         o_stride: usize,
     );
+}
+
+/// Adds the first `rows` block sums to `sums` when none exceeds [`MAX_BLOCK_SUM`] or is NaN;
+/// otherwise leaves `sums` unchanged and returns `false`.
+#[inline]
+pub(super) fn commit_block_sums(rows: usize, block: &[f32; MR], sums: &mut [f32; MR]) -> bool {
+    if block[..rows]
+        .iter()
+        .any(|x| x.is_nan() || *x > MAX_BLOCK_SUM)
+    {
+        return false;
+    }
+    for (total, x) in sums.iter_mut().zip(block).take(rows) {
+        *total += x;
+    }
+    true
 }

@@ -7,6 +7,16 @@
 //! are kept in the base-2 domain with `scale * log2(e)` folded into the score, so the exponential is
 //! a cheap `2^x`.
 //!
+//! The maximum a row's probabilities are taken against is a *reference* maximum: the largest score
+//! of the first key block with a valid key, moved only when a later block's probabilities against
+//! it add up to more than `2^16` (its scores jumped well above it). So after the first block a
+//! row group's scores go straight from the dot-product registers through `2^(s - m)` into the tile
+//! in one fused pass (no second pass for the block maximum, no rescaling of the running output); a
+//! block that jumps higher is redone in two passes (block maximum first), moving the reference.
+//! The result is the same softmax (the probabilities and their sum share the factor `2^m`), never
+//! overflows (no probability exceeds `2^16`), and stays deterministic (the reference depends on the
+//! data only).
+//!
 //! # Layouts
 //! Every matrix is a row-major token matrix ([`Tokens`]): row `i` starts at `i * row_stride` and
 //! holds `heads * head_dim` elements, head `h` at columns `h * head_dim .. (h + 1) * head_dim`.

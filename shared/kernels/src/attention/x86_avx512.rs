@@ -4,7 +4,7 @@
 use std::arch::x86_64::*;
 
 use super::KEY_BLOCK;
-use super::kernel::{EXP2_F32, EXP2_FLOOR, Kernel, MR};
+use super::kernel::{EXP2_F32, EXP2_FLOOR, Kernel, MR, commit_block_sums};
 
 /// The AVX-512 f32 path.
 pub(super) struct Avx512;
@@ -82,6 +82,19 @@ pub(super) fn exp2<const D: usize>(x: __m512, coef: &[f32; D]) -> __m512 {
     _mm512_scalef_ps(p, n)
 }
 
+/// `2^x` for finite `x` (no clamp: far below -126 it is still exactly 0, via `vscalefps`).
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(super) fn exp2_finite<const D: usize>(x: __m512, coef: &[f32; D]) -> __m512 {
+    let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(x);
+    let f = _mm512_sub_ps(x, n);
+    let mut p = _mm512_set1_ps(coef[D - 1]);
+    for &c in coef[..D - 1].iter().rev() {
+        p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(c));
+    }
+    _mm512_scalef_ps(p, n)
+}
+
 /// Lane mask of the `width - 16 * (nv - 1)` valid columns of the last of `nv` vectors.
 #[inline]
 pub(super) fn last_mask(width: usize, nv: usize) -> __mmask16 {
@@ -133,20 +146,13 @@ pub(super) unsafe fn store<const R: usize, const NV: usize>(
     }
 }
 
-/// Scores of `R` rows against one group of 64 keys (four 16-key panels).
+/// Dot products of `R` query rows with one group of 64 keys (four 16-key panels).
 ///
 /// # Safety
 /// `Kernel::scores` contract, for one group.
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn scores_group<const R: usize>(
-    q: *const f32,
-    q_row: usize,
-    k: *const f32,
-    c: __m512,
-    bias: *const f32,
-    s: *mut f32,
-) {
+unsafe fn dots<const R: usize>(q: *const f32, q_row: usize, k: *const f32) -> [[__m512; 4]; R] {
     let mut acc = [[_mm512_setzero_ps(); 4]; R];
     let panel = q_row * 16;
     for w in 0..q_row {
@@ -162,6 +168,21 @@ unsafe fn scores_group<const R: usize>(
             }
         }
     }
+    acc
+}
+
+/// Writes the scores `c * dot + bias` of one group (`R` rows of 64 keys).
+///
+/// # Safety
+/// 64 bias words and `R` score rows of at least 64 words.
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(super) unsafe fn store_scores<const R: usize>(
+    acc: &[[__m512; 4]; R],
+    c: __m512,
+    bias: *const f32,
+    s: *mut f32,
+) {
     for (r, row) in acc.iter().enumerate() {
         for (t, a) in row.iter().enumerate() {
             // SAFETY: 64 bias words and `R` score rows of at least 64 words (contract).
@@ -171,6 +192,51 @@ unsafe fn scores_group<const R: usize>(
             }
         }
     }
+}
+
+/// The fused softmax step of one group: turns the dot products `acc` of `R` rows and 64 keys
+/// into `2^(c * dot + bias - base[r])` (polynomial `coef`) and adds them to the row lane sums
+/// `lanes`. Without `MASKED` the bias (all 0) is not read and no exponent is `-inf`.
+///
+/// # Safety
+/// `bias` must hold 64 words when `MASKED`.
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(super) unsafe fn probabilities<const R: usize, const D: usize, const MASKED: bool>(
+    acc: &mut [[__m512; 4]; R],
+    c: __m512,
+    bias: *const f32,
+    base: &[f32; MR],
+    coef: &[f32; D],
+    lanes: &mut [__m512; MR],
+) {
+    let mut bias_v = [_mm512_setzero_ps(); 4];
+    if MASKED {
+        for (t, b) in bias_v.iter_mut().enumerate() {
+            // SAFETY: 64 bias words (contract).
+            *b = unsafe { _mm512_loadu_ps(bias.add(t * 16)) };
+        }
+    }
+    for (r, row) in acc.iter_mut().enumerate() {
+        let neg_base = _mm512_set1_ps(-base[r]);
+        for (a, b) in row.iter_mut().zip(bias_v) {
+            *a = if MASKED {
+                let x = _mm512_fmadd_ps(*a, c, b);
+                exp2(_mm512_add_ps(x, neg_base), coef)
+            } else {
+                exp2_finite(_mm512_fmadd_ps(*a, c, neg_base), coef)
+            };
+            lanes[r] = _mm512_add_ps(lanes[r], *a);
+        }
+    }
+}
+
+/// Reduces the first `rows` lane sums and commits them to `sums` (see [`commit_block_sums`]).
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(super) fn finish_sums(rows: usize, lanes: &[__m512; MR], sums: &mut [f32; MR]) -> bool {
+    let block: [f32; MR] = std::array::from_fn(|r| _mm512_reduce_add_ps(lanes[r]));
+    commit_block_sums(rows, &block, sums)
 }
 
 /// `o = alpha * o + P V` for `R` rows and `NV` vectors of output columns.
@@ -235,6 +301,66 @@ fn exp_row_avx512(s: &mut [f32], base: f32) -> f32 {
     _mm512_reduce_add_ps(total)
 }
 
+/// [`Kernel::scores`] for `R` rows.
+///
+/// # Safety
+/// `Kernel::scores` contract.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f")]
+unsafe fn scores_rows<const R: usize>(
+    q: *const f32,
+    q_row: usize,
+    k: *const f32,
+    n: usize,
+    c: f32,
+    bias: *const f32,
+    s: *mut f32,
+) {
+    let c = _mm512_set1_ps(c);
+    for g in 0..n / 64 {
+        // SAFETY: group `g` covers keys `64 g .. 64 g + 64 <= n` (contract).
+        unsafe {
+            let acc = dots::<R>(q, q_row, k.add(g * 64 * q_row));
+            store_scores::<R>(&acc, c, bias.add(g * 64), s.add(g * 64));
+        }
+    }
+}
+
+/// [`Kernel::scores_exp`] for `R` rows.
+///
+/// # Safety
+/// `Kernel::scores_exp` contract.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f")]
+unsafe fn scores_exp_rows<const R: usize, const MASKED: bool>(
+    q: *const f32,
+    q_row: usize,
+    k: *const f32,
+    n: usize,
+    c: f32,
+    bias: *const f32,
+    base: &[f32; MR],
+    sums: &mut [f32; MR],
+    s: *mut f32,
+) -> bool {
+    let c = _mm512_set1_ps(c);
+    let mut lanes = [_mm512_setzero_ps(); MR];
+    for g in 0..n / 64 {
+        // SAFETY: group `g` covers keys `64 g .. 64 g + 64 <= n` (contract).
+        unsafe {
+            let mut acc = dots::<R>(q, q_row, k.add(g * 64 * q_row));
+            let bias = bias.add(g * 64);
+            probabilities::<R, 6, MASKED>(&mut acc, c, bias, base, &EXP2_F32, &mut lanes);
+            for (r, row) in acc.iter().enumerate() {
+                for (t, p) in row.iter().enumerate() {
+                    _mm512_storeu_ps(s.add(r * KEY_BLOCK + g * 64 + t * 16), *p);
+                }
+            }
+        }
+    }
+    finish_sums(R, &lanes, sums)
+}
+
 impl Kernel for Avx512 {
     const V_KEYS_PER_ROW: usize = 1;
 
@@ -250,11 +376,29 @@ impl Kernel for Avx512 {
     ) {
         // SAFETY: the caller guarantees AVX-512 and the extents; group `g` covers keys
         // `64 g .. 64 g + 64 <= n`.
+        unsafe { with_rows!(rows, R => scores_rows::<R>(q, q_row, k, n, c, bias, s)) }
+    }
+
+    unsafe fn scores_exp(
+        q: *const f32,
+        q_row: usize,
+        rows: usize,
+        k: *const f32,
+        n: usize,
+        c: f32,
+        bias: *const f32,
+        masked: bool,
+        base: &[f32; MR],
+        sums: &mut [f32; MR],
+        s: *mut f32,
+    ) -> bool {
+        // SAFETY: the caller guarantees the CPU features and the extents.
         unsafe {
-            let c = _mm512_set1_ps(c);
-            with_rows!(rows, R => for g in 0..n / 64 {
-                scores_group::<R>(q, q_row, k.add(g * 64 * q_row), c, bias.add(g * 64), s.add(g * 64));
-            })
+            if masked {
+                with_rows!(rows, R => scores_exp_rows::<R, true>(q, q_row, k, n, c, bias, base, sums, s))
+            } else {
+                with_rows!(rows, R => scores_exp_rows::<R, false>(q, q_row, k, n, c, bias, base, sums, s))
+            }
         }
     }
 

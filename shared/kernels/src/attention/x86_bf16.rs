@@ -5,7 +5,10 @@ use std::arch::x86_64::*;
 
 use super::KEY_BLOCK;
 use super::kernel::{EXP2_BF16, Kernel, MR};
-use super::x86_avx512::{exp2, last_mask, load_scaled, store, with_rows, with_vectors};
+use super::x86_avx512::{
+    exp2, finish_sums, last_mask, load_scaled, probabilities, store, store_scores, with_rows,
+    with_vectors,
+};
 
 /// The AVX-512 BF16 path (bf16-pair packed operands).
 pub(super) struct Bf16;
@@ -29,20 +32,14 @@ fn broadcast_pair(word: f32) -> __m512bh {
     unsafe { std::mem::transmute::<__m512, __m512bh>(_mm512_set1_ps(word)) }
 }
 
-/// Scores of `R` rows against one group of 64 keys (four 16-key panels of dimension pairs).
+/// Dot products of `R` query rows with one group of 64 keys (four 16-key panels of dimension
+/// pairs).
 ///
 /// # Safety
 /// `Kernel::scores` contract, for one group.
 #[target_feature(enable = "avx512f,avx512bf16")]
 #[inline]
-unsafe fn scores_group<const R: usize>(
-    q: *const f32,
-    q_row: usize,
-    k: *const f32,
-    c: __m512,
-    bias: *const f32,
-    s: *mut f32,
-) {
+unsafe fn dots<const R: usize>(q: *const f32, q_row: usize, k: *const f32) -> [[__m512; 4]; R] {
     let mut acc = [[_mm512_setzero_ps(); 4]; R];
     let panel = q_row * 16;
     for w in 0..q_row {
@@ -57,15 +54,7 @@ unsafe fn scores_group<const R: usize>(
             }
         }
     }
-    for (r, row) in acc.iter().enumerate() {
-        for (t, a) in row.iter().enumerate() {
-            // SAFETY: 64 bias words and `R` score rows of at least 64 words (contract).
-            unsafe {
-                let x = _mm512_fmadd_ps(*a, c, _mm512_loadu_ps(bias.add(t * 16)));
-                _mm512_storeu_ps(s.add(r * KEY_BLOCK + t * 16), x);
-            }
-        }
-    }
+    acc
 }
 
 /// `o = alpha * o + P V` for `R` rows and `NV` vectors of output columns, over `n / 2` key pairs.
@@ -143,6 +132,71 @@ fn exp_row_bf16(s: &mut [f32], base: f32) -> f32 {
     _mm512_reduce_add_ps(total)
 }
 
+/// [`Kernel::scores`] for `R` rows.
+///
+/// # Safety
+/// `Kernel::scores` contract.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bf16")]
+unsafe fn scores_rows<const R: usize>(
+    q: *const f32,
+    q_row: usize,
+    k: *const f32,
+    n: usize,
+    c: f32,
+    bias: *const f32,
+    s: *mut f32,
+) {
+    let c = _mm512_set1_ps(c);
+    for g in 0..n / 64 {
+        // SAFETY: group `g` covers keys `64 g .. 64 g + 64 <= n` (contract).
+        unsafe {
+            let acc = dots::<R>(q, q_row, k.add(g * 64 * q_row));
+            store_scores::<R>(&acc, c, bias.add(g * 64), s.add(g * 64));
+        }
+    }
+}
+
+/// [`Kernel::scores_exp`] for `R` rows.
+///
+/// # Safety
+/// `Kernel::scores_exp` contract.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bf16")]
+unsafe fn scores_exp_rows<const R: usize, const MASKED: bool>(
+    q: *const f32,
+    q_row: usize,
+    k: *const f32,
+    n: usize,
+    c: f32,
+    bias: *const f32,
+    base: &[f32; MR],
+    sums: &mut [f32; MR],
+    s: *mut f32,
+) -> bool {
+    let c = _mm512_set1_ps(c);
+    let mut lanes = [_mm512_setzero_ps(); MR];
+    for g in 0..n / 64 {
+        // SAFETY: group `g` covers keys `64 g .. 64 g + 64 <= n`, whose 32 probability pair
+        // words go to words `32 g ..` of each row (contract).
+        unsafe {
+            let mut acc = dots::<R>(q, q_row, k.add(g * 64 * q_row));
+            let bias = bias.add(g * 64);
+            probabilities::<R, 4, MASKED>(&mut acc, c, bias, base, &EXP2_BF16, &mut lanes);
+            for (r, p) in acc.iter().enumerate() {
+                let row = s.add(r * KEY_BLOCK + g * 32);
+                let (lo, hi) = (
+                    _mm512_cvtne2ps_pbh(p[1], p[0]),
+                    _mm512_cvtne2ps_pbh(p[3], p[2]),
+                );
+                _mm512_storeu_ps(row, std::mem::transmute::<__m512bh, __m512>(lo));
+                _mm512_storeu_ps(row.add(16), std::mem::transmute::<__m512bh, __m512>(hi));
+            }
+        }
+    }
+    finish_sums(R, &lanes, sums)
+}
+
 impl Kernel for Bf16 {
     const V_KEYS_PER_ROW: usize = 2;
 
@@ -158,11 +212,29 @@ impl Kernel for Bf16 {
     ) {
         // SAFETY: the caller guarantees AVX-512 BF16 and the extents; group `g` covers keys
         // `64 g .. 64 g + 64 <= n`.
+        unsafe { with_rows!(rows, R => scores_rows::<R>(q, q_row, k, n, c, bias, s)) }
+    }
+
+    unsafe fn scores_exp(
+        q: *const f32,
+        q_row: usize,
+        rows: usize,
+        k: *const f32,
+        n: usize,
+        c: f32,
+        bias: *const f32,
+        masked: bool,
+        base: &[f32; MR],
+        sums: &mut [f32; MR],
+        s: *mut f32,
+    ) -> bool {
+        // SAFETY: the caller guarantees the CPU features and the extents.
         unsafe {
-            let c = _mm512_set1_ps(c);
-            with_rows!(rows, R => for g in 0..n / 64 {
-                scores_group::<R>(q, q_row, k.add(g * 64 * q_row), c, bias.add(g * 64), s.add(g * 64));
-            })
+            if masked {
+                with_rows!(rows, R => scores_exp_rows::<R, true>(q, q_row, k, n, c, bias, base, sums, s))
+            } else {
+                with_rows!(rows, R => scores_exp_rows::<R, false>(q, q_row, k, n, c, bias, base, sums, s))
+            }
         }
     }
 

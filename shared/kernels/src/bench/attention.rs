@@ -5,6 +5,9 @@
 //!   projection output `[N, 3 * 768]`.
 //! - Cross-attention of the VecSet-style encoder: 20,480 triplane queries over 100,000 voxel
 //!   tokens, one head of 64.
+//! - The paper encoder's global cross-attention (`encoder`): its 20,480 triplane queries and 8
+//!   heads of 32 over 25,000 voxel tokens (a frame has ~556k; the rate per FLOP is the same and
+//!   the call stays short).
 //!
 //! Work = `4 * Nq * Nk * Dh * H` FLOPs (`Q K^T` and `P V`); the softmax is not counted. f32 cases
 //! compare against the f32 FMA peak, bf16 cases (bf16 inputs, [`Precision::Bf16`]) against the
@@ -87,9 +90,15 @@ impl<T: Element> State<T> {
     }
 }
 
-fn case(name: &'static str, heads: usize, queries: usize, keys: usize, bf16_case: bool) -> Case {
-    let attn = Attention::new(heads, 64, queries, keys);
-    let shape = format!("{name} Nq={queries} Nk={keys} H={heads} Dh=64");
+fn case(
+    name: &'static str,
+    (heads, head_dim): (usize, usize),
+    queries: usize,
+    keys: usize,
+    bf16_case: bool,
+) -> Case {
+    let attn = Attention::new(heads, head_dim, queries, keys);
+    let shape = format!("{name} Nq={queries} Nk={keys} H={heads} Dh={head_dim}");
     if bf16_case {
         let attn = attn.with_precision(Precision::Bf16);
         let init = move || State::<bf16>::new(attn, bf16::from_f32);
@@ -120,9 +129,10 @@ fn case(name: &'static str, heads: usize, queries: usize, keys: usize, bf16_case
 pub fn cases() -> Vec<Case> {
     let mut cases = Vec::new();
     for bf16_case in [false, true] {
-        cases.push(case("self", 12, 1296, 1296, bf16_case));
-        cases.push(case("self", 12, 5184, 5184, bf16_case));
-        cases.push(case("cross", 1, 20_480, 100_000, bf16_case));
+        cases.push(case("self", (12, 64), 1296, 1296, bf16_case));
+        cases.push(case("self", (12, 64), 5184, 5184, bf16_case));
+        cases.push(case("cross", (1, 64), 20_480, 100_000, bf16_case));
+        cases.push(case("encoder", (8, 32), 20_480, 25_000, bf16_case));
     }
     cases
 }
