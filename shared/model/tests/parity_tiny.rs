@@ -230,6 +230,36 @@ fn encoder_matches_the_reference_bf16() {
         AttentionMode::Global,
         "out.coarse_latent",
     );
+    check_encoder(
+        RuntimeDtype::Bf16,
+        AttentionMode::Local,
+        "local.coarse_latent",
+    );
+}
+
+#[test]
+fn local_encoder_gives_identical_bits_on_one_and_two_threads() {
+    let fx = Fixtures::load();
+    for dtype in [RuntimeDtype::F32, RuntimeDtype::Bf16] {
+        let mut cfg = config(dtype);
+        cfg.vae.encoder.attention = AttentionMode::Local;
+        let file = weights(&cfg);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let mut encoder = Encoder::new(&cfg, &Loader::new(&file, dtype)).unwrap();
+                let mut z = vec![0.0f32; cfg.num_queries() * cfg.triplane.channels];
+                encoder
+                    .forward(Isa::active(), fx.u8("out.coarse_labels"), &mut z)
+                    .unwrap();
+                z.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            })
+        };
+        assert_eq!(run(1), run(2), "{dtype:?}");
+    }
 }
 
 fn check_dit(dtype: RuntimeDtype) {

@@ -7,6 +7,7 @@ use flowssc_kernels::gemm::{Activation, Epilogue};
 use flowssc_kernels::ops::{self, Plane, Triplane};
 
 use super::centre;
+use super::upsample_head::UpsampleHead;
 use crate::ModelConfig;
 use crate::nn::{Conv, ConvTranspose, ForwardError, Head, Linear, Loader, grow};
 
@@ -22,6 +23,8 @@ pub struct Decoder {
     convs: Vec<Conv>,
     ups: Vec<ConvTranspose>,
     head: Head,
+    /// The last upsampler and the head as one kernel, for the channel pairs it supports.
+    fused: Option<UpsampleHead>,
     /// Normalised sample points `[S, 3]` when the sample grid differs from the triplane.
     points: Vec<f32>,
     scratch: Scratch,
@@ -53,6 +56,21 @@ impl Decoder {
         let ups = (0..d.ups.len())
             .map(|i| weights.conv_transpose(&format!("{p}.ups.{i}"), 2, ConvActivation::GeluTanh))
             .collect::<Result<Vec<_>, _>>()?;
+        let fused = match d.ups.len() {
+            0 => None,
+            n => {
+                let up = format!("{p}.ups.{}", n - 1);
+                let shape = weights.shape(&format!("{up}.weight"))?;
+                UpsampleHead::new(
+                    shape[0],
+                    shape[1],
+                    &weights.vec(&format!("{up}.weight"))?,
+                    &weights.vec(&format!("{up}.bias"))?,
+                    &weights.vec(&format!("{p}.head.weight"))?,
+                    &weights.vec(&format!("{p}.head.bias"))?,
+                )
+            }
+        };
         let sample = d.sample_size;
         let points = if sample == cfg.triplane.size {
             Vec::new()
@@ -82,6 +100,7 @@ impl Decoder {
             convs,
             ups,
             head: weights.head(&format!("{p}.head"))?,
+            fused,
             points,
             scratch: Scratch::default(),
         })
@@ -90,16 +109,16 @@ impl Decoder {
     /// Decodes the normalised latent `z` (`[Nq, C]`, query order) into class labels
     /// (`[Gx][Gy][Gz]`).
     pub fn forward(&mut self, isa: Isa, z: &[f32], labels: &mut [u8]) -> Result<(), ForwardError> {
-        self.forward_slabbed(isa, z, labels, SLAB_BYTES)
+        self.forward_with(isa, z, labels, Last::Fused)
     }
 
-    /// [`Decoder::forward`] with the fused upsampler + head slabs sized for `slab_bytes`.
-    fn forward_slabbed(
+    /// [`Decoder::forward`] with the last upsampler + head run as `last` says.
+    fn forward_with(
         &mut self,
         isa: Isa,
         z: &[f32],
         labels: &mut [u8],
-        slab_bytes: usize,
+        last_layers: Last,
     ) -> Result<(), ForwardError> {
         let [h, w, d] = self.triplane;
         let c = self.channels;
@@ -200,7 +219,20 @@ impl Decoder {
             dims = out_dims;
             width = out_w;
         }
-        // The last upsampler and the head, fused by x-slabs: the full-resolution features
+        if let (Some(fused), Last::Fused) = (&self.fused, last_layers) {
+            fused.forward(
+                isa,
+                &cur[..dims.iter().product::<usize>() * width],
+                dims,
+                labels,
+            );
+            return Ok(());
+        }
+        let slab_bytes = match last_layers {
+            Last::Slabs(bytes) => bytes,
+            Last::Fused => SLAB_BYTES,
+        };
+        // Otherwise the last upsampler and the head by x-slabs: the full-resolution features
         // (2M voxels x channels, 134-268 MB) never exist, only a cache-sized slab of them. A
         // kernel = stride transposed conv has no overlap, so an input x-slab maps to exactly
         // the output x-rows `[f x0, f x1)`, contiguous in both the features and the labels.
@@ -231,14 +263,25 @@ impl Decoder {
     }
 }
 
-/// Bytes of full-resolution features per fused upsampler + head slab (about L2).
+/// Bytes of full-resolution features per upsampler + head slab (about L2).
 const SLAB_BYTES: usize = 1 << 20;
+
+/// How the decoder runs its last upsampler and head.
+#[derive(Clone, Copy)]
+enum Last {
+    /// The fused kernel when it supports the channels, else slabs of [`SLAB_BYTES`].
+    Fused,
+    /// The transposed-conv and head kernels by x-slabs of about this many feature bytes.
+    #[cfg_attr(not(test), allow(dead_code))]
+    Slabs(usize),
+}
 
 #[cfg(test)]
 mod tests {
     use flowssc_kernels::Isa;
 
-    use super::Decoder;
+    use super::{Decoder, Last};
+    use crate::config::RuntimeDtype;
     use crate::nn::Loader;
     use crate::{ModelConfig, WeightFile};
 
@@ -256,7 +299,7 @@ mod tests {
         let isa = Isa::active();
         let mut whole = vec![0u8; cfg.num_voxels()];
         decoder
-            .forward_slabbed(isa, &z, &mut whole, usize::MAX)
+            .forward_with(isa, &z, &mut whole, Last::Slabs(usize::MAX))
             .unwrap();
         let classes = whole
             .iter()
@@ -273,9 +316,50 @@ mod tests {
         for slab_bytes in [1, 3 * plane] {
             let mut slabbed = vec![255u8; cfg.num_voxels()];
             decoder
-                .forward_slabbed(isa, &z, &mut slabbed, slab_bytes)
+                .forward_with(isa, &z, &mut slabbed, Last::Slabs(slab_bytes))
                 .unwrap();
             assert_eq!(slabbed, whole, "slab of {slab_bytes} bytes");
+        }
+    }
+
+    #[test]
+    fn fused_last_layers_agree_with_the_generic_kernels() {
+        for dtype in [RuntimeDtype::F32, RuntimeDtype::Bf16] {
+            let mut cfg = ModelConfig::preset("tiny").unwrap();
+            cfg.runtime.dtype = dtype;
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("tests/data/tiny_seed0.safetensors");
+            let file = WeightFile::open_validated(&path, &cfg).unwrap();
+            let mut decoder = Decoder::new(&cfg, &Loader::new(&file, dtype)).unwrap();
+            assert!(
+                decoder.fused.is_some(),
+                "tiny's last upsampler (8 -> 8) has a kernel"
+            );
+            let n = cfg.num_queries() * cfg.triplane.channels;
+            let z: Vec<f32> = (0..n)
+                .map(|i| ((i * 7919) % 201) as f32 / 50.0 - 2.0)
+                .collect();
+            let isa = Isa::active();
+            let mut generic = vec![0u8; cfg.num_voxels()];
+            decoder
+                .forward_with(isa, &z, &mut generic, Last::Slabs(usize::MAX))
+                .unwrap();
+            let mut fused = vec![255u8; cfg.num_voxels()];
+            decoder
+                .forward_with(isa, &z, &mut fused, Last::Fused)
+                .unwrap();
+            let agree = fused.iter().zip(&generic).filter(|(a, b)| a == b).count();
+            // f32 weights and activations in the fused kernel; the generic bf16 kernels round
+            // both to bf16.
+            let min = match dtype {
+                RuntimeDtype::F32 => 0.999,
+                RuntimeDtype::Bf16 => 0.99,
+            };
+            assert!(
+                agree as f64 >= min * fused.len() as f64,
+                "{dtype:?}: {agree} of {} labels agree",
+                fused.len()
+            );
         }
     }
 }

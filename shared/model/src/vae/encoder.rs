@@ -6,7 +6,9 @@ use flowssc_kernels::attention::{Attention, KeyMask, Precision, Tokens, TokensMu
 use flowssc_kernels::gemm::{Epilogue, Residual};
 use flowssc_kernels::ops;
 
-use super::{centre, local};
+use super::centre;
+use super::local::{self, Absorbed};
+use super::tokens::{TokenTables, TokenWeights};
 use crate::ModelConfig;
 use crate::config::{AttentionMode, RuntimeDtype};
 use crate::nn::{ForwardError, LayerNorm, Linear, Loader, grow};
@@ -22,7 +24,6 @@ pub struct Encoder {
     point_freqs: usize,
     classes: usize,
     channels: usize,
-    mode: AttentionMode,
     radius: usize,
     precision: Precision,
     /// `q0 = query_embed(fourier) + plane_embed` `[Nq, E]` (weights only).
@@ -40,7 +41,15 @@ pub struct Encoder {
     mean: Linear,
     latent_mean: Vec<f32>,
     latent_std: Vec<f32>,
+    /// The local-window path's token tables and absorbed projections (local mode only).
+    local: Option<LocalParts>,
     scratch: Scratch,
+}
+
+/// What the local-window path precomputes at load (see `local.rs` and `tokens.rs`).
+struct LocalParts {
+    tables: TokenTables,
+    absorbed: Absorbed,
 }
 
 #[derive(Default)]
@@ -78,6 +87,29 @@ impl Encoder {
         norm_q.forward(isa, &q0, &mut normed, nq)?;
         let mut q = vec![0.0; q0.len()];
         to_q.forward(isa, nq, &normed, e.dim, &mut q, e.dim, Epilogue::default())?;
+        let local = match e.attention {
+            AttentionMode::Global => None,
+            AttentionMode::Local => {
+                let token_weights = TokenWeights {
+                    point_weight: &weights.vec(&format!("{p}.point_embed.weight"))?,
+                    point_bias: &weights.vec(&format!("{p}.point_embed.bias"))?,
+                    class_embed: &weights.vec(&format!("{p}.class_embed.weight"))?,
+                    gamma: &weights.vec(&format!("{p}.norm_kv.weight"))?,
+                    beta: &weights.vec(&format!("{p}.norm_kv.bias"))?,
+                };
+                let tables = TokenTables::new(
+                    cfg.grid.size,
+                    e.point_freqs,
+                    cfg.grid.classes,
+                    &token_weights,
+                    EPS,
+                )?;
+                let wk = weights.vec(&format!("{p}.attn.to_k.weight"))?;
+                let wv = weights.vec(&format!("{p}.attn.to_v.weight"))?;
+                let absorbed = Absorbed::new(e.heads, e.dim, &q, &wk, &wv);
+                Some(LocalParts { tables, absorbed })
+            }
+        };
         Ok(Encoder {
             grid: cfg.grid.size,
             triplane: cfg.triplane.size,
@@ -86,7 +118,6 @@ impl Encoder {
             point_freqs: e.point_freqs,
             classes: cfg.grid.classes,
             channels: cfg.triplane.channels,
-            mode: e.attention,
             radius: e.local_radius,
             precision: match cfg.runtime.dtype {
                 RuntimeDtype::F32 => Precision::F32,
@@ -109,6 +140,7 @@ impl Encoder {
             mean: weights.linear(&format!("{p}.mean"), true)?,
             latent_mean: weights.vec("vae.latent_mean")?,
             latent_std: weights.vec("vae.latent_std")?,
+            local,
             scratch: Scratch::default(),
         })
     }
@@ -143,34 +175,24 @@ impl Encoder {
     ) -> Result<usize, ForwardError> {
         let nq = self.num_queries();
         let nt = self.collect_tokens(labels)?;
-        self.token_kv(isa, nt, chunk.max(1))?;
         let e = self.dim;
-        let s = &mut self.scratch;
-        let kv = &s.kv[..nt * 2 * e];
-        let attn = grow(&mut s.attn, nq * e);
-        match self.mode {
-            AttentionMode::Global => {
-                let problem = Attention::new(self.heads, e / self.heads, nq, nt)
-                    .with_precision(self.precision);
-                let workspace = grow(&mut s.workspace, problem.workspace_len(isa));
-                problem
-                    .run(
-                        isa,
-                        Tokens::new(&self.q, e),
-                        Tokens::new(kv, 2 * e),
-                        Tokens::new(&kv[e.min(kv.len())..], 2 * e),
-                        KeyMask::All,
-                        TokensMut::new(attn, e),
-                        workspace,
-                    )
-                    .map_err(ForwardError::attention("vae.encoder.attn"))?;
-            }
-            AttentionMode::Local => {
-                s.windows
-                    .rebuild(self.grid, self.triplane, self.radius, &s.ijk[..nt]);
-                s.windows.attend(self.heads, e, &self.q, kv, attn);
-            }
+        if let Some(local) = &self.local {
+            // Local windows: normalised tokens straight from the tables, absorbed projections.
+            let s = &mut self.scratch;
+            let rows = grow(&mut s.kv, nt * e);
+            local
+                .tables
+                .embed(isa, &s.ijk[..nt], &s.classes[..nt], rows);
+            s.windows
+                .rebuild(self.grid, self.triplane, self.radius, &s.ijk[..nt]);
+            let attn = grow(&mut s.attn, nq * e);
+            s.windows.attend(isa, &local.absorbed, rows, attn);
+        } else {
+            self.token_kv(isa, nt, chunk.max(1))?;
+            self.global_attention(isa, nt)?;
         }
+        let s = &mut self.scratch;
+        let attn = &s.attn[..nq * e];
         // h1 = q0 + to_out(attn)
         let h1 = grow(&mut s.h1, nq * e);
         let residual = Residual::Matrix {
@@ -236,29 +258,69 @@ impl Encoder {
         Ok(nt)
     }
 
-    /// Collects the non-empty voxels (`scratch.points`, `ijk`, `classes`); returns `Nt`.
+    /// `scratch.attn` (`[Nq, E]`): every query over every token (the paper's attention), from
+    /// `scratch.kv` of the `nt` tokens.
+    fn global_attention(&mut self, isa: Isa, nt: usize) -> Result<(), ForwardError> {
+        let (nq, e) = (self.num_queries(), self.dim);
+        let s = &mut self.scratch;
+        let attn = grow(&mut s.attn, nq * e);
+        let kv = &s.kv[..nt * 2 * e];
+        let problem =
+            Attention::new(self.heads, e / self.heads, nq, nt).with_precision(self.precision);
+        let workspace = grow(&mut s.workspace, problem.workspace_len(isa));
+        problem
+            .run(
+                isa,
+                Tokens::new(&self.q, e),
+                Tokens::new(kv, 2 * e),
+                Tokens::new(&kv[e.min(kv.len())..], 2 * e),
+                KeyMask::All,
+                TokensMut::new(attn, e),
+                workspace,
+            )
+            .map_err(ForwardError::attention("vae.encoder.attn"))?;
+        Ok(())
+    }
+
+    /// Collects the non-empty voxels (`scratch.ijk`, `classes`, and for global attention
+    /// `points`) in linear-index order; returns `Nt`. Runs of 8 empty voxels are skipped a
+    /// word at a time.
     fn collect_tokens(&mut self, labels: &[u8]) -> Result<usize, ForwardError> {
         let [gx, gy, gz] = self.grid;
+        let with_points = self.local.is_none();
         let s = &mut self.scratch;
         s.points.clear();
         s.ijk.clear();
         s.classes.clear();
-        for (index, &label) in labels.iter().enumerate() {
-            if label == 0 || label == 255 {
-                continue;
+        for (row_index, row) in labels.chunks_exact(gz.max(1)).enumerate() {
+            let (i, j) = (row_index / gy, row_index % gy);
+            let mut k = 0;
+            while k < gz {
+                if k + 8 <= gz {
+                    let word = u64::from_le_bytes(row[k..k + 8].try_into().unwrap_or([0; 8]));
+                    if word == 0 {
+                        k += 8;
+                        continue;
+                    }
+                }
+                let label = row[k];
+                if label != 0 && label != 255 {
+                    if usize::from(label) >= self.classes {
+                        return Err(ForwardError::Input {
+                            what: "labels",
+                            expected: format!("class indices < {} or 255", self.classes),
+                            found: format!("{label} at voxel {}", row_index * gz + k),
+                        });
+                    }
+                    if with_points {
+                        s.points
+                            .extend([centre(i, gx), centre(j, gy), centre(k, gz)]);
+                    }
+                    s.ijk.push([i as u32, j as u32, k as u32]);
+                    s.classes.push(label);
+                }
+                k += 1;
             }
-            if usize::from(label) >= self.classes {
-                return Err(ForwardError::Input {
-                    what: "labels",
-                    expected: format!("class indices < {} or 255", self.classes),
-                    found: format!("{label} at voxel {index}"),
-                });
-            }
-            let (i, j, k) = (index / (gy * gz), (index / gz) % gy, index % gz);
-            s.points
-                .extend([centre(i, gx), centre(j, gy), centre(k, gz)]);
-            s.ijk.push([i as u32, j as u32, k as u32]);
-            s.classes.push(label);
         }
         Ok(s.classes.len())
     }
@@ -409,6 +471,53 @@ mod tests {
                     .unwrap();
                 assert_eq!(chunked, whole, "{mode:?}, chunks of {chunk} tokens");
             }
+        }
+    }
+
+    #[test]
+    fn token_tables_match_the_fourier_embedding_pipeline() {
+        let mut cfg = ModelConfig::preset("tiny").unwrap();
+        cfg.vae.encoder.attention = AttentionMode::Local;
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/data/tiny_seed0.safetensors");
+        let file = WeightFile::open_validated(&path, &cfg).unwrap();
+        let mut encoder = Encoder::new(&cfg, &Loader::new(&file, cfg.runtime.dtype)).unwrap();
+        let labels: Vec<u8> = (0..cfg.num_voxels())
+            .map(|v| if v % 5 < 2 { (v % 19 + 1) as u8 } else { 0 })
+            .collect();
+        let nt = encoder.collect_tokens(&labels).unwrap();
+        assert_eq!(nt, labels.iter().filter(|&&l| l != 0).count());
+        // The per-token pipeline of the global path: Fourier features, point_embed, LayerNorm.
+        let g = cfg.grid.size;
+        let s = &mut encoder.scratch;
+        s.points = s.ijk[..nt]
+            .iter()
+            .flat_map(|v| [0, 1, 2].map(|a| super::centre(v[a] as usize, g[a])))
+            .collect();
+        let isa = Isa::active();
+        encoder.token_kv(isa, nt, usize::MAX).unwrap();
+        let e = encoder.dim;
+        let want = encoder.scratch.normed[..nt * e].to_vec();
+        let mut ours = vec![f32::NAN; nt * e];
+        let s = &encoder.scratch;
+        let tables = &encoder.local.as_ref().unwrap().tables;
+        tables.embed(isa, &s.ijk[..nt], &s.classes[..nt], &mut ours);
+        let worst = ours
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst <= 1e-4, "max abs difference {worst}");
+        for isa in Isa::ALL.into_iter().filter(|isa| isa.is_supported()) {
+            let mut other = vec![f32::NAN; nt * e];
+            tables.embed(isa, &s.ijk[..nt], &s.classes[..nt], &mut other);
+            assert!(
+                other
+                    .iter()
+                    .zip(&ours)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{isa:?} gives other bits"
+            );
         }
     }
 }

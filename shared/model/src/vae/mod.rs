@@ -4,6 +4,9 @@
 mod decoder;
 mod encoder;
 mod local;
+mod simd;
+mod tokens;
+mod upsample_head;
 
 pub use decoder::Decoder;
 pub use encoder::Encoder;
