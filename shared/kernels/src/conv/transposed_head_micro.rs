@@ -184,8 +184,24 @@ mod x86 {
         }};
     }
 
+    /// The first maximum of two candidates, `a` holding lower class indices than `b`: `b`
+    /// where it is larger or a NaN, unless `a` is a NaN already (ties stay with `a`). This is
+    /// associative, so a tree of it equals the sequential scan.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn first_max(a: (__m512, __m512i), b: (__m512, __m512i)) -> (__m512, __m512i) {
+        let ordered = _mm512_cmp_ps_mask::<_CMP_ORD_Q>(a.0, a.0);
+        let take = _mm512_mask_cmp_ps_mask::<_CMP_NLE_UQ>(ordered, b.0, a.0);
+        (
+            _mm512_mask_mov_ps(a.0, take, b.0),
+            _mm512_mask_mov_epi32(a.1, take, b.1),
+        )
+    }
+
     /// Adds the bias to the chunk's accumulators and folds them into the running first
-    /// maximum, lane by lane (classes at or beyond `a.classes` are skipped).
+    /// maximum, lane by lane: four scans of [`first_max`] (the chunk's quarters, interleaved,
+    /// so their dependency chains overlap) joined in class order. Classes at or beyond
+    /// `a.classes` are skipped.
     ///
     /// # Safety
     /// The CPU must support AVX-512F; `a.bias` must hold `a.classes` floats.
@@ -198,19 +214,25 @@ mod x86 {
         best: &mut __m512,
         index: &mut __m512i,
     ) {
-        for (j, &sum) in acc.iter().enumerate() {
+        let candidate = |j: usize| {
             let class = c0 + j;
-            if class >= a.classes {
-                break;
+            // SAFETY: only called for `class < classes`.
+            let bias = _mm512_set1_ps(unsafe { *a.bias.add(class) });
+            (_mm512_add_ps(acc[j], bias), _mm512_set1_epi32(class as i32))
+        };
+        let none = (_mm512_set1_ps(f32::NEG_INFINITY), _mm512_setzero_si512());
+        let mut scans = [none; 4];
+        let quarter = W / CLASS_ALIGN;
+        for j in 0..quarter {
+            for (q, scan) in scans.iter_mut().enumerate() {
+                if c0 + q * quarter + j < a.classes {
+                    *scan = first_max(*scan, candidate(q * quarter + j));
+                }
             }
-            // SAFETY: `class < classes`.
-            let value = _mm512_add_ps(sum, _mm512_set1_ps(unsafe { *a.bias.add(class) }));
-            // Take `value` where it is larger or unordered, unless the best is a NaN already.
-            let ordered = _mm512_cmp_ps_mask::<_CMP_ORD_Q>(*best, *best);
-            let take = _mm512_mask_cmp_ps_mask::<_CMP_NLE_UQ>(ordered, value, *best);
-            *best = _mm512_mask_mov_ps(*best, take, value);
-            *index = _mm512_mask_mov_epi32(*index, take, _mm512_set1_epi32(class as i32));
         }
+        let [s0, s1, s2, s3] = scans;
+        let chunk = first_max(first_max(s0, s1), first_max(s2, s3));
+        (*best, *index) = first_max((*best, *index), chunk);
     }
 
     /// `W` classes from `c0` of the f32 kernel.

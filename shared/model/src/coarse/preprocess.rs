@@ -20,6 +20,14 @@ pub fn normalise_image(
     out: &mut [f32],
 ) {
     let divisor = (f * f) as f32;
+    // Every u8 value's normalised f32 per channel, computed with the same operations as the
+    // reference, so a table lookup gives the same bits as the arithmetic.
+    let mut table = [[0.0f32; 256]; 3];
+    for (ch, table) in table.iter_mut().enumerate() {
+        for (value, entry) in table.iter_mut().enumerate() {
+            *entry = (value as f32 / 255.0 - IMAGENET_MEAN[ch]) / IMAGENET_STD[ch];
+        }
+    }
     for oy in 0..hi {
         for ox in 0..wi {
             let mut acc = [0.0f32; 3];
@@ -29,8 +37,7 @@ pub fn normalise_image(
                     if y < height && x < width {
                         let px = &rgb[(y * width + x) * 3..][..3];
                         for ch in 0..3 {
-                            acc[ch] +=
-                                (f32::from(px[ch]) / 255.0 - IMAGENET_MEAN[ch]) / IMAGENET_STD[ch];
+                            acc[ch] += table[ch][usize::from(px[ch])];
                         }
                     }
                 }
