@@ -148,9 +148,16 @@ impl Windows {
         let cell = move |v: &[u32; 3], a: usize| v[a] as usize / f[a];
         let [h, w, d] = triplane;
         let [xy, xz, yz] = &mut self.planes;
-        xy.rebuild((h, w), ijk.iter().map(move |v| (cell(v, 0), cell(v, 1))));
-        xz.rebuild((h, d), ijk.iter().map(move |v| (cell(v, 0), cell(v, 2))));
-        yz.rebuild((w, d), ijk.iter().map(move |v| (cell(v, 1), cell(v, 2))));
+        // The planes are independent (each built in token order): one rayon task each.
+        rayon::join(
+            || xy.rebuild((h, w), ijk.iter().map(move |v| (cell(v, 0), cell(v, 1)))),
+            || {
+                rayon::join(
+                    || xz.rebuild((h, d), ijk.iter().map(move |v| (cell(v, 0), cell(v, 2)))),
+                    || yz.rebuild((w, d), ijk.iter().map(move |v| (cell(v, 1), cell(v, 2)))),
+                )
+            },
+        );
         self.radius = radius;
     }
 
