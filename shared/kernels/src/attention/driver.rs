@@ -11,8 +11,8 @@ use crate::Isa;
 /// by all of them.
 pub const QUERY_BLOCK: usize = 96;
 
-/// Keys per block: the score tile of one microkernel call is `6 x KEY_BLOCK` f32 (6 KiB, in L1).
-pub const KEY_BLOCK: usize = 256;
+/// Keys per block: the score tile of one microkernel call is `6 x KEY_BLOCK` f32 (12 KiB, in L1).
+pub const KEY_BLOCK: usize = 512;
 
 /// The output base pointer, shared by tasks that write disjoint elements.
 #[derive(Clone, Copy)]

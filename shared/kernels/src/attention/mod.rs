@@ -1,7 +1,7 @@
 //! Tiled flash-style multi-head attention (online softmax, no full score matrix).
 //!
 //! `out = softmax(scale * Q K^T + mask) V`, per head, computed one tile at a time: a block of query
-//! rows meets one block of [`KEY_BLOCK`] keys, the score tile (a few query rows by 256 keys, in L1)
+//! rows meets one block of [`KEY_BLOCK`] keys, the score tile (a few query rows by 512 keys, in L1)
 //! goes through an online softmax (running maximum and sum of exponentials per query row, the
 //! running output rescaled when the maximum grows), then straight into the `P V` product. Scores
 //! are kept in the base-2 domain with `scale * log2(e)` folded into the score, so the exponential is
