@@ -1,11 +1,13 @@
 //! Benchmark cases of the conv kernels at the model's shapes: the 3-D U-Net's 3x3x3 and 1x1x1
 //! convs on the 128 x 128 x 16 latent grid (64 channels), its x2 transposed conv, a 3x3 conv of
-//! the image backbone and the fused argmax head over the 256 x 256 x 32 output grid.
+//! the image backbone, the fused argmax head over the 256 x 256 x 32 output grid, and the edge
+//! coarse predictor's transposed head (64 x 64 x 8 voxels, 32 channels, x4 to 20 classes).
 
 use super::{Case, PeakKind};
 use crate::Isa;
 use crate::conv::{
-    Activation, ArgmaxHead, Conv, ConvSpec, ConvTranspose, ConvWorkspace, WeightDtype,
+    Activation, ArgmaxHead, Conv, ConvSpec, ConvTranspose, ConvWorkspace, TransposedArgmaxHead,
+    WeightDtype,
 };
 
 /// The latent grid of the 3-D convs, `[X, Y, Z]`.
@@ -70,6 +72,7 @@ pub fn cases() -> Vec<Case> {
             flops,
         ));
         cases.push(head_case(dtype));
+        cases.push(transposed_head_case(dtype));
     }
     cases
 }
@@ -168,6 +171,50 @@ fn head_case(dtype: WeightDtype) -> Case {
     let shape = "256x256x32 voxels C=32 -> 20 classes";
     Case::lazy(
         "argmax-head",
+        label(dtype),
+        shape,
+        flops,
+        peak(dtype),
+        init,
+        run,
+    )
+}
+
+/// The edge coarse head: `ConvTranspose3d` x4 (32 channels -> 20 classes) + argmax from the
+/// 64 x 64 x 8 grid to 256 x 256 x 32 labels.
+fn transposed_head_case(dtype: WeightDtype) -> Case {
+    const DIMS: [usize; 3] = [64, 64, 8];
+    let (channels, classes, factor) = (32, 20, 4);
+    let voxels: usize = DIMS.iter().product();
+    let children = factor * factor * factor;
+    let init = move || {
+        let weights = values(channels * classes * children, 11);
+        let bias = values(classes, 12);
+        let head =
+            TransposedArgmaxHead::new(channels, classes, [factor; 3], &weights, Some(&bias), dtype)
+                .expect("spec");
+        let features = values(voxels * channels, 13);
+        (
+            head,
+            features,
+            vec![0_u8; voxels * children],
+            ConvWorkspace::new(),
+        )
+    };
+    let isa = Isa::active();
+    let run = move |(head, features, labels, workspace): &mut (
+        TransposedArgmaxHead,
+        Vec<f32>,
+        Vec<u8>,
+        ConvWorkspace,
+    )| {
+        head.forward(isa, features, DIMS, labels, workspace)
+            .expect("shapes match");
+    };
+    let flops = 2.0 * (channels * classes * children * voxels) as f64;
+    let shape = "64x64x8 C=32 -> 20 classes x4";
+    Case::lazy(
+        "transposed-argmax-head",
         label(dtype),
         shape,
         flops,
