@@ -441,3 +441,24 @@ fn bad_lengths_and_parameters_are_named() {
         })
     ));
 }
+
+#[test]
+fn wide_inputs_take_the_tap_by_tap_path_and_match_the_reference() {
+    // 305 input channels: a tile's weights (27 taps x 305 channels x 32 columns) exceed what
+    // one microkernel call streams, so blocks of tiles go tap by tap; 60 output positions
+    // span several tiles and blocks, odd channels pad the bf16 pairs.
+    for (stride, cout, residual_at) in [
+        (1, 33, Some(ResidualAt::BeforeActivation)),
+        (2, 17, None),
+        (1, 16, Some(ResidualAt::AfterActivation)),
+    ] {
+        let spec = ConvSpec::conv3d(305, cout, [3; 3], [stride; 3], [1; 3]);
+        check_conv(
+            spec,
+            [3, 4, 5],
+            Activation::Relu,
+            residual_at,
+            77 + cout as u64,
+        );
+    }
+}

@@ -20,9 +20,12 @@ pub(crate) const TARGET_TASKS: usize = 64;
 const BLOCK_TILES: usize = 4;
 
 /// Up to this many bytes of weights per tile (all taps, one panel group), a tile runs all its
-/// taps in one microkernel call instead: the weights stay in L1 anyway, and the accumulators
-/// stay in registers (what small `Cin`, e.g. an RGB stem conv, needs).
-const ONE_PASS_WEIGHT_BYTES: usize = 16 << 10;
+/// taps in one microkernel call: the accumulators stay in registers and the weights stream from
+/// L2 (half of Zen 4's 1 MiB), at a few bytes per `vdpbf16ps` / FMA, which L2 sustains easily.
+/// Measured on the coarse predictors' convs (provisional): 16 KiB -> 512 KiB took the edge
+/// 3x3x3 32 -> 32 convs from 0.66 to 0.87 of the bf16 peak and the paper's 128 -> 128 from
+/// 0.86 to 0.97; beyond it, blocks of tiles go tap by tap with the taps' weights in L1.
+const ONE_PASS_WEIGHT_BYTES: usize = 512 << 10;
 
 /// A convolution with packed weights, folded bias and a fused epilogue.
 #[derive(Clone, Debug)]

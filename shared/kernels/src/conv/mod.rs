@@ -27,10 +27,10 @@
 //! the input row of output position `m` and kernel tap `t` is always `base[m] + offset[t]`: no
 //! bounds checks and no per-tap pointer tables. The microkernel accumulates `Cin` rank-1
 //! updates per tap in registers: 12 x 32 (AVX-512, f32 FMA or bf16 `vdpbf16ps`), 6 x 16
-//! (AVX2 + FMA), 4 x 16 (scalar). When a tile's weights (all taps) are small, the tile runs
-//! every tap in one microkernel call; otherwise direct convs work on blocks of 4 tiles tap by
-//! tap (accumulators parked in an L1 tile between taps), so each tap's weight slice is reused
-//! from L1 by 48 positions. No im2col is ever materialised. The epilogue (bias, optional
+//! (AVX2 + FMA), 4 x 16 (scalar). When a tile's weights (all taps, up to 512 KiB: they stream
+//! from L2) fit, the tile runs every tap in one microkernel call with the accumulators in
+//! registers; otherwise direct convs work on blocks of 4 tiles tap by tap (accumulators parked
+//! in an L1 tile between taps), so each tap's weight slice is reused from L1 by 48 positions. No im2col is ever materialised. The epilogue (bias, optional
 //! residual, activation) runs on the tile while it is in L1.
 //!
 //! The bf16 path converts the f32 input once per call into a bf16 copy held by the caller's
