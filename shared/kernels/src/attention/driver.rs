@@ -9,7 +9,7 @@ use crate::Isa;
 
 /// Query rows per task (a multiple of the microkernel's rows). Each key block is reused from L2
 /// by all of them.
-pub const QUERY_BLOCK: usize = 96;
+pub const QUERY_BLOCK: usize = 192;
 
 /// Keys per block: the score tile of one microkernel call is `6 x KEY_BLOCK` f32 (12 KiB, in L1).
 pub const KEY_BLOCK: usize = 512;
