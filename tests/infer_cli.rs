@@ -152,3 +152,53 @@ fn infer_rejects_a_missing_coarse_prediction_naming_the_file() {
     assert!(stderr.contains("000000.label"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The `.npy` label grid (class indices, `[256][256][32]`) of `path`.
+fn npy_labels(path: &Path) -> Vec<u8> {
+    let bytes = std::fs::read(path).unwrap();
+    let header = flowssc_scene::npy::parse_header(&bytes, path).unwrap();
+    assert_eq!(header.shape, [256, 256, 32], "{}", path.display());
+    bytes[header.data_offset..].to_vec()
+}
+
+#[test]
+fn infer_writes_logits_whose_argmax_is_the_prediction() {
+    let dir = temp_dir("logits");
+    let w = weights(&dir);
+    let (with, without) = (dir.join("with"), dir.join("without"));
+    let frame = ["--max-frames", "1", "--npy"];
+    infer(&w, &with, &[&frame[..], &["--logits"]].concat());
+    infer(&w, &without, &frame);
+    let path = with.join("sequences/08/logits/000000.npy");
+    let bytes = std::fs::read(&path).unwrap();
+    let header = flowssc_scene::npy::parse_header(&bytes, &path).unwrap();
+    // The tiny model's grid is 32 x 32 x 8, 20 classes; float32.
+    assert_eq!(header.shape, [32, 32, 8, 20]);
+    assert_eq!(header.dtype, flowssc_scene::npy::NpyDtype::F32);
+    let logits: Vec<f32> = bytes[header.data_offset..]
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    assert_eq!(logits.len(), 32 * 32 * 8 * 20);
+    assert!(logits.iter().all(|v| v.is_finite()));
+    // Each dataset voxel's label is the argmax (first maximum) of its model voxel's logits
+    // (nearest upsampling by 8 x 8 x 4).
+    let labels = npy_labels(&with.join("sequences/08/predictions/000000.npy"));
+    for (voxel, &label) in labels.iter().enumerate() {
+        let (x, y, z) = (voxel / (256 * 32), voxel / 32 % 256, voxel % 32);
+        let model = ((x / 8) * 32 + y / 8) * 8 + z / 4;
+        let row = &logits[model * 20..][..20];
+        let best = (0..20).fold(0, |b, k| if row[k] > row[b] { k } else { b });
+        assert_eq!(usize::from(label), best, "voxel {voxel}: {row:?}");
+    }
+    // Without --logits the decoder's fused last layer gives (nearly) the same labels.
+    let plain = npy_labels(&without.join("sequences/08/predictions/000000.npy"));
+    let agree = plain.iter().zip(&labels).filter(|(a, b)| a == b).count();
+    assert!(
+        agree as f64 >= 0.999 * labels.len() as f64,
+        "{agree} of {} labels agree",
+        labels.len()
+    );
+    assert!(!without.join("sequences/08/logits").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -73,7 +73,7 @@ impl StageMs {
 }
 
 /// Wall-clock and on-CPU milliseconds of each stage of one frame. The on-CPU time is summed over
-/// every thread of the process (Linux `/proc/self/task/*/schedstat`; 0 where unavailable), so
+/// every thread of the process (`CLOCK_PROCESS_CPUTIME_ID`; 0 where unavailable), so
 /// on a loaded machine `cpu / threads` estimates the wall time the stage would take if it had
 /// its cores to itself.
 #[derive(Debug, Clone, Copy, Default)]
@@ -124,18 +124,19 @@ impl Stamp {
     }
 }
 
-/// Nanoseconds on CPU of every live thread of this process (first field of each thread's
-/// `schedstat`), 0 where the kernel does not expose it.
+/// Nanoseconds on CPU of every thread of this process (`CLOCK_PROCESS_CPUTIME_ID`: exact, not
+/// rounded to scheduler ticks like `/proc/*/schedstat` of a running thread), 0 if unavailable.
 fn process_cpu_ns() -> u64 {
-    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
-        return 0;
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
     };
-    tasks
-        .filter_map(|task| {
-            let text = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
-            text.split_whitespace().next()?.parse::<u64>().ok()
-        })
-        .sum()
+    // SAFETY: `ts` is a valid, writable timespec for the duration of the call.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// One frame's outputs, borrowed from the engine's reusable grids (valid until the next
@@ -145,6 +146,9 @@ pub struct FrameOutput<'a> {
     pub coarse: &'a LabelGrid,
     /// Refined labels at the dataset grid.
     pub refined: &'a LabelGrid,
+    /// The refined labels' class logits at the model grid, `[Gx][Gy][Gz][classes]`
+    /// ([`Engine::keep_logits`]; `None` otherwise).
+    pub logits: Option<&'a [f32]>,
     /// Non-empty coarse voxels the encoder attended to.
     pub tokens: usize,
     /// Stage timings.
@@ -166,6 +170,8 @@ pub struct Engine {
     coarse_labels: LabelGrid,
     refined_labels: LabelGrid,
     latent: Vec<f32>,
+    /// The decoder's logits, `[Gx][Gy][Gz][classes]`; empty unless [`Engine::keep_logits`].
+    logits: Vec<f32>,
 }
 
 /// The weights file to use: the given one, or deterministic random weights (seed 0) written
@@ -210,7 +216,19 @@ impl Engine {
             coarse_labels: LabelGrid::empty_full(),
             refined_labels: LabelGrid::empty_full(),
             latent: vec![0.0; cfg.num_queries() * cfg.triplane.channels],
+            logits: Vec::new(),
         })
+    }
+
+    /// Whether [`Engine::run`] also returns the refined labels' class logits (the decoder then
+    /// skips its fused last-layer kernel; the buffer, voxels x classes f32, is allocated here
+    /// once).
+    pub fn keep_logits(&mut self, keep: bool) {
+        self.logits = if keep {
+            vec![0.0; self.cfg.num_voxels() * self.decoder.classes()]
+        } else {
+            Vec::new()
+        };
     }
 
     /// The model config.
@@ -272,8 +290,13 @@ impl Engine {
         } else {
             &mut self.model_refined[..]
         };
-        self.decoder
-            .forward(self.isa, &self.latent, model_refined)?;
+        if self.logits.is_empty() {
+            self.decoder
+                .forward(self.isa, &self.latent, model_refined)?;
+        } else {
+            self.decoder
+                .forward_logits(self.isa, &self.latent, model_refined, &mut self.logits)?;
+        }
         if !direct {
             to_dataset_grid_into(&self.model_refined, grid, &mut self.refined_labels)?;
         }
@@ -288,6 +311,7 @@ impl Engine {
         Ok(FrameOutput {
             coarse: &self.coarse_labels,
             refined: &self.refined_labels,
+            logits: (!self.logits.is_empty()).then_some(&self.logits[..]),
             tokens,
             times: StageTimes {
                 wall: pick(|s| s.0),

@@ -394,3 +394,66 @@ fn one_and_two_threads_give_identical_bits() {
     };
     assert_eq!(run(1), run(2));
 }
+
+/// The decoder's logits on the reference's coarse latent (`decoder.coarse_logits`, voxel-major
+/// `[Gx][Gy][Gz][classes]`), and its labels are their argmax.
+fn check_decoder_logits(dtype: RuntimeDtype) {
+    let fx = Fixtures::load();
+    let cfg = config(dtype);
+    let file = weights(&cfg);
+    let mut decoder = Decoder::new(&cfg, &Loader::new(&file, dtype)).unwrap();
+    let (tol, _) = tolerances(dtype);
+    let mut labels = vec![0u8; cfg.num_voxels()];
+    let mut logits = vec![0.0f32; cfg.num_voxels() * cfg.grid.classes];
+    decoder
+        .forward_logits(
+            Isa::active(),
+            fx.f32("out.coarse_latent"),
+            &mut labels,
+            &mut logits,
+        )
+        .unwrap();
+    assert_close(
+        "decoder.coarse_logits",
+        &logits,
+        fx.f32("decoder.coarse_logits"),
+        tol,
+    );
+    for (voxel, (row, &label)) in logits
+        .chunks_exact(cfg.grid.classes)
+        .zip(&labels)
+        .enumerate()
+    {
+        let best = row
+            .iter()
+            .enumerate()
+            .fold(0, |best, (k, &v)| if v > row[best] { k } else { best });
+        assert_eq!(usize::from(label), best, "voxel {voxel}: {row:?}");
+    }
+    let mut fused = vec![0u8; cfg.num_voxels()];
+    decoder
+        .forward(Isa::active(), fx.f32("out.coarse_latent"), &mut fused)
+        .unwrap();
+    assert_labels("forward vs forward_logits", &fused, &labels, 0.99);
+    let mut short = vec![0.0f32; logits.len() - 1];
+    let err = decoder
+        .forward_logits(
+            Isa::active(),
+            fx.f32("out.coarse_latent"),
+            &mut labels,
+            &mut short,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("logits"), "{err}");
+}
+
+#[test]
+fn decoder_logits_match_the_reference_f32() {
+    check_decoder_logits(RuntimeDtype::F32);
+}
+
+#[test]
+fn decoder_logits_match_the_reference_bf16() {
+    check_decoder_logits(RuntimeDtype::Bf16);
+}

@@ -335,24 +335,8 @@ pub fn encode_grid(
     origin: &Path,
 ) -> Result<Vec<u8>> {
     let dims = grid.dims();
-    let dict = format!(
-        "{{'descr': '{}', 'fortran_order': False, 'shape': ({}, {}, {}), }}",
-        dtype.descr(),
-        dims.nx,
-        dims.ny,
-        dims.nz
-    );
-    // Pad with spaces so that magic + version + length + dict + '\n' is a multiple of 64.
-    let unpadded = MAGIC.len() + 2 + 2 + dict.len() + 1;
-    let header_len = dict.len() + 1 + (64 - unpadded % 64) % 64;
-    let mut out = Vec::with_capacity(10 + header_len + dims.len() * dtype.size());
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&[1, 0]);
-    let header_len_u16 = u16::try_from(header_len).expect("header of three dims fits 64 KiB");
-    out.extend_from_slice(&header_len_u16.to_le_bytes());
-    out.extend_from_slice(dict.as_bytes());
-    out.resize(10 + header_len - 1, b' ');
-    out.push(b'\n');
+    let mut out = npy_header(dtype.descr(), &[dims.nx, dims.ny, dims.nz]);
+    out.reserve(dims.len() * dtype.size());
     for (voxel, &class) in grid.as_slice().iter().enumerate() {
         let value: u16 = match encoding {
             LabelEncoding::ClassIndices if labels::is_class_value(class) => u16::from(class),
@@ -382,6 +366,53 @@ pub fn encode_grid(
         }
     }
     Ok(out)
+}
+
+/// The version-1.0 `.npy` header numpy writes for a C-order array of `descr` and `shape`:
+/// magic, version, length, the dict padded with spaces and a newline to a multiple of 64 bytes.
+fn npy_header(descr: &str, shape: &[usize]) -> Vec<u8> {
+    let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
+    let shape = match dims.as_slice() {
+        [one] => format!("({one},)"),
+        _ => format!("({})", dims.join(", ")),
+    };
+    let dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
+    let unpadded = MAGIC.len() + 2 + 2 + dict.len() + 1;
+    let header_len = dict.len() + 1 + (64 - unpadded % 64) % 64;
+    let mut out = Vec::with_capacity(10 + header_len);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&[1, 0]);
+    let header_len_u16 = u16::try_from(header_len).expect("a header of a few dims fits 64 KiB");
+    out.extend_from_slice(&header_len_u16.to_le_bytes());
+    out.extend_from_slice(dict.as_bytes());
+    out.resize(10 + header_len - 1, b' ');
+    out.push(b'\n');
+    out
+}
+
+/// Encodes `values` as a version-1.0 little-endian `float32` `.npy` of `shape` (C order), the
+/// bytes `np.save` writes for it; `shape`'s product must be `values.len()`.
+pub fn encode_f32_array(shape: &[usize], values: &[f32], origin: &Path) -> Result<Vec<u8>> {
+    let len: usize = shape.iter().product();
+    if len != values.len() {
+        return Err(SceneError::format(
+            origin,
+            "shape",
+            format!("{len} values for shape {shape:?}"),
+            format!("{} values", values.len()),
+        ));
+    }
+    let mut out = npy_header(NpyDtype::F32.descr(), shape);
+    out.reserve(values.len() * 4);
+    for v in values {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    Ok(out)
+}
+
+/// Writes `values` of `shape` as a `float32` `.npy` file (see [`encode_f32_array`]).
+pub fn write_f32_array(path: &Path, shape: &[usize], values: &[f32]) -> Result<()> {
+    write_file(path, &encode_f32_array(shape, values, path)?)
 }
 
 fn bad_class(origin: &Path, voxel: usize, class: u8) -> SceneError {

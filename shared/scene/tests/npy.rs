@@ -201,3 +201,25 @@ proptest! {
         let _ = decode_grid(&bytes, DIMS, LabelEncoding::OriginalIds, p());
     }
 }
+
+#[test]
+fn float32_arrays_encode_like_numpy() {
+    // `np.save(f, np.arange(120, dtype='<f4').reshape(2, 3, 4, 5) / 8)`: header
+    // `(2, 3, 4, 5)`, data from byte 128; and a flat `(7,)` array.
+    let values: Vec<f32> = (0..120).map(|i| i as f32 / 8.0).collect();
+    let bytes = encode_f32_array(&[2, 3, 4, 5], &values, p()).unwrap();
+    assert_eq!(bytes, f32_file(&values, "(2, 3, 4, 5)"));
+    assert_eq!(bytes.len(), 128 + 120 * 4);
+    let header = parse_header(&bytes, p()).unwrap();
+    assert_eq!(header.shape, [2, 3, 4, 5]);
+    assert_eq!((header.dtype, header.data_offset), (NpyDtype::F32, 128));
+    let flat = encode_f32_array(&[7], &values[..7], p()).unwrap();
+    assert_eq!(flat, f32_file(&values[..7], "(7,)"));
+    let wrong = encode_f32_array(&[2, 3], &values, p())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        wrong.contains("grid.npy") && wrong.contains("6 values") && wrong.contains("120"),
+        "{wrong}"
+    );
+}

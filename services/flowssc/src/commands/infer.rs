@@ -10,7 +10,7 @@ use flowssc_scene::Calib;
 use flowssc_scene::coarse::{LabelEncoding, read_prediction};
 use flowssc_scene::image_io::read_png;
 use flowssc_scene::kitti::{KittiRoot, list_frames};
-use flowssc_scene::npy::{NpyDtype, write_grid};
+use flowssc_scene::npy::{NpyDtype, write_f32_array, write_grid};
 use flowssc_scene::voxel_io::write_label;
 
 use crate::commands::infer_timings::{FrameTimings, TimingsReport, mean_of, write_report};
@@ -50,6 +50,11 @@ pub struct InferArgs {
     /// Also write `NNNNNN.npy` (uint8 class indices) next to each `.label`.
     #[arg(long)]
     pub npy: bool,
+    /// Also write the refined labels' class logits (float32 `.npy` of shape `[Gx, Gy, Gz, 20]` at
+    /// the model grid, the labels being their argmax) to `OUT/sequences/SS/logits/NNNNNN.npy`.
+    /// 168 MB per frame at 256 x 256 x 32; the decoder runs without its fused last layer.
+    #[arg(long)]
+    pub logits: bool,
     /// Also write the coarse labels to `OUT/sequences/SS/coarse/NNNNNN.label`.
     #[arg(long)]
     pub write_coarse: bool,
@@ -94,6 +99,7 @@ pub fn run(args: InferArgs) -> anyhow::Result<()> {
 fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyhow::Result<()> {
     let steps = args.steps.unwrap_or(cfg.sampler.default_steps);
     let mut engine = Engine::new(cfg, weights)?;
+    engine.keep_logits(args.logits);
     let data = KittiRoot::new(&args.data);
     let out = KittiRoot::new(&args.out);
     let sequences = data.list_sequences()?;
@@ -144,6 +150,14 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
                     NpyDtype::U8,
                     LabelEncoding::ClassIndices,
                 )?;
+            }
+            if let Some(logits) = result.logits {
+                let [gx, gy, gz] = cfg.grid.size;
+                let path = out
+                    .sequence_dir(seq)
+                    .join("logits")
+                    .join(format!("{frame}.npy"));
+                write_f32_array(&path, &[gx, gy, gz, logits.len() / (gx * gy * gz)], logits)?;
             }
             if args.png {
                 let png_path = out

@@ -190,9 +190,26 @@ impl Head {
         labels: &mut [u8],
         workspace: &mut ConvWorkspace,
     ) -> Result<(), ForwardError> {
+        self.forward_logits(isa, features, labels, None, workspace)
+    }
+
+    /// [`Head::forward`], also writing every row's logits (`[rows][classes]`) when asked.
+    pub fn forward_logits(
+        &self,
+        isa: Isa,
+        features: &[f32],
+        labels: &mut [u8],
+        logits: Option<&mut [f32]>,
+        workspace: &mut ConvWorkspace,
+    ) -> Result<(), ForwardError> {
         self.head
-            .forward(isa, features, labels, None, workspace)
+            .forward(isa, features, labels, logits, workspace)
             .map_err(ForwardError::conv(&self.name))
+    }
+
+    /// Number of classes.
+    pub fn classes(&self) -> usize {
+        self.head.classes()
     }
 }
 

@@ -109,15 +109,43 @@ impl Decoder {
     /// Decodes the normalised latent `z` (`[Nq, C]`, query order) into class labels
     /// (`[Gx][Gy][Gz]`).
     pub fn forward(&mut self, isa: Isa, z: &[f32], labels: &mut [u8]) -> Result<(), ForwardError> {
-        self.forward_with(isa, z, labels, Last::Fused)
+        self.forward_with(isa, z, labels, None, Last::Fused)
     }
 
-    /// [`Decoder::forward`] with the last upsampler + head run as `last` says.
+    /// [`Decoder::forward`] that also writes the class logits, `[Gx][Gy][Gz][classes]` (the
+    /// labels are their argmax, ties to the lowest class). Slower than `forward`: the fused
+    /// last-layer kernel, which never stores logits, is not used.
+    pub fn forward_logits(
+        &mut self,
+        isa: Isa,
+        z: &[f32],
+        labels: &mut [u8],
+        logits: &mut [f32],
+    ) -> Result<(), ForwardError> {
+        let want = labels.len() * self.head.classes();
+        if logits.len() != want {
+            return Err(ForwardError::Input {
+                what: "decoder logits",
+                expected: format!("{want} values (voxels x classes)"),
+                found: format!("{}", logits.len()),
+            });
+        }
+        self.forward_with(isa, z, labels, Some(logits), Last::Slabs(SLAB_BYTES))
+    }
+
+    /// Number of classes of the logits.
+    pub fn classes(&self) -> usize {
+        self.head.classes()
+    }
+
+    /// [`Decoder::forward`] with the last upsampler + head run as `last` says, writing the
+    /// logits too when given (always on the slab path).
     fn forward_with(
         &mut self,
         isa: Isa,
         z: &[f32],
         labels: &mut [u8],
+        mut logits: Option<&mut [f32]>,
         last_layers: Last,
     ) -> Result<(), ForwardError> {
         let [h, w, d] = self.triplane;
@@ -204,9 +232,13 @@ impl Decoder {
         }
         let Some((last, earlier)) = self.ups.split_last() else {
             let voxels: usize = dims.iter().product();
-            return self
-                .head
-                .forward(isa, &cur[..voxels * width], labels, &mut s.conv);
+            return self.head.forward_logits(
+                isa,
+                &cur[..voxels * width],
+                labels,
+                logits,
+                &mut s.conv,
+            );
         };
         for up in earlier {
             let out_dims = up.output_dims(dims);
@@ -219,7 +251,7 @@ impl Decoder {
             dims = out_dims;
             width = out_w;
         }
-        if let (Some(fused), Last::Fused) = (&self.fused, last_layers) {
+        if let (Some(fused), Last::Fused, None) = (&self.fused, last_layers, &logits) {
             fused.forward(
                 isa,
                 &cur[..dims.iter().product::<usize>() * width],
@@ -252,10 +284,15 @@ impl Decoder {
                 features,
                 &mut s.conv,
             )?;
-            self.head.forward(
+            let classes = self.head.classes();
+            let slab_logits = logits
+                .as_deref_mut()
+                .map(|l| &mut l[x0 * out_plane * classes..(x0 + xs) * out_plane * classes]);
+            self.head.forward_logits(
                 isa,
                 features,
                 &mut labels[x0 * out_plane..(x0 + xs) * out_plane],
+                slab_logits,
                 &mut s.conv,
             )?;
         }
@@ -272,7 +309,6 @@ enum Last {
     /// The fused kernel when it supports the channels, else slabs of [`SLAB_BYTES`].
     Fused,
     /// The transposed-conv and head kernels by x-slabs of about this many feature bytes.
-    #[cfg_attr(not(test), allow(dead_code))]
     Slabs(usize),
 }
 
@@ -299,7 +335,7 @@ mod tests {
         let isa = Isa::active();
         let mut whole = vec![0u8; cfg.num_voxels()];
         decoder
-            .forward_with(isa, &z, &mut whole, Last::Slabs(usize::MAX))
+            .forward_with(isa, &z, &mut whole, None, Last::Slabs(usize::MAX))
             .unwrap();
         let classes = whole
             .iter()
@@ -316,7 +352,7 @@ mod tests {
         for slab_bytes in [1, 3 * plane] {
             let mut slabbed = vec![255u8; cfg.num_voxels()];
             decoder
-                .forward_with(isa, &z, &mut slabbed, Last::Slabs(slab_bytes))
+                .forward_with(isa, &z, &mut slabbed, None, Last::Slabs(slab_bytes))
                 .unwrap();
             assert_eq!(slabbed, whole, "slab of {slab_bytes} bytes");
         }
@@ -342,11 +378,11 @@ mod tests {
             let isa = Isa::active();
             let mut generic = vec![0u8; cfg.num_voxels()];
             decoder
-                .forward_with(isa, &z, &mut generic, Last::Slabs(usize::MAX))
+                .forward_with(isa, &z, &mut generic, None, Last::Slabs(usize::MAX))
                 .unwrap();
             let mut fused = vec![255u8; cfg.num_voxels()];
             decoder
-                .forward_with(isa, &z, &mut fused, Last::Fused)
+                .forward_with(isa, &z, &mut fused, None, Last::Fused)
                 .unwrap();
             let agree = fused.iter().zip(&generic).filter(|(a, b)| a == b).count();
             // f32 weights and activations in the fused kernel; the generic bf16 kernels round
