@@ -4,7 +4,7 @@ use flowssc_kernels::conv::{self, Activation as ConvActivation, ConvSpec};
 use flowssc_kernels::gemm::{PackedWeights, WeightDtype};
 
 use super::ForwardError;
-use super::layers::{Conv, ConvTranspose, Head, LayerNorm, Linear, TransposedHead};
+use super::layers::{Conv, ConvTranspose, Head, LayerNorm, Linear};
 use crate::WeightFile;
 use crate::config::RuntimeDtype;
 
@@ -140,35 +140,5 @@ impl<'a> Loader<'a> {
         )
         .map_err(ForwardError::conv(prefix))?;
         Ok(Head::new(prefix, head))
-    }
-
-    /// A `nn.ConvTranspose3d` label head (kernel = stride = `factor`, `[C, K, f, f, f]`) with
-    /// the argmax fused: one 1x1 head per child offset.
-    pub fn transposed_head(
-        &self,
-        prefix: &str,
-        factor: usize,
-    ) -> Result<TransposedHead, ForwardError> {
-        let w = format!("{prefix}.weight");
-        let shape = self.shape(&w)?;
-        let (channels, classes) = (shape[0], shape[1]);
-        let weight = self.vec(&w)?;
-        let bias = self.vec(&format!("{prefix}.bias"))?;
-        let taps = factor * factor * factor;
-        let mut heads = Vec::with_capacity(taps);
-        for tap in 0..taps {
-            // Head weight [K][C] of this child offset: w[c][k][tap].
-            let mut per_tap = vec![0.0f32; classes * channels];
-            for k in 0..classes {
-                for c in 0..channels {
-                    per_tap[k * channels + c] = weight[(c * classes + k) * taps + tap];
-                }
-            }
-            let head =
-                conv::ArgmaxHead::new(channels, classes, &per_tap, Some(&bias), self.conv_dtype())
-                    .map_err(ForwardError::conv(prefix))?;
-            heads.push(head);
-        }
-        Ok(TransposedHead::new(prefix, factor, heads))
     }
 }

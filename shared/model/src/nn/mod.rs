@@ -8,6 +8,6 @@ mod loader;
 mod scratch;
 
 pub use error::ForwardError;
-pub use layers::{Conv, ConvTranspose, Head, LayerNorm, Linear, TransposedHead};
+pub use layers::{Conv, ConvTranspose, Head, LayerNorm, Linear};
 pub use loader::Loader;
 pub use scratch::grow;
