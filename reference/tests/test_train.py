@@ -452,3 +452,21 @@ def test_evidence_table_scores_every_row_with_flowssc_eval(trained_run, tmp_path
         m.add(pred, read_target(fr.seq_dir / "voxels", fr.frame))
     assert abs(m.result()["miou"] - ev["rows"]["degraded ground truth (input)"]["miou"]) < 1e-9
     assert "| VAE reconstruction |" in (out / "evidence.md").read_text()
+    card = tmp_path / "MODEL_CARD.md"
+    res = run_cli([PY, "-m", "flowssc_ref.train", "card", str(trained_run), "--weights", str(w), "--evidence", str(out / "evidence.json"), "--out", str(card), "--command", "python -m flowssc_ref.train all ..."])
+    assert res.returncode == 0, res.stderr
+    text = card.read_text()
+    assert "# flowssc `tiny` weights" in text and "| coarse | 40 |" in text and "| VAE reconstruction |" in text
+
+
+def test_init_starts_from_exported_weights(trained_run, tmp_path):
+    w = tmp_path / "w.safetensors"
+    assert run_cli([PY, "-m", "flowssc_ref.train", "export", str(trained_run), "--out", str(w), "--dtype", "f32"]).returncode == 0
+    out = tmp_path / "again"
+    assert run_cli(train_cmd("coarse", out, "--steps", "1", "--set", f"init={json.dumps(str(w))}", "--set", "lr=1e-12", "--set", "warmup=1")).returncode == 0
+    a = torch.load(out / "coarse" / "checkpoint.pt", weights_only=False)["model"]
+    from safetensors.torch import load_file
+
+    b = load_file(str(w))
+    for k, v in a.items():
+        assert torch.allclose(v, b[f"coarse.{k}"], atol=1e-6), k

@@ -1,6 +1,6 @@
 """`python -m flowssc_ref.train STAGE --config CONFIG --data ROOT --out RUN_DIR [options]`.
 
-STAGE: coarse, vae, latents, dit, all (the four in order), export, evidence, plot. Options come from, in
+STAGE: coarse, vae, latents, dit, all (the four in order), export, evidence, card, plot. Options come from, in
 increasing priority: the built-in defaults, the `[common]` and `[STAGE]` tables of `--recipe`
 (a TOML file, e.g. reference/recipes/edge-cpu.toml), and the command line (`--set key=value`
 or the named flags). The resolved settings of each stage go to RUN_DIR/STAGE/settings.json.
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -31,7 +30,7 @@ DEFAULTS = {
     "common": {
         "seed": 0, "threads": 0, "workers": 1, "device": "cpu", "autocast": "off", "batch": 1, "accum": 1,
         "log_every": 10, "checkpoint_every": 50, "val_every": 0, "val_frames": 4, "grad_clip": 1.0,
-        "lr_floor": 0.01, "train_seqs": None, "val_seqs": None,
+        "lr_floor": 0.01, "train_seqs": None, "val_seqs": None, "init": None,
     },
     "coarse": {"steps": 200, "lr": 3e-4, "warmup": 20, "weight_decay": 0.01, "augment": 2, "crop": 1.0,
                "lambda_ce": 1.0, "lambda_sem": 1.0, "lambda_geo": 1.0},
@@ -225,6 +224,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", default="1,2,4", help="sampler step counts to score (first one also for the universal row)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--flowssc", help="flowssc binary (default: $FLOWSSC_BIN or the release build)")
+    p = sub.add_parser("card", help="write the model card of exported weights")
+    p.add_argument("run", help="run directory")
+    p.add_argument("--weights", required=True)
+    p.add_argument("--evidence", required=True, help="evidence.json of `evidence`")
+    p.add_argument("--out", required=True, help="MODEL_CARD.md")
+    p.add_argument("--notes", help="Markdown file appended as 'Data and limits'")
+    p.add_argument("--command", default="", help="the commands that made the weights (shown under Recipe)")
     p = sub.add_parser("plot", help="loss and validation curves as PNG")
     p.add_argument("run", help="run directory")
     p.add_argument("--out", help="PNG path (default RUN/curves.png)")
@@ -243,6 +249,11 @@ def main(argv: list[str] | None = None) -> int:
             from .evidence import main as evidence_main
 
             return evidence_main(args)
+        if args.stage == "card":
+            from .card import write_card
+
+            write_card(Path(args.run), Path(args.weights), Path(args.evidence), Path(args.out), Path(args.notes) if args.notes else None, args.command)
+            return 0
         if args.stage == "plot":
             from .plot import plot
 

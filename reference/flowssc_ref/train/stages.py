@@ -16,7 +16,7 @@ from ..model import FlowSSC
 from ..noise import canvas_noise
 from . import nets
 from .dataset import CoarseFrames, Frame, GridFrames, LatentPairs, allowed_codes, degrade, model_target, transform_grid
-from .kitti import DATASET_GRID, read_calib, read_image, read_labels, upsample_nearest
+from .kitti import DATASET_GRID, read_labels, upsample_nearest
 from .losses import class_weights, ssc_loss
 from .metrics import SscMetric
 
@@ -72,6 +72,7 @@ class CoarseStage:
         torch.manual_seed(int(opts["seed"]))
         self.cfg, self.opts, self.val = cfg, opts, val[: int(opts["val_frames"])]
         self.model = FlowSSC(cfg).coarse
+        init_from(self.model, opts.get("init"), "coarse")
         self.dataset = CoarseFrames(cfg, train)
         self.codes = [0, 1] if opts["augment"] > 1 else [0]
         self.weights = class_weights(class_counts(cfg, train, out.parent / "class_counts.json"))
@@ -123,6 +124,7 @@ class VaeStage:
         torch.manual_seed(int(opts["seed"]) + 1)
         self.cfg, self.opts, self.val = cfg, opts, val[: int(opts["val_frames"])]
         self.model = FlowSSC(cfg).vae
+        init_from(self.model, opts.get("init"), "vae")
         self.model.latent_mean.requires_grad_(False)
         self.model.latent_std.requires_grad_(False)
         self.dataset = GridFrames(cfg, train)
@@ -259,6 +261,7 @@ class DitStage:
         torch.manual_seed(int(opts["seed"]) + 2)
         self.cfg, self.opts, self.full = cfg, opts, model
         self.model = model.dit
+        init_from(self.model, opts.get("init"), "dit")
         self.ema = copy.deepcopy(self.model).requires_grad_(False)
         self.dataset = LatentPairs(cache, "train")
         self.val_pairs = LatentPairs(cache, "val")
@@ -343,6 +346,21 @@ class DitStage:
         base = score(self.cfg, self.coarse_baseline(rows), self.val)
         res["cond_decoded_iou"], res["cond_decoded_miou"] = float(base["iou"]), float(base["miou"])
         return res
+
+
+def init_from(module: torch.nn.Module, path: str | None, prefix: str) -> None:
+    """Starts `module` from the `prefix.*` tensors of an exported weights file (the `init`
+    option: continue training from shipped weights in a new run)."""
+    if not path:
+        return
+    from safetensors.torch import load_file
+
+    sd = {k[len(prefix) + 1 :]: v.float() for k, v in load_file(path).items() if k.startswith(prefix + ".")}
+    sd = {k: v for k, v in sd.items() if not k.startswith("latent_")}
+    missing, unexpected = module.load_state_dict(sd, strict=False)
+    missing = [k for k in missing if not k.startswith("latent_")]
+    if missing or unexpected:
+        raise ValueError(f"{path}: does not fit {prefix}: missing {missing[:5]}, unexpected {unexpected[:5]}")
 
 
 def load_stage_weights(model: FlowSSC, run: Path, stage: str) -> None:

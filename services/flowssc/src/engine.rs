@@ -174,18 +174,48 @@ pub struct Engine {
     logits: Vec<f32>,
 }
 
-/// The weights file to use: the given one, or deterministic random weights (seed 0) written
-/// once to a cache file next to the binary's temp dir, so a fresh clone runs with no set-up.
+/// Where the trained weights shipped with the repository live for a preset: `weights/NAME/flowssc-NAME.safetensors`.
+pub fn shipped_weights_path(name: &str) -> PathBuf {
+    Path::new("weights")
+        .join(name)
+        .join(format!("flowssc-{name}.safetensors"))
+}
+
+/// The shipped trained weights of `cfg`, if a file exists (under the working directory or the
+/// source tree this binary was built from) and fits the config.
+pub fn shipped_weights(cfg: &ModelConfig) -> Option<PathBuf> {
+    let rel = shipped_weights_path(&cfg.name);
+    let candidates = [
+        rel.clone(),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(&rel),
+    ];
+    let path = candidates.into_iter().find(|p| p.is_file())?;
+    match WeightFile::open_validated(&path, cfg) {
+        Ok(_) => Some(path),
+        Err(e) => {
+            tracing::warn!(config = %cfg.name, path = %path.display(), "shipped weights do not fit this config, not used: {e}");
+            None
+        }
+    }
+}
+
+/// The weights file to use: the given one; else the trained weights shipped for the config
+/// (`weights/NAME/`); else deterministic random weights (seed 0) written once to a cache file
+/// in the temp dir, so a fresh clone runs with no set-up.
 pub fn resolve_weights(cfg: &ModelConfig, weights: Option<&Path>) -> anyhow::Result<PathBuf> {
     if let Some(path) = weights {
         return Ok(path.to_path_buf());
+    }
+    if let Some(path) = shipped_weights(cfg) {
+        tracing::info!(config = %cfg.name, path = %path.display(), "no --weights given: using the shipped trained weights");
+        return Ok(path);
     }
     let path = std::env::temp_dir().join(format!("flowssc-random-{}-seed0.safetensors", cfg.name));
     if WeightFile::open_validated(&path, cfg).is_err() {
         tracing::warn!(
             config = %cfg.name,
             path = %path.display(),
-            "no --weights given: using deterministic random weights (seed 0); outputs are not meaningful until trained weights exist"
+            "no --weights given and no trained weights shipped for this config: using deterministic random weights (seed 0); outputs are not meaningful"
         );
         let tmp = path.with_extension(format!("tmp{}", std::process::id()));
         write_init_weights(cfg, 0, StoredDtype::F32, &tmp)?;

@@ -80,8 +80,9 @@ pub struct SourceConfig {
 pub struct ModelSection {
     /// Model config: a preset (tiny, edge, paper) or a TOML file.
     pub config: String,
-    /// Weights (safetensors); absent = deterministic random weights (seed 0), resolved once by
-    /// the supervisor before it spawns the stages.
+    /// Weights (safetensors); absent = the trained weights shipped for the preset
+    /// (`weights/NAME/`), else deterministic random weights (seed 0), resolved once by the
+    /// supervisor before it spawns the stages.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weights: Option<PathBuf>,
     /// Sampler steps; 0 = the model config's default.
@@ -234,7 +235,7 @@ impl Default for PipelineConfig {
                 repeat: false,
             },
             model: ModelSection {
-                config: "tiny".into(),
+                config: "edge".into(),
                 weights: None,
                 steps: 0,
                 seed: 0,

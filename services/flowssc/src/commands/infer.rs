@@ -20,9 +20,10 @@ use crate::engine::{CoarseInput, Engine, StageMs, StageTimes, resolve_weights};
 #[derive(clap::Args)]
 pub struct InferArgs {
     /// Model config: a preset (tiny, edge, paper) or a TOML file.
-    #[arg(long, default_value = "tiny")]
+    #[arg(long, default_value = "edge")]
     pub model: String,
-    /// Weights (safetensors). Without it, deterministic random weights (seed 0) are used.
+    /// Weights (safetensors). Without it: the trained weights shipped for the preset
+    /// (`weights/NAME/flowssc-NAME.safetensors`), else deterministic random weights (seed 0).
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// KITTI-layout root with `sequences/SS/image_2/*.png` and `calib.txt`.
@@ -68,7 +69,8 @@ pub struct InferArgs {
     #[arg(long)]
     pub report_rss: bool,
     /// Also write a picture per frame to `OUT/sequences/SS/render/NNNNNN.png` (camera image,
-    /// coarse and refined grids in the isometric view, with a legend).
+    /// coarse, refined and, where the root has it, ground-truth grids in the isometric view,
+    /// with a legend).
     #[arg(long)]
     pub png: bool,
     /// Also write every frame's stage timings (wall and on-CPU ms, with the means) as JSON to
@@ -168,11 +170,14 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
                     None => Some(read_png(&data.image_path(seq, frame))?),
                     Some(_) => None,
                 };
+                let truth =
+                    crate::picture::read_truth(&data.voxels_dir(seq), frame, result.refined.dims());
                 crate::picture::write_frame_picture(
                     &png_path,
                     image.as_ref(),
                     result.coarse,
                     result.refined,
+                    truth.as_ref(),
                 )?;
             }
             if args.write_coarse {
