@@ -14,8 +14,9 @@ if [ ! -x "$venv/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; 
   echo "$want" > "$stamp"
 fi
 # The Rust tests just built the debug binary; the Python tests that drive `flowssc` use it.
-if [ -z "${FLOWSSC_BIN:-}" ] && [ -x "$root/target/debug/flowssc" ]; then
-  export FLOWSSC_BIN="$root/target/debug/flowssc"
+target="${CARGO_TARGET_DIR:-$root/target}"
+if [ -z "${FLOWSSC_BIN:-}" ] && [ -x "$target/debug/flowssc" ]; then
+  export FLOWSSC_BIN="$target/debug/flowssc"
 fi
 cd "$root/reference"
 exec "$venv/bin/python" -m pytest -q -p no:cacheprovider tests "$@"
