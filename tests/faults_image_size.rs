@@ -147,6 +147,7 @@ fn the_tombstone_reaches_the_output_with_its_scene_frame_and_shape() {
     config.transport.latent.max_len = 64 * 144 * 144;
     config.transport.labels.max_len = 256 * 256 * 32;
     config.transport.labels.buffer_size = 8;
+    config.model.config = "tiny".into();
     (config.model.seed, config.model.steps) = (3, 2);
     let mut consumer = Consumer::new(&config);
     let mut pipeline = Pipeline::start(&config);
