@@ -63,7 +63,20 @@ def _crop(gen: torch.Generator, size: int, frac: float) -> tuple[int, int]:
     return o, o + n
 
 
-class CoarseStage:
+class PlainStage:
+    """The loop's optional hooks, for stages that keep no state besides the model and optimiser."""
+
+    def after_step(self, step: int) -> None:
+        pass
+
+    def extra_state(self) -> dict:
+        return {}
+
+    def load_extra_state(self, s: dict) -> None:
+        pass
+
+
+class CoarseStage(PlainStage):
     """Image -> labels: class-weighted CE + scal_sem + scal_geo, horizontal flips."""
 
     name = "coarse"
@@ -105,17 +118,8 @@ class CoarseStage:
     def validate(self, step: int) -> dict:
         return flat_scores(score(self.cfg, self.predict(self.val), self.val))
 
-    def after_step(self, step: int) -> None:
-        pass
 
-    def extra_state(self) -> dict:
-        return {}
-
-    def load_extra_state(self, s: dict) -> None:
-        pass
-
-
-class VaeStage:
+class VaeStage(PlainStage):
     """Ground-truth grid -> latent -> grid: the same three SSC terms, decoder on XY sub-volumes."""
 
     name = "vae"
@@ -160,15 +164,6 @@ class VaeStage:
 
     def validate(self, step: int) -> dict:
         return flat_scores(score(self.cfg, self.reconstruct(self.val), self.val))
-
-    def after_step(self, step: int) -> None:
-        pass
-
-    def extra_state(self) -> dict:
-        return {}
-
-    def load_extra_state(self, s: dict) -> None:
-        pass
 
 
 def flat_scores(r: dict) -> dict:
