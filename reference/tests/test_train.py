@@ -335,11 +335,14 @@ def wait_for(cond, what: str, timeout: float = 300.0) -> None:
         time.sleep(0.05)
 
 
-@pytest.mark.parametrize("stage", ["coarse", "dit"])
-def test_sigterm_then_resume_gives_the_same_losses(tmp_path, stage):
+@pytest.mark.parametrize("stage,group", [("coarse", False), ("dit", False), ("coarse", True)])
+def test_sigterm_then_resume_gives_the_same_losses(tmp_path, stage, group):
+    """group: the signal goes to the whole process group (as `kill -- -PID`, a service manager
+    or Ctrl-C do), data workers included; the main process must still write its checkpoint."""
     import signal
 
     extra = ["--batch", "2"] if stage == "dit" else []
+    extra += ["--workers", "1"] if group else []
     steps = ["--steps", "30", "--set", "checkpoint_every=1000"]
     straight, resumed = tmp_path / "a", tmp_path / "b"
     for out in (straight, resumed):
@@ -347,10 +350,13 @@ def test_sigterm_then_resume_gives_the_same_losses(tmp_path, stage):
             for pre in ("vae", "coarse", "latents"):
                 assert run_cli(train_cmd(pre, out, "--steps", "2")).returncode == 0
     assert run_cli(train_cmd(stage, straight, *steps, *extra)).returncode == 0
-    proc = subprocess.Popen(train_cmd(stage, resumed, *steps, *extra), cwd=REPO / "reference", stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(train_cmd(stage, resumed, *steps, *extra), cwd=REPO / "reference", stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=group)
     log = resumed / stage / "log.jsonl"
     wait_for(lambda: log.exists() and len(log.read_text().splitlines()) >= 3 or proc.poll() is not None, "three logged steps")
-    proc.send_signal(signal.SIGTERM)
+    if group:
+        os.killpg(proc.pid, signal.SIGTERM)
+    else:
+        proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
     assert "checkpoint written" in err
@@ -470,3 +476,46 @@ def test_init_starts_from_exported_weights(trained_run, tmp_path):
     b = load_file(str(w))
     for k, v in a.items():
         assert torch.allclose(v, b[f"coarse.{k}"], atol=1e-6), k
+
+
+def test_bench_reports_every_stage_at_each_thread_count(tmp_path):
+    out = tmp_path / "bench.json"
+    res = run_cli([PY, "-m", "flowssc_ref.train", "bench", "--config", "tiny", "--data", str(DEMO), "--threads", "1", "--steps", "2", "--frames", "1", "--json", str(out)], timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["stage"], r["threads"]) for r in rows] == [("coarse", 1), ("vae", 1), ("latents", 1), ("dit", 1)]
+    for r in rows:
+        assert r["samples_per_s"] > 0 and r["peak_rss_mib"] > 100, r
+    assert rows[2]["count"] == 9  # one training frame in the default 8 symmetries + one validation frame
+    for stage in ("coarse", "vae", "latents", "dit"):
+        assert f"| {stage} (" in res.stdout
+
+
+def test_dit_decoded_loss_trains_the_dit_through_the_frozen_decoder(trained_run):
+    from safetensors.torch import load_file
+
+    from flowssc_ref.train import stages
+    from flowssc_ref.train.dataset import model_target, split
+
+    cfg = Config.load("tiny")
+    model = FlowSSC(cfg)
+    stages.load_stage_weights(model, trained_run, "vae")
+    for k, v in load_file(str(trained_run / "latents" / "stats.safetensors")).items():
+        getattr(model.vae, k.split(".")[-1]).copy_(v)
+    args = cli.build_parser().parse_args(["dit", "--config", "tiny", "--data", str(DEMO), "--out", str(trained_run), *ONE_SEQ, "--set", "decoded=1"])
+    opts = cli.resolve("dit", args)
+    train, val = split(DEMO, ["08"], ["08"], need_images=False)
+    st = stages.DitStage(cfg, model, train, val, trained_run / "latents", opts)
+    takes = [n for n in range(100) if st.takes_decoded_loss(n)]
+    assert len(takes) == 25 and not any(st.is_bootstrap(n) for n in takes)
+    index = json.loads((trained_run / "latents" / "index.json").read_text())["train"]
+    item = st.dataset[(1, 0, takes[0])]
+    frame = next(f for f in train if f.key == index[1]["key"])
+    assert np.array_equal(item["labels"].numpy(), transform_grid(model_target(cfg, frame), index[1]["code"]))
+    loss, parts = st.sample_loss(item, torch.Generator().manual_seed(0), 0)
+    assert parts["n_decoded"] == 1.0 and np.isfinite(parts["decoded"]) and parts["decoded"] > 0
+    loss.backward()
+    assert all(p.grad is None for p in model.vae.parameters())
+    assert sum(float(p.grad.abs().sum()) for p in model.dit.parameters() if p.grad is not None) > 0
+    _, plain = st.sample_loss(st.dataset[(1, 0, 0)], torch.Generator().manual_seed(0), 0)
+    assert "decoded" not in plain

@@ -1,6 +1,6 @@
 """`python -m flowssc_ref.train STAGE --config CONFIG --data ROOT --out RUN_DIR [options]`.
 
-STAGE: coarse, vae, latents, dit, all (the four in order), export, evidence, card, plot. Options come from, in
+STAGE: coarse, vae, latents, dit, all (the four in order), export, evidence, card, plot, bench. Options come from, in
 increasing priority: the built-in defaults, the `[common]` and `[STAGE]` tables of `--recipe`
 (a TOML file, e.g. reference/recipes/edge-cpu.toml), and the command line (`--set key=value`
 or the named flags). The resolved settings of each stage go to RUN_DIR/STAGE/settings.json.
@@ -37,7 +37,8 @@ DEFAULTS = {
     "vae": {"steps": 200, "lr": 1e-3, "warmup": 20, "weight_decay": 0.0, "augment": 8, "crop": 0.5,
             "lambda_ce": 1.0, "lambda_sem": 1.0, "lambda_geo": 1.0, "kl": 0.0},
     "latents": {"augment": 8, "coarse_from": None, "universal": False},
-    "dit": {"steps": 200, "lr": 1e-4, "warmup": 20, "weight_decay": 0.0, "batch": 4, "bootstrap": 0.25, "ema": 0.999},
+    "dit": {"steps": 200, "lr": 1e-4, "warmup": 20, "weight_decay": 0.0, "batch": 4, "bootstrap": 0.25, "ema": 0.999,
+            "decoded": 0.0, "decoded_share": 0.25, "crop": 0.5, "lambda_ce": 1.0, "lambda_sem": 1.0, "lambda_geo": 1.0},
 }
 
 
@@ -166,7 +167,7 @@ def run_stage(stage: str, args) -> dict:
 
         for k, v in load_file(str(stats)).items():
             getattr(model.vae, k.split(".")[-1]).copy_(v)
-        st = stages.DitStage(cfg, model, val, Path(args.out) / "latents", opts)
+        st = stages.DitStage(cfg, model, train, val, Path(args.out) / "latents", opts)
         result = loop.train(st, opts, out, d)
     else:
         raise ValueError(stage)
@@ -231,6 +232,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="MODEL_CARD.md")
     p.add_argument("--notes", help="Markdown file appended as 'Data and limits'")
     p.add_argument("--command", default="", help="the commands that made the weights (shown under Recipe)")
+    p = sub.add_parser("bench", help="training speed (samples/s) and peak memory per stage at given thread counts")
+    p.add_argument("--config", required=True, help="tiny, edge, paper, or a model TOML file")
+    p.add_argument("--data", required=True, help="SemanticKITTI-layout root to take the frames from")
+    p.add_argument("--recipe", help="TOML whose stage options (batch, crop, augment) the timed steps use")
+    p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
+    p.add_argument("--steps", type=int, default=6, help="optimiser steps per stage (the first is not timed)")
+    p.add_argument("--frames", type=int, default=2, help="training frames (the latents stage caches these)")
+    p.add_argument("--json", help="also write every number to this file")
     p = sub.add_parser("plot", help="loss and validation curves as PNG")
     p.add_argument("run", help="run directory")
     p.add_argument("--out", help="PNG path (default RUN/curves.png)")
@@ -254,6 +263,10 @@ def main(argv: list[str] | None = None) -> int:
 
             write_card(Path(args.run), Path(args.weights), Path(args.evidence), Path(args.out), Path(args.notes) if args.notes else None, args.command)
             return 0
+        if args.stage == "bench":
+            from .bench import main as bench_main
+
+            return bench_main(args)
         if args.stage == "plot":
             from .plot import plot
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -168,18 +169,32 @@ class GridFrames(torch.utils.data.Dataset):
 
 
 class LatentPairs(torch.utils.data.Dataset):
-    """Item (row, 0, n) of the latent cache -> (target canvas, condition canvas)."""
+    """Item (row, 0, n) of the latent cache -> (target canvas, condition canvas); given the frames
+    the cache was made from, also the row's ground-truth labels at the model grid (`labels`,
+    under the row's symmetry), for the DiT's decoded loss."""
 
-    def __init__(self, cache_dir: Path, part: str):
+    def __init__(self, cache_dir: Path, part: str, cfg: Config | None = None, frames: list[Frame] | None = None):
         self.target = np.load(cache_dir / f"{part}_target.npy", mmap_mode="r")
         self.cond = np.load(cache_dir / f"{part}_cond.npy", mmap_mode="r")
+        self.cfg, self.truth = cfg, None
+        if frames is not None:
+            index = json.loads((cache_dir / "index.json").read_text())[part]
+            by_key = {f.key: f for f in frames}
+            missing = sorted({r["key"] for r in index if r["key"] not in by_key})
+            if missing:
+                raise DataError(f"{cache_dir / 'index.json'}: {part} rows of frames {missing[:3]} are not in --data (the latents were cached from another root)")
+            self.truth = [(by_key[r["key"]], int(r["code"])) for r in index]
 
     def __len__(self) -> int:
         return self.target.shape[0]
 
     def __getitem__(self, key: tuple[int, int, int]) -> dict:
         row, _, n = key
-        return {"x1": torch.from_numpy(np.array(self.target[row])), "cond": torch.from_numpy(np.array(self.cond[row])), "row": row, "n": n}
+        item = {"x1": torch.from_numpy(np.array(self.target[row])), "cond": torch.from_numpy(np.array(self.cond[row])), "row": row, "n": n}
+        if self.truth is not None:
+            frame, code = self.truth[row]
+            item["labels"] = torch.from_numpy(np.ascontiguousarray(transform_grid(model_target(self.cfg, frame), code)))
+        return item
 
 
 def degrade(labels: np.ndarray, factor: int = 4) -> np.ndarray:

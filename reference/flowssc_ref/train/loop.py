@@ -139,6 +139,13 @@ def save_checkpoint(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
+def ignore_stop_signals(_worker_id: int) -> None:
+    """Data workers leave SIGINT / SIGTERM to the main process: a Ctrl-C or a `kill` of the whole
+    process group then still ends in a checkpoint instead of a dead worker and a lost step."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 def train(stage, opts: dict, out: Path, d: Dist) -> dict:
     """Runs `stage` for opts['steps'] optimiser steps, resuming from out/checkpoint.pt if present.
 
@@ -172,7 +179,7 @@ def train(stage, opts: dict, out: Path, d: Dist) -> dict:
     workers = int(opts["workers"])
     loader = torch.utils.data.DataLoader(
         stage.dataset, sampler=order, batch_size=batch, collate_fn=list, num_workers=workers,
-        persistent_workers=workers > 0, prefetch_factor=2 if workers > 0 else None,
+        persistent_workers=workers > 0, prefetch_factor=2 if workers > 0 else None, worker_init_fn=ignore_stop_signals if workers > 0 else None,
     )
     stop = {"sig": 0}
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}

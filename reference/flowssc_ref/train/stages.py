@@ -248,17 +248,28 @@ def build_latents(cfg: Config, model: FlowSSC, train: list[Frame], val: list[Fra
 
 
 class DitStage:
-    """Shortcut flow matching on the cached latents, conditioned on the coarse latent."""
+    """Shortcut flow matching on the cached latents, conditioned on the coarse latent.
+
+    With `decoded` > 0, a share `decoded_share` of the samples also gets the decoded loss: the
+    one-step sample x0 + v(x0, t = 0, d = 1) decoded by the frozen VAE decoder (on a `crop`
+    sub-volume) and scored against the ground truth with the SSC loss of the other stages.
+    """
 
     name = "dit"
 
-    def __init__(self, cfg: Config, model: FlowSSC, val: list[Frame], cache: Path, opts: dict):
+    def __init__(self, cfg: Config, model: FlowSSC, train: list[Frame], val: list[Frame], cache: Path, opts: dict):
         torch.manual_seed(int(opts["seed"]) + 2)
         self.cfg, self.opts, self.full = cfg, opts, model
         self.model = model.dit
         init_from(self.model, opts.get("init"), "dit")
         self.ema = copy.deepcopy(self.model).requires_grad_(False)
-        self.dataset = LatentPairs(cache, "train")
+        self.decoded = float(opts.get("decoded", 0.0))
+        self.decoded_share = float(opts.get("decoded_share", 0.25))
+        if self.decoded:
+            model.vae.requires_grad_(False)
+            self.weights = class_weights(class_counts(cfg, train, cache.parent / "class_counts.json"))
+            self.lam = _lambdas(opts)
+        self.dataset = LatentPairs(cache, "train", cfg, train) if self.decoded else LatentPairs(cache, "train")
         self.val_pairs = LatentPairs(cache, "val")
         self.val = val[: int(opts["val_frames"])]
         self.codes = [0]
@@ -294,7 +305,30 @@ class DitStage:
             kind = "flow"
         v = nets.dit_velocity(self.model, xt, cond, torch.tensor([t]), torch.tensor([float(k)]))
         err = ((v - target) ** 2 * self.mask).sum() / (self.mask.sum() * x1.shape[-1])
-        return err, {f"mse_{kind}": float(err.detach()), f"n_{kind}": 1.0}
+        parts = {f"mse_{kind}": float(err.detach()), f"n_{kind}": 1.0}
+        if self.decoded and self.takes_decoded_loss(item["n"]):
+            dec, dec_parts = self.decoded_loss(x0, cond, item["labels"], gen)
+            err = err + self.decoded * dec
+            parts.update({"decoded": float(dec.detach()), "n_decoded": 1.0, **{f"decoded_{k}": v for k, v in dec_parts.items()}})
+        return err, parts
+
+    def takes_decoded_loss(self, n: int) -> bool:
+        """A share `decoded_share` of every run of samples, offset from the bootstrap ones."""
+        s = self.decoded_share
+        return int((n + 3) * s) > int((n + 2) * s)
+
+    def decoded_loss(self, x0: torch.Tensor, cond: torch.Tensor, labels: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, dict]:
+        """SSC loss of the decoded one-step sample (gradients through the frozen decoder)."""
+        v = nets.dit_velocity(self.model, x0, cond, torch.tensor([0.0]), torch.tensor([0.0]))
+        vae = self.full.vae
+        z = decompose_canvas((x0 + v)[0], self.cfg.triplane_size) * vae.latent_std + vae.latent_mean
+        sx, sy, _ = self.cfg.dec["sample-size"]
+        frac = float(self.opts.get("crop", 0.5))
+        ax, bx = _crop(gen, sx, frac)
+        ay, by = _crop(gen, sy, frac)
+        s = nets.decoder_scale(vae.decoder)
+        logits = nets.decode_logits_crop(vae.decoder, z, (ax, bx, ay, by))
+        return ssc_loss(logits, labels[ax * s : bx * s, ay * s : by * s][None], self.weights, self.lam)
 
     def after_step(self, step: int) -> None:
         decay = min(float(self.opts["ema"]), (1.0 + step) / (10.0 + step))
