@@ -2,8 +2,9 @@
 //! processes and the tiny model: a truncated PNG, an image of the wrong size, a sequence
 //! without `calib.txt`, and external coarse files of the wrong size or with unknown ids. Each
 //! bad frame is dropped with its reason (the printed run report counts it), is not written,
-//! the good frames around it are written byte-identical to `flowssc infer`, the run exits 0
-//! and leaves nothing in /dev/shm.
+//! the good frames around it are written byte-identical to `flowssc infer`, the run exits 3
+//! ("finished with dropped frames") and leaves nothing in /dev/shm. A `.label` that cannot be
+//! written is a drop of its own (reason `write`) that leaves no partial file.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -22,8 +23,8 @@ fn scratch(tag: &str) -> PathBuf {
     dir
 }
 
-/// Runs `flowssc ARGS` to completion; panics with its output unless it exits 0.
-fn flowssc(args: &[&str]) -> String {
+/// Runs `flowssc ARGS` to completion; panics with its output unless it exits with `code`.
+fn flowssc_exits(args: &[&str], code: i32) -> String {
     let out = Command::new(BIN)
         .args(args)
         .current_dir(ROOT)
@@ -35,12 +36,18 @@ fn flowssc(args: &[&str]) -> String {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(
-        out.status.success(),
-        "flowssc {args:?} failed: {}\n{text}",
+    assert_eq!(
+        out.status.code(),
+        Some(code),
+        "flowssc {args:?}: {}\n{text}",
         out.status
     );
     text
+}
+
+/// Runs `flowssc ARGS` to completion; panics with its output unless it exits 0.
+fn flowssc(args: &[&str]) -> String {
+    flowssc_exits(args, 0)
 }
 
 fn shm_files(prefix: &str) -> Vec<String> {
@@ -90,7 +97,7 @@ fn predictions(out: &Path) -> Vec<(String, Vec<u8>)> {
         };
         for p in preds {
             let p = p.unwrap().path();
-            if p.extension().is_some_and(|x| x == "label") {
+            if p.is_file() && p.extension().is_some_and(|x| x == "label") {
                 let name = format!(
                     "{}/{}",
                     seq.file_name().unwrap().to_string_lossy(),
@@ -114,7 +121,8 @@ fn infer(data: &Path, out: &Path, extra: &[&str]) {
     flowssc(&args);
 }
 
-/// `flowssc run` over `data`; returns its output (the run report and the log).
+/// `flowssc run` over `data`, which drops frames (so it exits 3); returns its output (the run
+/// report and the log).
 fn run(tag: &str, data: &Path, out: &Path, extra: &[&str]) -> String {
     let prefix = format!("fbi{}{tag}_", std::process::id());
     let config = format!("{ROOT}/config/pipeline.toml");
@@ -122,7 +130,11 @@ fn run(tag: &str, data: &Path, out: &Path, extra: &[&str]) -> String {
     args.extend_from_slice(&MODEL);
     args.extend_from_slice(&["--prefix", &prefix, "--out", out.to_str().unwrap()]);
     args.extend_from_slice(extra);
-    let log = flowssc(&args);
+    let log = flowssc_exits(&args, 3);
+    assert!(
+        log.contains("finished with") && log.contains("frames dropped"),
+        "the exit names the drops:\n{log}"
+    );
     assert!(
         shm_files(&prefix).is_empty(),
         "left in /dev/shm: {:?}",
@@ -213,6 +225,79 @@ fn bad_external_coarse_files_drop_only_their_frames() {
     assert!(
         log.contains("3 frames in, 1 out (0 degraded), 2 dropped (coarse-input 2)"),
         "run report:\n{log}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_unwritable_label_drops_its_frame_with_reason_write_and_leaves_no_partial_file() {
+    let dir = scratch("write");
+    let data = dir.join("data");
+    let images = sequence(&data, "08", true);
+    for f in ["000000", "000001", "000002"] {
+        demo_frame(&images, f, f);
+    }
+    let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
+    infer(&data, &infer_out, &[]);
+    // Something the file system will not let a `.label` replace (even for root): a folder
+    // with content where frame 1's file goes.
+    let preds = run_out.join("sequences/08/predictions");
+    std::fs::create_dir_all(preds.join("000001.label/in-the-way")).unwrap();
+
+    let log = run("write", &data, &run_out, &[]);
+    let mut expected = predictions(&infer_out);
+    expected.retain(|(name, _)| name != "08/000001.label");
+    assert_same_files(&predictions(&run_out), &expected, &log);
+    assert!(
+        log.contains("3 frames in, 2 out (0 degraded), 1 dropped (write 1)"),
+        "run report:\n{log}"
+    );
+    let manifest = std::fs::read_to_string(run_out.join("sequences/08/frames.csv")).unwrap();
+    assert!(
+        manifest.contains("000001,dropped,write"),
+        "manifest:\n{manifest}"
+    );
+    let names: Vec<String> = std::fs::read_dir(&preds)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        names.iter().all(|n| !n.contains(".tmp")),
+        "temporary files left: {names:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_missing_data_folder_or_bad_isa_is_refused_before_any_stage_starts() {
+    let dir = scratch("nodata");
+    let missing = dir.join("no-such-root");
+    let prefix = format!("fbi{}nodata_", std::process::id());
+    for cmd in ["run", "infer"] {
+        let mut args = vec![cmd, "--data", missing.to_str().unwrap(), "--out"];
+        let out = dir.join(cmd);
+        args.push(out.to_str().unwrap());
+        args.extend_from_slice(&MODEL);
+        if cmd == "run" {
+            args.extend_from_slice(&["--prefix", &prefix]);
+        }
+        let log = flowssc_exits(&args, 1);
+        assert!(
+            log.contains("no-such-root: expected a KITTI-layout folder"),
+            "{cmd}: {log}"
+        );
+        assert!(!log.contains("restart"), "{cmd} started stages: {log}");
+    }
+    let out = Command::new(BIN)
+        .args(["model-info", "--config", "tiny"])
+        .env("FLOWSSC_ISA", "avx9000")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("FLOWSSC_ISA") && !err.contains("panicked"),
+        "{err}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,7 +1,8 @@
 //! Bad input mid-stream (issue 6): an image smaller than `transport.image.max-len` but of
 //! another size than its sequence's frames, with the real `flowssc run` processes and the tiny
 //! model. It is dropped with reason `image-shape` and a log line naming the file, the size found
-//! and the size expected; the frames around it are written byte-identical to `flowssc infer`.
+//! and the size expected; the frames around it are written byte-identical to `flowssc infer`,
+//! and the run exits 3 (finished with dropped frames).
 //! Its tombstone reaches the output with the frame's identity (scene, frame id) and shape `[0]`.
 
 mod pipeline_support;
@@ -19,8 +20,9 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const DEMO: &str = "data/demo/sequences/08";
 const MODEL: [&str; 6] = ["--model", "tiny", "--seed", "3", "--steps", "2"];
 
-/// Runs `flowssc ARGS` in the repository root; panics with its output unless it exits 0.
-fn flowssc(args: &[&str]) -> String {
+/// Runs `flowssc ARGS` in the repository root; panics with its output unless it exits with
+/// `code` (0: every frame written; 3: finished with dropped frames).
+fn flowssc(args: &[&str], code: i32) -> String {
     let out = Command::new(BIN)
         .args(args)
         .current_dir(ROOT)
@@ -32,8 +34,9 @@ fn flowssc(args: &[&str]) -> String {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(
-        out.status.success(),
+    assert_eq!(
+        out.status.code(),
+        Some(code),
         "flowssc {args:?}: {}\n{text}",
         out.status
     );
@@ -100,14 +103,14 @@ fn a_small_image_of_another_size_mid_sequence_is_dropped_naming_its_sizes() {
     let mut args = vec!["infer", "--data", good.to_str().unwrap()];
     args.extend_from_slice(&MODEL);
     args.extend_from_slice(&["--out", infer_out.to_str().unwrap()]);
-    flowssc(&args);
+    flowssc(&args, 0);
 
     let prefix = format!("fis{}_", std::process::id());
     let config = format!("{ROOT}/config/pipeline.toml");
     let mut args = vec!["run", "--config", &config, "--data", bad.to_str().unwrap()];
     args.extend_from_slice(&MODEL);
     args.extend_from_slice(&["--prefix", &prefix, "--out", run_out.to_str().unwrap()]);
-    let log = flowssc(&args);
+    let log = flowssc(&args, 3);
 
     assert!(shm_files(&prefix).is_empty(), "{:?}", shm_files(&prefix));
     let expected = predictions(&infer_out);

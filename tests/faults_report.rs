@@ -170,7 +170,14 @@ fn a_replayed_bad_frame_and_re_sent_frames_are_counted_once() {
     unsafe { libc::kill(pid, libc::SIGKILL) };
     let out = run.wait_with_output().expect("flowssc run");
     let report = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(out.status.success(), "{}\n{report}\n{}", out.status, log());
+    // Frame 1 is dropped (its coarse file is refused): finished with dropped frames, exit 3.
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "{}\n{report}\n{}",
+        out.status,
+        log()
+    );
     let log = log();
     assert_eq!(log.matches("stage failed").count(), 1, "{log}");
     assert!(

@@ -202,3 +202,125 @@ fn infer_writes_logits_whose_argmax_is_the_prediction() {
     assert!(!without.join("sequences/08/logits").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `data/demo` copied to `dir/data` (images, calib, voxels), so a test can spoil one file.
+fn demo_copy(dir: &Path) -> PathBuf {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/demo/sequences/08");
+    let dst = dir.join("data/sequences/08");
+    for sub in ["image_2", "voxels"] {
+        std::fs::create_dir_all(dst.join(sub)).unwrap();
+        for entry in std::fs::read_dir(src.join(sub)).unwrap() {
+            let path = entry.unwrap().path();
+            std::fs::copy(&path, dst.join(sub).join(path.file_name().unwrap())).unwrap();
+        }
+    }
+    std::fs::copy(src.join("calib.txt"), dst.join("calib.txt")).unwrap();
+    dir.join("data")
+}
+
+fn infer_exit(weights: &Path, data: &Path, out: &Path, extra: &[&str]) -> (Option<i32>, String) {
+    let output = flowssc()
+        .args(["infer", "--model", "tiny", "--seed", "5", "--weights"])
+        .arg(weights)
+        .arg("--data")
+        .arg(data)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    (output.status.code(), text)
+}
+
+#[test]
+fn a_bad_frame_is_dropped_recorded_and_the_good_ones_still_written() {
+    let dir = temp_dir("infer-bad-frame");
+    let w = weights(&dir);
+    let all = dir.join("all");
+    infer(&w, &all, &[]);
+    let data = demo_copy(&dir);
+    let png = data.join("sequences/08/image_2/000001.png");
+    let bytes = std::fs::read(&png).unwrap();
+    std::fs::write(&png, &bytes[..bytes.len() / 2]).unwrap();
+
+    let out = dir.join("out");
+    let (code, text) = infer_exit(&w, &data, &out, &[]);
+    assert_eq!(code, Some(3), "{text}");
+    let mut expected = predictions(&all);
+    expected.remove(1);
+    assert_eq!(predictions(&out), expected, "{text}");
+    assert!(
+        text.contains("frame 08/000001 dropped (source-read)") && text.contains("000001.png"),
+        "{text}"
+    );
+    assert!(
+        text.contains("3 frames in, 2 written, 1 dropped (source-read 1)"),
+        "{text}"
+    );
+    let manifest = std::fs::read_to_string(out.join("sequences/08/frames.csv")).unwrap();
+    assert_eq!(
+        manifest,
+        "frame,status,reason\n000000,ok,\n000001,dropped,source-read\n000002,ok,\n"
+    );
+
+    // --fail-fast stops at it: frame 0 only, exit 1.
+    let fast = dir.join("fast");
+    let (code, text) = infer_exit(&w, &data, &fast, &["--fail-fast"]);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("--fail-fast"), "{text}");
+    assert_eq!(predictions(&fast), expected[..1], "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_steps_and_threads_are_refused_before_anything_runs() {
+    let dir = temp_dir("infer-args");
+    let w = weights(&dir);
+    let data = Path::new("data/demo");
+    for steps in ["0", "3", "1000"] {
+        let (code, text) = infer_exit(&w, data, &dir.join("o"), &["--steps", steps]);
+        assert_eq!(code, Some(2), "--steps {steps}: {text}");
+        assert!(text.contains("power of two"), "{text}");
+    }
+    let (code, text) = infer_exit(&w, data, &dir.join("o"), &["--threads", "0"]);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("--threads"), "{text}");
+    let (code, text) = infer_exit(&w, data, &dir.join("o"), &["--max-frames", "0"]);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("--max-frames: expected at least 1"), "{text}");
+    assert!(!dir.join("o/sequences/08/predictions").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn init_weights_is_byte_identical_for_a_seed_and_the_model_id_follows_the_tensors() {
+    let dir = temp_dir("init-weights");
+    let (a, b) = (dir.join("a.safetensors"), dir.join("b.safetensors"));
+    for path in [&a, &b] {
+        let status = flowssc()
+            .args(["init-weights", "--config", "tiny", "--seed", "4", "--out"])
+            .arg(path)
+            .status()
+            .unwrap();
+        assert!(status.success());
+    }
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    let id = |path: &Path| {
+        let out = flowssc()
+            .args(["model-info", "--config", "tiny", "--json", "--weights"])
+            .arg(path)
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        info["model_id"].as_str().unwrap().to_owned()
+    };
+    assert_eq!(id(&a), id(&b));
+    assert_ne!(id(&a), id(&weights(&dir)), "another seed, another id");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -13,7 +13,6 @@ cached rows per second over the whole stage, model loading included), peak RSS f
 from __future__ import annotations
 
 import json
-import platform
 import shutil
 import statistics
 import subprocess
@@ -24,21 +23,16 @@ from pathlib import Path
 
 import torch
 
+from .card import cpu_flags, cpu_name
 from .dataset import VALIDATION_SEQUENCES, find_frames
 
 STAGES = ("coarse", "vae", "latents", "dit")
 
 
-def cpu_name() -> str:
-    """The CPU model and its widest vector extensions, from /proc/cpuinfo (where there is one)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.processor() or "unknown CPU"
-    name = next((line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name")), "unknown CPU")
-    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
-    isa = [f for f in ("avx512f", "avx512_bf16", "amx_bf16", "avx2", "fma") if f in flags]
-    return f"{name} ({', '.join(isa) or 'no AVX'})"
+def machine() -> str:
+    """The CPU model and its vector extensions (the model card's wording)."""
+    flags = cpu_flags()
+    return f"{cpu_name()} ({flags or 'no AVX2'})"
 
 
 def link_frame(frame, dst_seq: Path) -> None:
@@ -115,8 +109,8 @@ def bench(args) -> list[dict]:
     return rows
 
 
-def table(rows: list[dict], machine: str) -> str:
-    lines = [f"Training speed, `{rows[0]['config']}` config, on {machine}, torch {torch.__version__}:", "",
+def table(rows: list[dict], where: str) -> str:
+    lines = [f"Training speed, `{rows[0]['config']}` config, on {where}, torch {torch.__version__}:", "",
              "| stage | threads | samples/s | s per sample | peak RSS (MiB) |", "| --- | ---: | ---: | ---: | ---: |"]
     for r in rows:
         what = r["stage"] + (" (rows)" if r["unit"] == "rows" else f" (batch {r['batch']})")
@@ -126,9 +120,9 @@ def table(rows: list[dict], machine: str) -> str:
 
 def main(args) -> int:
     rows = bench(args)
-    machine = cpu_name()
-    print(table(rows, machine))
+    where = machine()
+    print(table(rows, where))
     if args.json:
-        Path(args.json).write_text(json.dumps({"machine": machine, "torch": torch.__version__, "steps": args.steps, "frames": args.frames,
+        Path(args.json).write_text(json.dumps({"machine": where, "torch": torch.__version__, "steps": args.steps, "frames": args.frames,
                                                "recipe": args.recipe, "rows": rows}, indent=1))
     return 0

@@ -47,7 +47,9 @@ def stage_rows(run: Path) -> list[str]:
         done = json.loads((run / stage / "done.json").read_text()) if (run / stage / "done.json").exists() else {}
         log = run / stage / "log.jsonl"
         recs = [json.loads(r) for r in log.read_text().splitlines()] if log.exists() else []
-        train = [r for r in recs if r["kind"] == "train"]
+        # A run resumed from an older checkpoint (a crash between two) logs some steps twice:
+        # count each step once, as its last run did it.
+        train = list({r["step"]: r for r in recs if r["kind"] == "train"}.values())
         val = [r for r in recs if r["kind"] == "val"]
         secs = sum(r["seconds"] for r in train)
         gb = int(opts.get("batch", 1)) * int(opts.get("accum", 1))

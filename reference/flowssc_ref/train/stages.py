@@ -252,7 +252,9 @@ class DitStage:
 
     With `decoded` > 0, a share `decoded_share` of the samples also gets the decoded loss: the
     one-step sample x0 + v(x0, t = 0, d = 1) decoded by the frozen VAE decoder (on a `crop`
-    sub-volume) and scored against the ground truth with the SSC loss of the other stages.
+    sub-volume) and scored against the ground truth with the SSC loss of the other stages
+    (`decoded_class_weights = false`: its cross-entropy unweighted, so that where the one-step
+    sample is unsure the decoder is not pushed towards occupied voxels).
     """
 
     name = "dit"
@@ -267,7 +269,9 @@ class DitStage:
         self.decoded_share = float(opts.get("decoded_share", 0.25))
         if self.decoded:
             model.vae.requires_grad_(False)
-            self.weights = class_weights(class_counts(cfg, train, cache.parent / "class_counts.json"))
+            weighted = bool(opts.get("decoded_class_weights", True))
+            counts = class_counts(cfg, train, cache.parent / "class_counts.json")
+            self.weights = class_weights(counts) if weighted else torch.ones(len(counts))
             self.lam = _lambdas(opts)
         self.dataset = LatentPairs(cache, "train", cfg, train) if self.decoded else LatentPairs(cache, "train")
         self.val_pairs = LatentPairs(cache, "val")

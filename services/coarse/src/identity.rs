@@ -1,43 +1,52 @@
 //! The model identity every stage writes into `FrameHeader::model_id`: 32 bytes that change
-//! whenever the model config or a single byte of the weights file changes, so a consumer can
+//! whenever the model config or a single stored weight changes, and only then, so a consumer can
 //! tell exactly which model produced a grid.
 //!
-//! `model_id = SHA-256("flowssc.model-id.v1\n" || SHA-256(config TOML) || SHA-256(weights file))`,
+//! `model_id = SHA-256("flowssc.model-id.v2\n" || SHA-256(config TOML) || SHA-256(tensors))`,
 //! where the config TOML is the canonical serialisation of the loaded [`ModelConfig`] (so a
-//! preset name and a TOML file with the same content agree). Computed once at start-up.
+//! preset name and a TOML file with the same content agree) and the tensors are, in name order,
+//! each tensor's name, dtype, shape and stored bytes. The file's free-form `__metadata__` (data,
+//! steps, commit) and the order of its header are not part of it: the same weights written twice
+//! have the same identity. Computed once at start-up.
 
-use std::io::Read;
 use std::path::Path;
 
-use flowssc_model::ModelConfig;
+use flowssc_model::{ModelConfig, StoredDtype, WeightFile};
 use flowssc_wire::MODEL_ID_LEN;
 use sha2::{Digest, Sha256};
 
 /// Domain tag of the identity's version.
-const TAG: &[u8] = b"flowssc.model-id.v1\n";
+const TAG: &[u8] = b"flowssc.model-id.v2\n";
 
-/// The identity of `cfg` with the weights file `weights` (read once, streamed).
+/// The identity of `cfg` with the weights file `weights`.
 pub fn model_identity(cfg: &ModelConfig, weights: &Path) -> Result<[u8; MODEL_ID_LEN], String> {
     let config = toml::to_string(cfg)
         .map_err(|e| format!("model config `{}`: cannot serialise: {e}", cfg.name))?;
-    let mut file = std::fs::File::open(weights)
-        .map_err(|e| format!("{}: cannot read: {e}", weights.display()))?;
-    let mut hasher = Sha256::new();
-    let mut chunk = vec![0u8; 1 << 20];
-    loop {
-        let n = file
-            .read(&mut chunk)
-            .map_err(|e| format!("{}: cannot read: {e}", weights.display()))?;
-        if n == 0 {
-            break;
+    let file = WeightFile::open(weights).map_err(|e| e.to_string())?;
+    let mut tensors = Sha256::new();
+    for name in file.names() {
+        let t = file.tensor(name).map_err(|e| e.to_string())?;
+        let dtype: &[u8] = match t.dtype {
+            StoredDtype::F32 => b"f32",
+            StoredDtype::Bf16 => b"bf16",
+            StoredDtype::F16 => b"f16",
+        };
+        // Length-prefixed fields, so no two different headers hash the same byte stream.
+        for field in [name.as_bytes(), dtype] {
+            tensors.update((field.len() as u64).to_le_bytes());
+            tensors.update(field);
         }
-        hasher.update(&chunk[..n]);
+        tensors.update((t.shape.len() as u64).to_le_bytes());
+        for &d in t.shape {
+            tensors.update((d as u64).to_le_bytes());
+        }
+        tensors.update((t.bytes.len() as u64).to_le_bytes());
+        tensors.update(t.bytes);
     }
-    let weights_digest = hasher.finalize();
     let mut outer = Sha256::new();
     outer.update(TAG);
     outer.update(Sha256::digest(config.as_bytes()));
-    outer.update(weights_digest);
+    outer.update(tensors.finalize());
     let mut id = [0u8; MODEL_ID_LEN];
     id.copy_from_slice(&outer.finalize());
     Ok(id)
@@ -52,24 +61,49 @@ pub fn model_id_hex(id: &[u8; MODEL_ID_LEN]) -> String {
 mod tests {
     use super::*;
 
+    use flowssc_model::init::write_init_weights;
+    use flowssc_model::weights::{OwnedTensor, write_safetensors};
+    use std::collections::HashMap;
+
+    fn tensors_of(path: &Path) -> Vec<OwnedTensor> {
+        let file = WeightFile::open(path).unwrap();
+        file.names()
+            .into_iter()
+            .map(|name| {
+                let t = file.tensor(name).unwrap();
+                OwnedTensor {
+                    name: name.to_owned(),
+                    shape: t.shape.to_vec(),
+                    data: t.to_f32_vec(),
+                }
+            })
+            .collect()
+    }
+
     #[test]
-    fn the_identity_follows_every_weight_byte_and_the_config() {
+    fn the_identity_follows_every_weight_and_the_config_but_not_the_metadata() {
         let dir = std::env::temp_dir().join(format!("flowssc-id-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("w.bin");
-        let bytes: Vec<u8> = (0..3_000_000u32).map(|i| (i % 253) as u8).collect();
-        std::fs::write(&path, &bytes).unwrap();
         let tiny = ModelConfig::load("tiny").unwrap();
+        let path = dir.join("w.safetensors");
+        write_init_weights(&tiny, 3, StoredDtype::F32, &path).unwrap();
         let a = model_identity(&tiny, &path).unwrap();
         assert_eq!(a, model_identity(&tiny, &path).unwrap());
         assert_ne!(a, [0; MODEL_ID_LEN]);
 
-        let mut changed = bytes.clone();
-        changed[2_500_000] ^= 1;
-        std::fs::write(&path, &changed).unwrap();
-        assert_ne!(model_identity(&tiny, &path).unwrap(), a);
+        // Other metadata, same tensors: the same identity.
+        let mut tensors = tensors_of(&path);
+        let relabelled = dir.join("relabelled.safetensors");
+        let meta = HashMap::from([("steps".to_owned(), "123".to_owned())]);
+        write_safetensors(&relabelled, &tensors, StoredDtype::F32, meta.clone()).unwrap();
+        assert_eq!(model_identity(&tiny, &relabelled).unwrap(), a);
 
-        std::fs::write(&path, &bytes).unwrap();
+        // One weight changed by one ulp: another identity.
+        let bits = tensors[0].data[0].to_bits() ^ 1;
+        tensors[0].data[0] = f32::from_bits(bits);
+        write_safetensors(&relabelled, &tensors, StoredDtype::F32, meta).unwrap();
+        assert_ne!(model_identity(&tiny, &relabelled).unwrap(), a);
+
         let mut other = tiny.clone();
         other.sampler.default_steps *= 2;
         assert_ne!(model_identity(&other, &path).unwrap(), a);

@@ -13,7 +13,7 @@ use flowssc_model::coarse::CoarsePredictor;
 use flowssc_model::nn::Loader;
 use flowssc_model::{ModelConfig, WeightFile, grid_map};
 use flowssc_scene::camera::Camera;
-use flowssc_scene::coarse::{LabelEncoding, read_prediction};
+use flowssc_scene::coarse::read_method_prediction;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
 use flowssc_scene::{Calib, LabelGrid};
 use flowssc_supervisor::{
@@ -210,26 +210,7 @@ fn read_external(
     frame: &str,
     class_indices: bool,
 ) -> Result<LabelGrid, String> {
-    let root = KittiRoot::new(dir);
-    let label = root.prediction_path(seq, frame);
-    let npy = label.with_extension("npy");
-    let (path, encoding) = if label.exists() {
-        let encoding = if class_indices {
-            LabelEncoding::ClassIndices
-        } else {
-            LabelEncoding::OriginalIds
-        };
-        (label, encoding)
-    } else if npy.exists() {
-        (npy, LabelEncoding::ClassIndices)
-    } else {
-        return Err(format!(
-            "no coarse prediction: expected {} or {}",
-            label.display(),
-            npy.display()
-        ));
-    };
-    read_prediction(&path, encoding).map_err(|e| e.to_string())
+    read_method_prediction(dir, seq, frame, class_indices).map_err(|e| e.to_string())
 }
 
 impl StageCompute for ModelCoarse {

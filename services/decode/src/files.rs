@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use flowssc_model::grid_map;
-use flowssc_scene::LabelGrid;
 use flowssc_scene::voxel_io::encode_label_into;
+use flowssc_scene::{LabelGrid, write_atomic};
 
 /// The dataset grid every file format uses (SemanticKITTI 256 x 256 x 32).
 pub const DATASET_GRID: [usize; 3] = [256, 256, 32];
@@ -39,11 +39,13 @@ pub fn to_dataset_grid(labels: &[u8], grid: [usize; 3]) -> Result<LabelGrid, Str
     Ok(out)
 }
 
-/// Writes `.label` files from model-grid labels through reused buffers.
+/// Writes `.label` files from model-grid labels through reused buffers, atomically
+/// ([`flowssc_scene::write_atomic`]: a failed write leaves no partial file).
 pub struct LabelWriter {
     grid: [usize; 3],
     dataset: LabelGrid,
     encoded: Vec<u8>,
+    durable: bool,
 }
 
 impl LabelWriter {
@@ -53,19 +55,21 @@ impl LabelWriter {
             grid,
             dataset: LabelGrid::empty_full(),
             encoded: Vec::new(),
+            durable: false,
         }
+    }
+
+    /// With `durable`, every file is `fsync`ed (and its directory) before the write returns.
+    pub fn durable(mut self, durable: bool) -> Self {
+        self.durable = durable;
+        self
     }
 
     /// Maps `labels` to the dataset grid and writes them to `path` (parent folders created).
     pub fn write(&mut self, path: &Path, labels: &[u8]) -> Result<(), String> {
         to_dataset_grid_into(labels, self.grid, &mut self.dataset)?;
         encode_label_into(&self.dataset, path, &mut self.encoded).map_err(|e| e.to_string())?;
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent)
-                .map_err(|e| format!("{}: cannot create directory: {e}", parent.display()))?;
-        }
-        std::fs::write(path, &self.encoded)
-            .map_err(|e| format!("{}: cannot write: {e}", path.display()))
+        write_atomic(path, &self.encoded, self.durable).map_err(|e| e.to_string())
     }
 
     /// The dataset-grid labels of the last [`LabelWriter::write`].

@@ -44,6 +44,9 @@ enum Command {
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     flowssc_cli::logging::init(&cli.log);
+    if let Err(e) = flowssc_cli::args::check_isa_env() {
+        return flowssc_cli::exit::exit_status(Err(anyhow::Error::msg(e)));
+    }
     let result = match cli.command {
         Command::Bench(args) => commands::bench::run(args),
         Command::Eval(args) => commands::eval::run(args),
@@ -57,11 +60,5 @@ fn main() -> std::process::ExitCode {
         Command::GenConfig(args) => commands::gen_config::run(args),
         Command::Stage(args) => commands::stage::run(args),
     };
-    match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(err) => {
-            eprintln!("error: {err:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    flowssc_cli::exit::exit_status(result)
 }

@@ -15,7 +15,7 @@ use flowssc_wire::{
 };
 
 use crate::claim::OutputClaim;
-use crate::compute::StageCompute;
+use crate::compute::{ComputeError, StageCompute};
 use crate::runtime::{StageError, Transform};
 
 /// How many recently degraded sequence numbers are remembered (a refined result of one that
@@ -235,11 +235,14 @@ impl<C: StageCompute> Transform<'_, C> {
     }
 
     /// Tells the compute about a frame just before it goes out (decode writes its `.label` and
-    /// the manifest row); a failure is logged, the frame still goes out.
-    pub(crate) fn pass_on(&mut self, header: &FrameHeader, output: &[<C::Out as Hop>::Elem]) {
-        if let Err(e) = self.compute.publishing(header, output) {
-            tracing::warn!(stage = %self.stage, seq = header.sequence, "{e}");
-        }
+    /// the manifest row); on a failure the caller drops the frame instead
+    /// ([`Transform::drop_unwritten`]).
+    pub(crate) fn pass_on(
+        &mut self,
+        header: &FrameHeader,
+        output: &[<C::Out as Hop>::Elem],
+    ) -> Result<(), ComputeError> {
+        self.compute.publishing(header, output)
     }
 
     /// Publishes a frame's coarse labels as its output, flagged DEGRADED (the one payload copy
@@ -285,7 +288,11 @@ impl<C: StageCompute> Transform<'_, C> {
         if self.checksum {
             header.seal_checksum(bytes);
         }
-        self.pass_on(&header, out.payload());
+        if let Err(err) = self.pass_on(&header, out.payload()) {
+            drop(out);
+            self.drop_unwritten(header, err)?;
+            return Ok(());
+        }
         *out.user_header_mut() = header;
         self.publisher.send_quiet(out)?;
         if let Some(fallback) = &mut self.fallback {

@@ -266,6 +266,11 @@ impl<'a> Standby<'a> {
             && let Err(e) = sink.publishing(&header, out.payload())
         {
             tracing::warn!(seq = input.sequence, "standby output files: {e}");
+            if !input.is_dropped() {
+                // Not written, so not out: the frame goes out as a `write` tombstone.
+                drop(out);
+                return self.publish_unwritten(header, silent);
+            }
         }
         *out.user_header_mut() = header;
         publisher.send(out)?;
@@ -281,6 +286,32 @@ impl<'a> Standby<'a> {
             dropped = input.is_dropped(),
             "decode silent: standby published the coarse frame DEGRADED"
         );
+        Ok(())
+    }
+}
+
+impl Standby<'_> {
+    /// The tombstone (reason `write`) of a frame whose DEGRADED output files failed.
+    fn publish_unwritten(
+        &mut self,
+        mut header: FrameHeader,
+        silent: Duration,
+    ) -> Result<(), WireError> {
+        let sequence = header.sequence;
+        header.mark_dropped(DropReason::Write);
+        if let Some(sink) = &mut self.sink
+            && let Err(e) = sink.publishing(&header, &[])
+        {
+            tracing::warn!(seq = sequence, "standby manifest row: {e}");
+        }
+        let publisher = self.publisher(silent)?;
+        let mut out = publisher.loan(0)?;
+        *out.user_header_mut() = header;
+        publisher.send(out)?;
+        let health = self.health();
+        health.count_dropped(DropReason::Write, 1);
+        health.count_tombstone(DropReason::Write);
+        health.mark_sequence(sequence);
         Ok(())
     }
 }

@@ -200,7 +200,11 @@ impl<C: StageCompute> Transform<'_, C> {
             self.health.dropped(DropReason::Late)?;
             return Ok(true);
         }
-        self.pass_on(&header, out.payload());
+        if let Err(err) = self.pass_on(&header, out.payload()) {
+            // Its output file could not be written: the frame is not out.
+            drop(out);
+            return self.drop_unwritten(header, err);
+        }
         *out.user_header_mut() = header;
         self.publisher.send_quiet(out)?;
         // Counters first: the acknowledgement may end the run (the supervisor's report reads
@@ -208,6 +212,28 @@ impl<C: StageCompute> Transform<'_, C> {
         self.health
             .published(input.sequence, header.has_flag(flags::DEGRADED))?;
         self.finish(&header)?;
+        Ok(true)
+    }
+
+    /// A frame whose output could not be written ([`StageCompute::publishing`] failed: a full
+    /// or read-only disk): it goes out as a tombstone with the failure's reason
+    /// ([`DropReason::Write`]) and is counted dropped, never as a frame out.
+    pub(crate) fn drop_unwritten(
+        &mut self,
+        mut header: FrameHeader,
+        err: ComputeError,
+    ) -> Result<bool, StageError> {
+        let reason = match err.reason {
+            DropReason::None => DropReason::Write,
+            other => other,
+        };
+        tracing::warn!(stage = %self.stage, seq = header.sequence, %reason, "frame dropped: {}", err.message);
+        header.mark_dropped(reason);
+        let sent = self.send_tombstone(&mut header)?;
+        self.health.dropped(reason)?;
+        if sent {
+            self.finish(&header)?;
+        }
         Ok(true)
     }
 
@@ -220,7 +246,10 @@ impl<C: StageCompute> Transform<'_, C> {
             // The supervisor's standby published this frame meanwhile.
             return Ok(false);
         }
-        self.pass_on(header, &[]);
+        if let Err(e) = self.pass_on(header, &[]) {
+            // The frame is dropped either way; only its manifest row is missing.
+            tracing::warn!(stage = %self.stage, seq = header.sequence, "{e}");
+        }
         match self.publisher.loan(0) {
             Ok(mut out) => {
                 *out.user_header_mut() = *header;

@@ -206,7 +206,7 @@ impl Supervisor {
         match StageState::from_code(beat.state) {
             Some(StageState::Ready) if !slot.ready => {
                 slot.ready = true;
-                tracing::info!(stage = %slot.stage, pid = beat.pid, "stage ready");
+                tracing::debug!(stage = %slot.stage, pid = beat.pid, "supervisor: first ready heartbeat");
             }
             Some(StageState::Finished) => slot.finished = true,
             _ => {}

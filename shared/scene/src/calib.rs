@@ -81,9 +81,47 @@ impl Calib {
         Self::parse(text, origin)
     }
 
-    /// Reads and parses a `calib.txt`.
+    /// Reads and parses a `calib.txt` and checks that its geometry is usable
+    /// ([`Calib::check_plausible`]).
     pub fn read(path: &Path) -> Result<Calib> {
-        Self::parse_bytes(&read_file(path)?, path)
+        let calib = Self::parse_bytes(&read_file(path)?, path)?;
+        calib.check_plausible(path)?;
+        Ok(calib)
+    }
+
+    /// Whether the geometry can be used (what [`Calib::parse`], a pure format check, leaves
+    /// open): positive focal lengths `P2[0][0]`, `P2[1][1]` and a positive `P2[2][2]` (1 in
+    /// KITTI), and an invertible rotation part of `Tr` (a singular one maps the grid onto a
+    /// plane and gives inf / NaN projections).
+    pub fn check_plausible(&self, origin: &Path) -> Result<()> {
+        let p = &self.p2;
+        for (field, value, expected) in [
+            ("P2 value 1 (fx)", p[0][0], "a positive focal length"),
+            ("P2 value 6 (fy)", p[1][1], "a positive focal length"),
+            ("P2 value 11", p[2][2], "a positive value (1 in KITTI)"),
+        ] {
+            if value <= 0.0 {
+                return Err(SceneError::format(
+                    origin,
+                    field,
+                    expected,
+                    value.to_string(),
+                ));
+            }
+        }
+        let r = &self.tr;
+        let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+            - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+            + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
+        if det.abs() < 1e-6 {
+            return Err(SceneError::format(
+                origin,
+                "Tr rotation (values 1-3, 5-7, 9-11)",
+                "an invertible 3x3 rotation (determinant 1 for a rigid transform)",
+                format!("determinant {det:e}"),
+            ));
+        }
+        Ok(())
     }
 
     /// Writes `calib.txt` (see [`Calib::to_text`]), creating parent directories.

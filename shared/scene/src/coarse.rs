@@ -24,6 +24,36 @@ pub fn default_encoding(path: &Path) -> LabelEncoding {
     }
 }
 
+/// Another method's prediction for `seq/frame` under the KITTI-layout root `dir`:
+/// `sequences/SS/predictions/NNNNNN.label` (original ids, or class indices with
+/// `class_indices`), else `NNNNNN.npy` (class indices); neither is an error naming both.
+pub fn read_method_prediction(
+    dir: &Path,
+    seq: &str,
+    frame: &str,
+    class_indices: bool,
+) -> Result<LabelGrid> {
+    let label = crate::kitti::KittiRoot::new(dir).prediction_path(seq, frame);
+    let npy = label.with_extension("npy");
+    if label.exists() {
+        let encoding = if class_indices {
+            LabelEncoding::ClassIndices
+        } else {
+            LabelEncoding::OriginalIds
+        };
+        read_prediction(&label, encoding)
+    } else if npy.exists() {
+        read_prediction(&npy, LabelEncoding::ClassIndices)
+    } else {
+        Err(SceneError::format(
+            &label,
+            "coarse prediction",
+            format!("this file or {}", npy.display()),
+            "neither exists",
+        ))
+    }
+}
+
 /// Reads a full-resolution prediction (`.label` or `.npy`) as class values.
 pub fn read_prediction(path: &Path, encoding: LabelEncoding) -> Result<LabelGrid> {
     let bytes = read_file(path)?;

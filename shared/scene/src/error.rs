@@ -1,5 +1,6 @@
 //! The crate's error type: every message names the file, the field, what was expected and what
-//! was found.
+//! was found. An operating-system or archive error is part of the message and not also a
+//! `source()`, so a printed error chain (`{:#}` of anyhow) names the cause once.
 
 use std::path::{Path, PathBuf};
 
@@ -7,15 +8,14 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
     /// The operating system refused a read, write or directory listing.
-    #[error("{path}: cannot {action}: {source}", path = .path.display())]
+    #[error("{path}: cannot {action}: {cause}", path = .path.display())]
     Io {
         /// The file or directory concerned.
         path: PathBuf,
         /// What we tried to do (`read`, `write`, `list`, `create directory`).
         action: &'static str,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error (in the message).
+        cause: std::io::Error,
     },
     /// The content does not match the format.
     #[error("{path}: {field}: expected {expected}, found {found}", path = .path.display())]
@@ -30,13 +30,12 @@ pub enum SceneError {
         found: String,
     },
     /// Writing a zip archive failed.
-    #[error("{path}: zip archive: {source}", path = .path.display())]
+    #[error("{path}: zip archive: {cause}", path = .path.display())]
     Zip {
         /// The archive.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: zip::result::ZipError,
+        /// The underlying error (in the message).
+        cause: zip::result::ZipError,
     },
 }
 
@@ -64,7 +63,7 @@ impl SceneError {
         SceneError::Io {
             path: path.to_path_buf(),
             action,
-            source,
+            cause: source,
         }
     }
 }
@@ -74,11 +73,83 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| SceneError::io(path, "read", e))
 }
 
-/// Writes a whole file, creating its parent directories, mapping failures to [`SceneError::Io`].
+/// Writes a whole file atomically ([`write_atomic`], no `fsync`), creating its parent
+/// directories, mapping failures to [`SceneError::Io`].
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+    write_atomic(path, bytes, false)
+}
+
+/// Writes `bytes` to `path` so that `path` is either its old content or the whole new content,
+/// never a part: into a temporary file in the same directory (`.NAME.tmp-PID`), then renamed
+/// over `path`; on any failure (a full disk, a read-only folder) the temporary file is removed.
+/// With `durable`, the file is `fsync`ed before the rename and the directory after it, so the
+/// new content also survives a power loss. Parent directories are created.
+pub fn write_atomic(path: &Path, bytes: &[u8], durable: bool) -> Result<()> {
+    use std::io::Write;
+
+    let parent = path.parent().filter(|p| !p.as_os_str().is_empty());
+    if let Some(parent) = parent {
         std::fs::create_dir_all(parent)
             .map_err(|e| SceneError::io(parent, "create directory", e))?;
     }
-    std::fs::write(path, bytes).map_err(|e| SceneError::io(path, "write", e))
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+    let tmp = path.with_file_name(format!(
+        ".{}.tmp-{}",
+        name.unwrap_or_default(),
+        std::process::id()
+    ));
+    let written = (|| {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(bytes)?;
+        if durable {
+            file.sync_all()?;
+        }
+        drop(file);
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(SceneError::io(path, "write", e));
+    }
+    if durable && let Some(parent) = parent {
+        std::fs::File::open(parent)
+            .and_then(|d| d.sync_all())
+            .map_err(|e| SceneError::io(parent, "sync directory", e))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_atomic_write_replaces_the_file_whole_and_a_failed_one_leaves_nothing_behind() {
+        let dir = std::env::temp_dir().join(format!("flowssc-atomic-{}", std::process::id()));
+        let path = dir.join("a/b/out.label");
+        write_atomic(&path, b"first", false).unwrap();
+        write_atomic(&path, b"second, longer", true).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"second, longer");
+        let left: Vec<_> = std::fs::read_dir(path.parent().unwrap()).unwrap().collect();
+        assert_eq!(left.len(), 1, "temporary files left: {left:?}");
+        // A directory in the way: the write fails, names the file, and leaves no temporary.
+        let blocked = dir.join("a/b/blocked");
+        std::fs::create_dir_all(blocked.join("x")).unwrap();
+        let err = write_atomic(&blocked, b"data", false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with(&format!("{}: cannot write", blocked.display())),
+            "{err}"
+        );
+        assert_eq!(
+            std::fs::read_dir(path.parent().unwrap()).unwrap().count(),
+            2
+        );
+        // The OS error is in the message once, and is not repeated as a source.
+        assert!(
+            std::error::Error::source(&write_atomic(&blocked, b"", false).unwrap_err()).is_none()
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -22,5 +22,5 @@ pub mod synth;
 pub mod voxel_io;
 
 pub use calib::{Calib, Mat34};
-pub use error::{Result, SceneError};
+pub use error::{Result, SceneError, write_atomic};
 pub use grid::{GridDims, LabelGrid, VoxelMask};

@@ -112,9 +112,9 @@ pub fn pack_submission(
             "none",
         ));
     }
-    let zip_err = |source| SceneError::Zip {
+    let zip_err = |cause| SceneError::Zip {
         path: out.to_path_buf(),
-        source,
+        cause,
     };
     let io_err = |e| SceneError::io(out, "write", e);
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {

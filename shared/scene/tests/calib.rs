@@ -51,6 +51,33 @@ fn errors_name_line_and_field() {
     assert!(Calib::parse(nan, Path::new("c")).is_err());
 }
 
+#[test]
+fn read_refuses_geometry_that_cannot_be_used() {
+    let dir = std::env::temp_dir().join(format!("flowssc-calib-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("calib.txt");
+    let seq08 = Calib::parse(SEQ08, Path::new("c")).unwrap();
+    seq08.write(&path).unwrap();
+    assert_eq!(Calib::read(&path).unwrap(), seq08);
+    type Spoil = fn(&mut Calib);
+    let cases: [(Spoil, &str); 3] = [
+        (
+            |c| c.p2[0][0] = 0.0,
+            "P2 value 1 (fx): expected a positive focal length, found 0",
+        ),
+        (|c| c.p2[1][1] = -5.0, "P2 value 6 (fy)"),
+        (|c| c.tr[2] = [0.0; 4], "Tr rotation"),
+    ];
+    for (spoil, expected) in cases {
+        let mut c = seq08;
+        spoil(&mut c);
+        c.write(&path).unwrap();
+        let msg = Calib::read(&path).unwrap_err().to_string();
+        assert!(msg.contains("calib.txt") && msg.contains(expected), "{msg}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 proptest! {
     #[test]
     fn never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..300)) {

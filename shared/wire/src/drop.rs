@@ -4,7 +4,7 @@
 
 /// Number of [`DropReason`] codes, [`DropReason::None`] included: the length of the per-reason
 /// counter arrays.
-pub const DROP_REASONS: usize = 10;
+pub const DROP_REASONS: usize = 11;
 
 /// Why a frame did not produce a (possibly degraded) grid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
@@ -32,6 +32,9 @@ pub enum DropReason {
     /// Live mode: lost inside a stage process that died or was restarted (in its queue or in
     /// flight, or sent while it was down).
     Restart = 9,
+    /// The frame's output file (`.label`, manifest row) could not be written: a full or
+    /// read-only disk. The frame is not counted as out.
+    Write = 10,
 }
 
 impl DropReason {
@@ -47,6 +50,7 @@ impl DropReason {
         Self::Late,
         Self::Transport,
         Self::Restart,
+        Self::Write,
     ];
 
     /// The wire code (index into per-reason counters).
@@ -72,6 +76,7 @@ impl DropReason {
             Self::Late => "late",
             Self::Transport => "transport",
             Self::Restart => "restart",
+            Self::Write => "write",
         }
     }
 

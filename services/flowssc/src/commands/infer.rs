@@ -1,20 +1,25 @@
 //! `flowssc infer`: the whole model in one process over every frame of a KITTI-layout root,
-//! writing `OUT/sequences/SS/predictions/NNNNNN.label` (original ids).
+//! writing `OUT/sequences/SS/predictions/NNNNNN.label` (original ids) and the frame manifest
+//! `OUT/sequences/SS/frames.csv` (as `flowssc run` does). A bad frame (unreadable image,
+//! calibration or coarse input, a failed write) is dropped with a warning naming the file and
+//! recorded in the manifest with its reason, and the run goes on; it then exits 3
+//! (`--fail-fast`: stops at the first, exit 1). A full or read-only output file system stops
+//! the run (exit 1) with the manifest consistent so far.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
+use flowssc_decode::{FrameStatus, Manifest};
 use flowssc_model::ModelConfig;
 use flowssc_model::config::RuntimeDtype;
 use flowssc_scene::Calib;
-use flowssc_scene::coarse::{LabelEncoding, read_prediction};
-use flowssc_scene::image_io::read_png;
 use flowssc_scene::kitti::{KittiRoot, list_frames};
-use flowssc_scene::npy::{NpyDtype, write_f32_array, write_grid};
-use flowssc_scene::voxel_io::write_label;
+use flowssc_wire::{DROP_REASONS, DropReason};
 
+use crate::commands::infer_frame::{FrameFailure, FrameJob};
 use crate::commands::infer_timings::{FrameTimings, TimingsReport, mean_of, write_report};
-use crate::engine::{CoarseInput, Engine, StageMs, StageTimes, resolve_weights};
+use crate::engine::{Engine, StageMs, StageTimes, resolve_weights};
+use crate::exit::DroppedFrames;
 
 /// Arguments of `flowssc infer`.
 #[derive(clap::Args)]
@@ -40,7 +45,7 @@ pub struct InferArgs {
     #[arg(long)]
     pub coarse_class_indices: bool,
     /// Sampler steps (a power of two, 1 to 128); default: the config's.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::args::parse_steps)]
     pub steps: Option<u32>,
     /// Noise seed (with the frame id it keys each frame's noise).
     #[arg(long, default_value_t = 0)]
@@ -77,6 +82,9 @@ pub struct InferArgs {
     /// this file, for scripts (`reference/flowssc_ref/bench_peers.py`).
     #[arg(long)]
     pub timings_json: Option<PathBuf>,
+    /// Stop at the first bad frame (exit 1) instead of dropping it and going on.
+    #[arg(long)]
+    pub fail_fast: bool,
 }
 
 /// Runs the subcommand.
@@ -89,9 +97,10 @@ pub fn run(args: InferArgs) -> anyhow::Result<()> {
         Some(other) => bail!("--dtype: expected f32 or bf16, found `{other}`"),
         None => {}
     }
+    crate::args::check_input_root(&args.data, "--data").map_err(anyhow::Error::msg)?;
     let weights = resolve_weights(&cfg, args.weights.as_deref())?;
     let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(t) = args.threads {
+    if let Some(t) = crate::args::thread_count(args.threads).map_err(anyhow::Error::msg)? {
         builder = builder.num_threads(t);
     }
     let pool = builder.build().context("building the thread pool")?;
@@ -108,120 +117,117 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
     if sequences.is_empty() {
         bail!("{}: no sequences/SS folders found", args.data.display());
     }
+    if args.max_frames == Some(0) {
+        bail!("--max-frames: expected at least 1, found 0");
+    }
+    let mut manifest = Manifest::new(KittiRoot::new(&args.out));
+    manifest
+        .start_afresh(sequences.iter().map(String::as_str))
+        .map_err(anyhow::Error::msg)?;
+    let job = FrameJob {
+        args,
+        cfg,
+        data: &data,
+        out: &out,
+        steps,
+    };
     let mut total = StageTimes::default();
     let mut warm = StageTimes::default();
     let mut frames_done = 0usize;
+    let mut frames_seen = 0usize;
+    let mut dropped = [0u64; DROP_REASONS];
     let mut timings = Vec::new();
     let max_frames = args.max_frames.unwrap_or(usize::MAX);
-    for seq in &sequences {
+    'sequences: for seq in &sequences {
         let mut frames = list_frames(&data.sequence_dir(seq).join("image_2"), "png")?;
-        frames.truncate(max_frames - frames_done);
+        frames.truncate(max_frames - frames_seen);
+        // A sequence whose calibration cannot be read drops each of its frames.
         let calib = match &args.coarse_from {
-            None => Some(Calib::read(&data.calib_path(seq))?),
-            Some(_) => None,
+            None => Calib::read(&data.calib_path(seq))
+                .map(Some)
+                .map_err(|e| (DropReason::Calibration, anyhow::Error::new(e))),
+            Some(_) => Ok(None),
         };
         for frame in &frames {
-            let frame_id: u64 = frame
-                .parse()
-                .with_context(|| format!("frame name {frame} of sequence {seq} is not a number"))?;
-            let result = match &args.coarse_from {
-                Some(dir) => {
-                    let coarse = read_coarse(dir, seq, frame, args.coarse_class_indices)?;
-                    engine.run(CoarseInput::External(&coarse), steps, args.seed, frame_id)?
-                }
-                None => {
-                    let image = read_png(&data.image_path(seq, frame))?;
-                    let calib = calib.as_ref().expect("calib read for image input");
-                    engine.run(
-                        CoarseInput::Image {
-                            image: &image,
-                            calib,
-                        },
-                        steps,
-                        args.seed,
-                        frame_id,
-                    )?
+            frames_seen += 1;
+            let outcome = match &calib {
+                Ok(calib) => job.run(&mut engine, seq, frame, calib.as_ref()),
+                Err((reason, e)) => Err(FrameFailure {
+                    reason: *reason,
+                    error: anyhow::anyhow!("{e:#}"),
+                    stops_run: false,
+                }),
+            };
+            let done = match outcome {
+                Ok(done) => done,
+                Err(failure) => {
+                    let stop = failure.stops_run || args.fail_fast;
+                    let reason = failure.reason;
+                    let error = failure
+                        .error
+                        .context(format!("frame {seq}/{frame} dropped ({reason})"));
+                    if stop {
+                        let _ = manifest.record(seq, frame, FrameStatus::Dropped(reason));
+                        return Err(error.context(if args.fail_fast {
+                            "stopped at the first bad frame (--fail-fast)"
+                        } else {
+                            "stopped: the output file system refuses writes"
+                        }));
+                    }
+                    eprintln!("warning: {error:#}");
+                    dropped[reason.code() as usize] += 1;
+                    manifest
+                        .record(seq, frame, FrameStatus::Dropped(reason))
+                        .map_err(anyhow::Error::msg)?;
+                    if frames_seen >= max_frames {
+                        break 'sequences;
+                    }
+                    continue;
                 }
             };
-            let path = out.prediction_path(seq, frame);
-            write_label(&path, result.refined)?;
-            if args.npy {
-                write_grid(
-                    &path.with_extension("npy"),
-                    result.refined,
-                    NpyDtype::U8,
-                    LabelEncoding::ClassIndices,
-                )?;
-            }
-            if let Some(logits) = result.logits {
-                let [gx, gy, gz] = cfg.grid.size;
-                let path = out
-                    .sequence_dir(seq)
-                    .join("logits")
-                    .join(format!("{frame}.npy"));
-                write_f32_array(&path, &[gx, gy, gz, logits.len() / (gx * gy * gz)], logits)?;
-            }
-            if args.png {
-                let png_path = out
-                    .sequence_dir(seq)
-                    .join("render")
-                    .join(format!("{frame}.png"));
-                let image = match &args.coarse_from {
-                    None => Some(read_png(&data.image_path(seq, frame))?),
-                    Some(_) => None,
-                };
-                let truth =
-                    crate::picture::read_truth(&data.voxels_dir(seq), frame, result.refined.dims());
-                crate::picture::write_frame_picture(
-                    &png_path,
-                    image.as_ref(),
-                    result.coarse,
-                    result.refined,
-                    truth.as_ref(),
-                )?;
-            }
-            if args.write_coarse {
-                let coarse_path = out
-                    .sequence_dir(seq)
-                    .join("coarse")
-                    .join(format!("{frame}.label"));
-                write_label(&coarse_path, result.coarse)?;
-            }
-            let t = result.times;
+            manifest
+                .record(seq, frame, FrameStatus::Ok)
+                .map_err(anyhow::Error::msg)?;
+            let t = done.times;
             let w = t.wall;
             println!(
                 "{seq}/{frame}: coarse {:7.1} ms  encode {:7.1} ms ({} tokens)  dit {:7.1} ms ({steps} step{}, {:.1} ms/step)  decode {:7.1} ms  total {:7.1} ms (cpu {:.0} ms)  -> {}",
                 w.coarse,
                 w.encode,
-                result.tokens,
+                done.tokens,
                 w.sample,
                 if steps == 1 { "" } else { "s" },
                 w.sample / f64::from(steps),
                 w.decode,
                 w.total(),
                 t.cpu.total(),
-                path.display()
+                done.path.display()
             );
             if args.timings_json.is_some() {
-                timings.push(FrameTimings::new(seq, frame, result.tokens, &t, steps));
+                timings.push(FrameTimings::new(seq, frame, done.tokens, &t, steps));
             }
             total.add(&t);
             if frames_done > 0 {
                 warm.add(&t);
             }
             frames_done += 1;
-            if frames_done >= max_frames {
-                break;
+            if frames_seen >= max_frames {
+                break 'sequences;
             }
         }
-        if frames_done >= max_frames {
-            break;
-        }
     }
-    if frames_done == 0 {
+    if frames_seen == 0 {
         bail!(
             "{}: no frames (sequences/SS/image_2/*.png) found",
             args.data.display()
+        );
+    }
+    let lost: u64 = dropped.iter().sum();
+    if frames_done == 0 {
+        bail!(
+            "{}: none of its {frames_seen} frames could be run ({}; the warnings above name each file)",
+            args.data.display(),
+            reasons(&dropped)
         );
     }
     println!(
@@ -268,7 +274,32 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
             None => println!("peak RSS unavailable (no VmHWM in /proc/self/status)"),
         }
     }
+    println!(
+        "{frames_seen} frames in, {frames_done} written, {lost} dropped{}",
+        if lost > 0 {
+            format!(" ({})", reasons(&dropped))
+        } else {
+            String::new()
+        }
+    );
+    if lost > 0 {
+        return Err(DroppedFrames {
+            dropped: lost,
+            frames: frames_seen as u64,
+        }
+        .into());
+    }
     Ok(())
+}
+
+/// `source-read 1, calibration 2`: the non-zero counts by reason.
+fn reasons(dropped: &[u64; DROP_REASONS]) -> String {
+    DropReason::ALL
+        .iter()
+        .filter(|r| dropped[r.code() as usize] > 0)
+        .map(|r| format!("{r} {}", dropped[r.code() as usize]))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Mean stage times: wall clock, then on-CPU time of all threads.
@@ -296,33 +327,4 @@ fn peak_rss_kib() -> Option<u64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     line.split_whitespace().nth(1)?.parse().ok()
-}
-
-/// Reads another method's prediction for `seq/frame` (`.label`, else `.npy`).
-fn read_coarse(
-    dir: &std::path::Path,
-    seq: &str,
-    frame: &str,
-    class_indices: bool,
-) -> anyhow::Result<flowssc_scene::LabelGrid> {
-    let root = KittiRoot::new(dir);
-    let label = root.prediction_path(seq, frame);
-    let npy = label.with_extension("npy");
-    let (path, encoding) = if label.exists() {
-        let encoding = if class_indices {
-            LabelEncoding::ClassIndices
-        } else {
-            LabelEncoding::OriginalIds
-        };
-        (label, encoding)
-    } else if npy.exists() {
-        (npy, LabelEncoding::ClassIndices)
-    } else {
-        bail!(
-            "no coarse prediction for {seq}/{frame}: expected {} or {}",
-            label.display(),
-            npy.display()
-        );
-    };
-    Ok(read_prediction(&path, encoding)?)
 }

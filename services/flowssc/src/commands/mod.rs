@@ -5,6 +5,7 @@ pub mod bench_pipeline;
 pub mod eval;
 pub mod gen_config;
 pub mod infer;
+pub mod infer_frame;
 pub mod infer_timings;
 pub mod init_weights;
 pub mod model_info;

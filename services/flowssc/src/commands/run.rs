@@ -6,6 +6,8 @@
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
+
+use crate::exit::DroppedFrames;
 use clap::Args;
 use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, RunOutcome, SourceKind};
 
@@ -35,8 +37,8 @@ pub struct RunArgs {
     /// The `--coarse-from` `.label` files hold class indices 0..19 instead of original ids.
     #[arg(long)]
     pub coarse_class_indices: bool,
-    /// Sampler steps (a power of two); default: the model config's (`model.steps`).
-    #[arg(long)]
+    /// Sampler steps (a power of two, 1 to 128); default: the model config's (`model.steps`).
+    #[arg(long, value_parser = crate::args::parse_steps)]
     pub steps: Option<u32>,
     /// Noise seed (`model.seed`).
     #[arg(long)]
@@ -102,6 +104,10 @@ pub fn run(args: RunArgs) -> Result<()> {
         );
     }
     config.validate(&origin)?;
+    if config.source.kind == SourceKind::Kitti {
+        crate::args::check_input_root(&config.source.root, "--data (source.root)")
+            .map_err(anyhow::Error::msg)?;
+    }
     // The stages read the effective config from a file of this run's own.
     let path = std::env::temp_dir().join(format!("flowssc-run-{}.toml", std::process::id()));
     std::fs::write(&path, config.to_toml())?;
@@ -113,6 +119,17 @@ pub fn run(args: RunArgs) -> Result<()> {
     // The run's summary: frames in / out / degraded / dropped per reason, restarts per stage.
     print!("{report}");
     match report.outcome {
+        RunOutcome::Finished if !live && report.frames_in() > 0 && report.frames_out() == 0 => {
+            bail!(
+                "none of the {} frames was written (the report above counts the reasons; the warnings name each file)",
+                report.frames_in()
+            )
+        }
+        RunOutcome::Finished if !live && report.frames.frames_dropped() > 0 => Err(DroppedFrames {
+            dropped: report.frames.frames_dropped(),
+            frames: report.frames_in(),
+        }
+        .into()),
         RunOutcome::Finished => Ok(()),
         RunOutcome::Stopped if live => Ok(()),
         RunOutcome::Stopped => bail!("pipeline stopped before every frame was written"),

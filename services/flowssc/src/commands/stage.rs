@@ -68,8 +68,8 @@ pub fn run(args: StageArgs) -> Result<()> {
     apply_stage_resources(config.stages.get(stage))?;
     let exit = match config.compute {
         ComputeKind::TestTransform => run_test_stage(&config, stage)?,
-        ComputeKind::Model => run_model_stage(&config, stage)
-            .with_context(|| format!("{}: stage {stage}", args.config.display()))?,
+        // Its errors name the stage and the user's file; the config path is the run's own.
+        ComputeKind::Model => run_model_stage(&config, stage)?,
     };
     tracing::debug!(%stage, ?exit, "stage exit");
     if exit == StageExit::Orphaned {
