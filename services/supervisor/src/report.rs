@@ -4,7 +4,9 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use flowssc_wire::{DROP_REASONS, DropReason, FrameDone, Heartbeat, Stage, flags};
+use flowssc_wire::{
+    DROP_REASONS, DropReason, FrameDone, Heartbeat, Stage, flags, reason_counts_text,
+};
 use serde::{Serialize, Serializer};
 
 use crate::config::Mode;
@@ -237,21 +239,6 @@ fn reason_counts<S: Serializer>(dropped: &[u64; DROP_REASONS], s: S) -> Result<S
     map.serialize(s)
 }
 
-/// "source-read 1, late 2" (or "none").
-fn reasons_text(dropped: &[u64; DROP_REASONS]) -> String {
-    let parts: Vec<String> = DropReason::ALL
-        .iter()
-        .zip(dropped)
-        .filter(|&(_, &n)| n > 0)
-        .map(|(r, n)| format!("{r} {n}"))
-        .collect();
-    if parts.is_empty() {
-        "none".into()
-    } else {
-        parts.join(", ")
-    }
-}
-
 impl core::fmt::Display for RunReport {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         let t = &self.frames;
@@ -269,7 +256,7 @@ impl core::fmt::Display for RunReport {
             t.frames_out,
             t.frames_degraded,
             t.frames_dropped(),
-            reasons_text(&losses),
+            reason_counts_text(&losses),
         )?;
         if t.in_flight() > 0 {
             write!(f, ", {} in flight at stop", t.in_flight())?;
@@ -292,7 +279,7 @@ impl core::fmt::Display for RunReport {
                 s.frames_degraded,
                 s.frames_dropped(),
                 s.restarts,
-                reasons_text(&s.dropped)
+                reason_counts_text(&s.dropped)
             )?;
         }
         for s in &self.stages {

@@ -88,6 +88,22 @@ impl DropReason {
     }
 }
 
+/// Per-reason counts as text, "source-read 1, late 2" ("none" when all are 0): the form of the
+/// run report and of `infer`'s summary.
+pub fn reason_counts_text(counts: &[u64; DROP_REASONS]) -> String {
+    let parts: Vec<String> = DropReason::ALL
+        .iter()
+        .zip(counts)
+        .filter(|&(_, &n)| n > 0)
+        .map(|(r, n)| format!("{r} {n}"))
+        .collect();
+    if parts.is_empty() {
+        "none".into()
+    } else {
+        parts.join(", ")
+    }
+}
+
 impl core::fmt::Display for DropReason {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.write_str(self.name())

@@ -25,7 +25,7 @@ mod tensor;
 
 pub use checksum::fnv1a64;
 pub use control::{FrameDone, Heartbeat, StageState, control_event};
-pub use drop::{DROP_REASONS, DropReason};
+pub use drop::{DROP_REASONS, DropReason, reason_counts_text};
 pub use error::WireError;
 pub use header::{DType, FrameHeader, HEADER_VERSION, MAX_RANK, MODEL_ID_LEN, flags};
 pub use hop::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop, footprints, service_name};

@@ -14,7 +14,7 @@ use flowssc_model::ModelConfig;
 use flowssc_model::config::RuntimeDtype;
 use flowssc_scene::Calib;
 use flowssc_scene::kitti::{KittiRoot, list_frames};
-use flowssc_wire::{DROP_REASONS, DropReason};
+use flowssc_wire::{DROP_REASONS, DropReason, reason_counts_text};
 
 use crate::commands::infer_frame::{FrameFailure, FrameJob};
 use crate::commands::infer_timings::{FrameTimings, TimingsReport, mean_of, write_report};
@@ -227,7 +227,7 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
         bail!(
             "{}: none of its {frames_seen} frames could be run ({}; the warnings above name each file)",
             args.data.display(),
-            reasons(&dropped)
+            reason_counts_text(&dropped)
         );
     }
     println!(
@@ -277,7 +277,7 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
     println!(
         "{frames_seen} frames in, {frames_done} written, {lost} dropped{}",
         if lost > 0 {
-            format!(" ({})", reasons(&dropped))
+            format!(" ({})", reason_counts_text(&dropped))
         } else {
             String::new()
         }
@@ -290,16 +290,6 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
         .into());
     }
     Ok(())
-}
-
-/// `source-read 1, calibration 2`: the non-zero counts by reason.
-fn reasons(dropped: &[u64; DROP_REASONS]) -> String {
-    DropReason::ALL
-        .iter()
-        .filter(|r| dropped[r.code() as usize] > 0)
-        .map(|r| format!("{r} {}", dropped[r.code() as usize]))
-        .collect::<Vec<_>>()
-        .join(", ")
 }
 
 /// Mean stage times: wall clock, then on-CPU time of all threads.
