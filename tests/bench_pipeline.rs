@@ -77,7 +77,7 @@ fn bench_with(data: &str, tag: &str, warmup: u64, extra: &[&str]) -> Value {
         .expect("spawning flowssc");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        out.status.success(),
+        matches!(out.status.code(), Some(0 | 3)),
         "bench failed: {}\n{stderr}",
         out.status
     );
@@ -86,12 +86,25 @@ fn bench_with(data: &str, tag: &str, warmup: u64, extra: &[&str]) -> Value {
         "left in /dev/shm: {:?}",
         shm_files(&prefix)
     );
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+    let report: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
         panic!(
             "stdout is not one JSON document: {e}\n{}",
             String::from_utf8_lossy(&out.stdout)
         )
-    })
+    });
+    // Exit 3 exactly when some layout dropped frames (the report is printed either way).
+    let dropped: u64 = report["layouts"]
+        .as_array()
+        .expect("layouts")
+        .iter()
+        .map(|l| l["dropped"]["total"].as_u64().expect("dropped.total"))
+        .sum();
+    assert_eq!(
+        out.status.code(),
+        Some(if dropped > 0 { 3 } else { 0 }),
+        "{dropped} frames dropped\n{stderr}"
+    );
+    report
 }
 
 /// Checks the structure and the counts of every layout; returns each layout's checksums.

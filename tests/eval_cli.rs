@@ -180,3 +180,32 @@ fn missing_and_extra_frames() {
     assert!(!ok && stderr.contains("nowhere"), "{stderr}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_prediction_holding_an_ignored_original_id_is_named_by_that_id() {
+    let dir = temp_dir("ignored-id");
+    let (gt, pred) = (dir.join("gt"), dir.join("pred"));
+    write_gt(&gt, "000000");
+    let mut values = vec![0u16; VOXELS];
+    values[..100].fill(10);
+    values[7] = 52; // other-structure: learning_map 0, the SSC rule ignore
+    let file = pred.join("sequences/08/predictions/000000.label");
+    write_u16(&file, &values);
+    let (ok, _, stderr) = eval(&[
+        "--pred",
+        pred.to_str().unwrap(),
+        "--gt",
+        gt.to_str().unwrap(),
+    ]);
+    assert!(!ok, "an ignored id was scored");
+    for want in [
+        "000000.label",
+        "voxel 7",
+        "original id 52",
+        "learning_map_inv",
+    ] {
+        assert!(stderr.contains(want), "`{want}` missing from: {stderr}");
+    }
+    assert!(!stderr.contains("found 255"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

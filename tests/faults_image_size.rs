@@ -188,3 +188,71 @@ fn the_tombstone_reaches_the_output_with_its_scene_frame_and_shape() {
     assert_clean(&config, consumer);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `dir/odd`: sequence 08 of a 1x1 frame 000000 (a broken export), the demo's 1226x370
+/// frames 000000 and 000002 as 000001 and 000002, and a 1300x400 frame 000003.
+fn odd_data(dir: &Path) -> PathBuf {
+    let odd = dir.join("odd");
+    let images = sequence(&odd, &[("000000", "000001"), ("000002", "000002")]);
+    write_png(&images.join("000000.png"), &RgbImage::new(1, 1)).unwrap();
+    write_png(&images.join("000003.png"), &RgbImage::new(1300, 400)).unwrap();
+    odd
+}
+
+#[test]
+fn infer_and_run_refuse_the_same_frames_and_an_implausible_first_frame_sets_no_size() {
+    let dir = std::env::temp_dir().join(format!("flowssc-fis-same-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let odd = odd_data(&dir);
+    let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
+    let mut args = vec!["infer", "--data", odd.to_str().unwrap()];
+    args.extend_from_slice(&MODEL);
+    args.extend_from_slice(&["--out", infer_out.to_str().unwrap()]);
+    let infer_log = flowssc(&args, 3);
+
+    let prefix = format!("fiss{}_", std::process::id());
+    let config = format!("{ROOT}/config/pipeline.toml");
+    let mut args = vec!["run", "--config", &config, "--data", odd.to_str().unwrap()];
+    args.extend_from_slice(&MODEL);
+    args.extend_from_slice(&["--prefix", &prefix, "--out", run_out.to_str().unwrap()]);
+    let run_log = flowssc(&args, 3);
+
+    let manifest = "frame,status,reason\n000000,dropped,image-shape\n000001,ok,\n000002,ok,\n000003,dropped,image-shape\n";
+    for (who, out, log) in [
+        ("infer", &infer_out, &infer_log),
+        ("run", &run_out, &run_log),
+    ] {
+        let found = std::fs::read_to_string(out.join("sequences/08/frames.csv")).unwrap();
+        assert_eq!(found, manifest, "{who}:\n{log}");
+        let names: Vec<String> = predictions(out).into_iter().map(|(n, _)| n).collect();
+        assert_eq!(names, ["000001.label", "000002.label"], "{who}:\n{log}");
+        for (file, parts) in [
+            (
+                "000000.png",
+                ["1x1", "expected 1226x370", "first readable frame 000001"],
+            ),
+            (
+                "000003.png",
+                [
+                    "1300x400",
+                    "expected 1226x370",
+                    "first readable frame 000001",
+                ],
+            ),
+        ] {
+            let line = log
+                .lines()
+                .find(|l| l.contains(file))
+                .unwrap_or_else(|| panic!("{who}: no line names {file}:\n{log}"));
+            for part in parts {
+                assert!(line.contains(part), "{who}: {part:?} missing from: {line}");
+            }
+        }
+    }
+    assert!(
+        predictions(&run_out) == predictions(&infer_out),
+        "run differs from infer"
+    );
+    assert!(shm_files(&prefix).is_empty(), "{:?}", shm_files(&prefix));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -4,13 +4,16 @@
 //!
 //! `model_id = SHA-256("flowssc.model-id.v2\n" || SHA-256(config TOML) || SHA-256(tensors))`,
 //! where the config TOML is the canonical serialisation of the loaded [`ModelConfig`] (so a
-//! preset name and a TOML file with the same content agree) and the tensors are, in name order,
+//! preset name and a TOML file with the same content agree) with `runtime.dtype` set to `auto`
+//! (the dtype the kernels run is a property of the CPU, not of the model: an f32 and a bf16 run of
+//! the same file carry the same id), and the tensors are, in name order,
 //! each tensor's name, dtype, shape and stored bytes. The file's free-form `__metadata__` (data,
 //! steps, commit) and the order of its header are not part of it: the same weights written twice
 //! have the same identity. Computed once at start-up.
 
 use std::path::Path;
 
+use flowssc_model::config::DtypeChoice;
 use flowssc_model::{ModelConfig, StoredDtype, WeightFile};
 use flowssc_wire::MODEL_ID_LEN;
 use sha2::{Digest, Sha256};
@@ -20,7 +23,9 @@ const TAG: &[u8] = b"flowssc.model-id.v2\n";
 
 /// The identity of `cfg` with the weights file `weights`.
 pub fn model_identity(cfg: &ModelConfig, weights: &Path) -> Result<[u8; MODEL_ID_LEN], String> {
-    let config = toml::to_string(cfg)
+    let mut canonical = cfg.clone();
+    canonical.runtime.dtype = DtypeChoice::Auto;
+    let config = toml::to_string(&canonical)
         .map_err(|e| format!("model config `{}`: cannot serialise: {e}", cfg.name))?;
     let file = WeightFile::open(weights).map_err(|e| e.to_string())?;
     let mut tensors = Sha256::new();
@@ -107,6 +112,13 @@ mod tests {
         let mut other = tiny.clone();
         other.sampler.default_steps *= 2;
         assert_ne!(model_identity(&other, &path).unwrap(), a);
+
+        // The runtime dtype is the CPU's business, not the model's.
+        for choice in [DtypeChoice::Auto, DtypeChoice::F32, DtypeChoice::Bf16] {
+            let mut run_as = tiny.clone();
+            run_as.runtime.dtype = choice;
+            assert_eq!(model_identity(&run_as, &path).unwrap(), a, "{choice:?}");
+        }
 
         let err = model_identity(&tiny, &dir.join("absent")).unwrap_err();
         assert!(err.contains("absent"), "{err}");

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use flowssc_kernels::Isa;
 use flowssc_model::coarse::CoarsePredictor;
+use flowssc_model::config::DtypeChoice;
 use flowssc_model::nn::Loader;
 use flowssc_model::{ModelConfig, WeightFile, grid_map};
 use flowssc_scene::camera::Camera;
@@ -38,8 +39,12 @@ pub struct LoadedModel {
 /// Loads the model config and validated weights of `model` for `stage`, and their identity.
 pub fn load_model(model: &ModelSection, stage: Stage) -> Result<LoadedModel, SetupError> {
     let fail = |message: String| SetupError { stage, message };
-    let cfg = ModelConfig::load(&model.config)
+    let mut cfg = ModelConfig::load(&model.config)
         .map_err(|e| fail(format!("model config `{}`: {e}", model.config)))?;
+    if let Some(dtype) = &model.dtype {
+        cfg.runtime.dtype =
+            DtypeChoice::parse(dtype).map_err(|e| fail(format!("model.dtype: {e}")))?;
+    }
     let Some(path) = &model.weights else {
         return Err(fail(
             "model.weights is not set (the supervisor resolves it before spawning the stages)"
@@ -168,7 +173,7 @@ impl ModelCoarse {
                 class_indices: config.model.coarse_class_indices,
             },
             None => {
-                let loader = Loader::new(&file, cfg.runtime.dtype);
+                let loader = Loader::new(&file, cfg.runtime_dtype());
                 let net = CoarsePredictor::new(&cfg, &loader).map_err(|e| SetupError {
                     stage: Stage::Coarse,
                     message: e.to_string(),

@@ -39,6 +39,30 @@ pub fn to_dataset_grid(labels: &[u8], grid: [usize; 3]) -> Result<LabelGrid, Str
     Ok(out)
 }
 
+/// Why an output was not written.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WriteError {
+    /// What went wrong, naming the file.
+    pub message: String,
+    /// The file system refuses writes (full, read-only): every later frame would fail too.
+    pub refuses_writes: bool,
+}
+
+impl From<String> for WriteError {
+    fn from(message: String) -> Self {
+        Self {
+            message,
+            refuses_writes: false,
+        }
+    }
+}
+
+impl std::fmt::Display for WriteError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
 /// Writes `.label` files from model-grid labels through reused buffers, atomically
 /// ([`flowssc_scene::write_atomic`]: a failed write leaves no partial file).
 pub struct LabelWriter {
@@ -66,10 +90,13 @@ impl LabelWriter {
     }
 
     /// Maps `labels` to the dataset grid and writes them to `path` (parent folders created).
-    pub fn write(&mut self, path: &Path, labels: &[u8]) -> Result<(), String> {
+    pub fn write(&mut self, path: &Path, labels: &[u8]) -> Result<(), WriteError> {
         to_dataset_grid_into(labels, self.grid, &mut self.dataset)?;
         encode_label_into(&self.dataset, path, &mut self.encoded).map_err(|e| e.to_string())?;
-        write_atomic(path, &self.encoded, self.durable).map_err(|e| e.to_string())
+        write_atomic(path, &self.encoded, self.durable).map_err(|e| WriteError {
+            refuses_writes: e.refuses_writes(),
+            message: e.to_string(),
+        })
     }
 
     /// The dataset-grid labels of the last [`LabelWriter::write`].
@@ -104,7 +131,7 @@ mod tests {
             assert_eq!(writer.dataset_grid(), &expected);
         }
         let err = writer.write(&dir.join("x.label"), &[0; 5]).unwrap_err();
-        assert!(!err.is_empty());
+        assert!(!err.message.is_empty() && !err.refuses_writes, "{err}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

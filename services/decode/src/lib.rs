@@ -14,7 +14,7 @@ pub mod manifest;
 mod render;
 mod standby;
 
-pub use files::{DATASET_GRID, LabelWriter, to_dataset_grid, to_dataset_grid_into};
+pub use files::{DATASET_GRID, LabelWriter, WriteError, to_dataset_grid, to_dataset_grid_into};
 pub use manifest::{FrameStatus, MANIFEST_NAME, Manifest, ManifestRow, read_manifest};
 pub use render::Renderer;
 pub use standby::StandbyFiles;
@@ -57,7 +57,7 @@ impl ModelDecode {
     pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
         let flowssc_coarse::LoadedModel { cfg, file, id } =
             flowssc_coarse::load_model(&config.model, Stage::Decode)?;
-        let loader = Loader::new(&file, cfg.runtime.dtype);
+        let loader = Loader::new(&file, cfg.runtime_dtype());
         let setup = |message: String| SetupError {
             stage: Stage::Decode,
             message,
@@ -67,7 +67,7 @@ impl ModelDecode {
             .model
             .out
             .as_ref()
-            .map(|p| Manifest::new(KittiRoot::new(p)));
+            .map(|p| Manifest::new(KittiRoot::new(p)).durable(config.model.fsync));
         // The run's first decode process starts the manifests afresh; a restarted one (the
         // supervisor passes it a resume point) appends.
         if let Some(manifest) = &manifest
@@ -89,7 +89,7 @@ impl ModelDecode {
                 .out
                 .as_ref()
                 .map(|p: &PathBuf| KittiRoot::new(p)),
-            labels: LabelWriter::new(cfg.grid.size),
+            labels: LabelWriter::new(cfg.grid.size).durable(config.model.fsync),
             manifest,
             renderer: (config.model.png && config.model.out.is_some()).then(Renderer::new),
             camera_root: (config.source.kind == SourceKind::Kitti
@@ -183,9 +183,14 @@ impl StageCompute for ModelDecode {
         } else {
             FrameStatus::Ok
         };
-        let written = self
-            .write_frame(header, output, status)
-            .map_err(|message| ComputeError::new(header.frame_id, header.reason(), message))?;
+        let written = self.write_frame(header, output, status).map_err(|e| {
+            let err = ComputeError::new(header.frame_id, header.reason(), e.message);
+            if e.refuses_writes {
+                err.stopping_run()
+            } else {
+                err
+            }
+        })?;
         if status == FrameStatus::Ok {
             let decode_ms = self.decode_ms;
             self.report(header, decode_ms, &written);
@@ -202,15 +207,15 @@ impl ModelDecode {
         header: &FrameHeader,
         labels: &[u8],
         status: FrameStatus,
-    ) -> Result<String, String> {
+    ) -> Result<String, WriteError> {
         let Some(out) = &self.out else {
             return Ok("(not written)".into());
         };
         let frame = u32::try_from(header.frame_id).map_err(|_| {
-            format!(
+            WriteError::from(format!(
                 "scene {} frame {}: frame id exceeds u32",
                 header.scene, header.frame_id
-            )
+            ))
         })?;
         let (seq, frame) = (sequence_name(header.scene), frame_name(frame));
         let mut written = String::from("(dropped: no .label)");

@@ -55,6 +55,7 @@ impl FrameStatus {
 pub struct Manifest {
     root: KittiRoot,
     open: BTreeMap<String, File>,
+    durable: bool,
 }
 
 impl Manifest {
@@ -63,7 +64,14 @@ impl Manifest {
         Self {
             root,
             open: BTreeMap::new(),
+            durable: false,
         }
+    }
+
+    /// With `durable`, every row is `fsync`ed before [`Manifest::record`] returns.
+    pub fn durable(mut self, durable: bool) -> Self {
+        self.durable = durable;
+        self
     }
 
     /// Empties the manifests of sequences `seqs` (header line only): a new run's start.
@@ -85,7 +93,8 @@ impl Manifest {
         self.root.sequence_dir(seq).join(MANIFEST_NAME)
     }
 
-    /// Appends the row of frame `frame` (e.g. "000042") of sequence `seq`, in one write.
+    /// Appends the row of frame `frame` (e.g. "000042") of sequence `seq`, in one write. A
+    /// failed append (a full disk) is cut off again, so the file never holds half a row.
     pub fn record(&mut self, seq: &str, frame: &str, status: FrameStatus) -> Result<(), String> {
         if !self.open.contains_key(seq) {
             let path = self.path(seq);
@@ -94,9 +103,19 @@ impl Manifest {
         }
         let (status, reason) = status.columns();
         let row = format!("{frame},{status},{reason}\n");
+        let durable = self.durable;
+        let path = self.path(seq);
         let file = self.open.get_mut(seq).expect("opened above");
-        file.write_all(row.as_bytes())
-            .map_err(|e| format!("{}: cannot append: {e}", self.path(seq).display()))
+        let before = file.metadata().map(|m| m.len());
+        let appended = file
+            .write_all(row.as_bytes())
+            .and_then(|()| if durable { file.sync_data() } else { Ok(()) });
+        appended.map_err(|e| {
+            if let Ok(len) = before {
+                let _ = file.set_len(len);
+            }
+            format!("{}: cannot append: {e}", path.display())
+        })
     }
 }
 

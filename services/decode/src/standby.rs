@@ -36,8 +36,8 @@ impl StandbyFiles {
         Ok(Some(Self {
             out: KittiRoot::new(out),
             grid: cfg.grid.size,
-            labels: LabelWriter::new(cfg.grid.size),
-            manifest: Manifest::new(KittiRoot::new(out)),
+            labels: LabelWriter::new(cfg.grid.size).durable(config.model.fsync),
+            manifest: Manifest::new(KittiRoot::new(out)).durable(config.model.fsync),
         }))
     }
 }
@@ -64,7 +64,8 @@ impl StandbySink for StandbyFiles {
             ));
         }
         self.labels
-            .write(&self.out.prediction_path(&seq, &frame), labels)?;
+            .write(&self.out.prediction_path(&seq, &frame), labels)
+            .map_err(|e| e.message)?;
         self.manifest.record(&seq, &frame, FrameStatus::Degraded)
     }
 }

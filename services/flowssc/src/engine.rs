@@ -229,7 +229,7 @@ impl Engine {
     /// Loads and validates the weights (every problem reported at once) and builds the networks.
     pub fn new(cfg: &ModelConfig, weights: &Path) -> anyhow::Result<Self> {
         let file = WeightFile::open_validated(weights, cfg)?;
-        let loader = Loader::new(&file, cfg.runtime.dtype);
+        let loader = Loader::new(&file, cfg.runtime_dtype());
         let voxels = if cfg.grid.size == DATASET_GRID {
             0
         } else {

@@ -95,6 +95,7 @@ impl FrameSource for CameraSource {
             index,
             self.max_len,
             None,
+            false,
             image,
             &mut self.staging,
         )

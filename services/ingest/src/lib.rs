@@ -22,7 +22,8 @@ use flowssc_scene::kitti::{KittiRoot, frame_name, list_frames, sequence_name};
 use flowssc_supervisor::{ComputeError, FrameSource, SetupError};
 use flowssc_wire::{DropReason, FrameHeader, Stage, now_ns};
 
-use sequence_size::{ExpectedSize, SequenceSizes};
+use flowssc_scene::image_size::{ExpectedSize, check_plausible};
+use sequence_size::{FrameSize, SequenceSizes};
 
 /// One frame of the dataset.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -106,12 +107,14 @@ fn pending_len(pending: &Pending, max_len: usize, expected: Option<&ExpectedSize
 
 /// Decodes the pending frame `index` straight into the loaned `image`; returns its
 /// `(height, width)`, or why the frame is dropped (not of the `expected` size when one is
-/// given, or larger than `max_len`).
+/// given, smaller than a camera frame with `plausible_only` (KITTI roots), or larger than
+/// `max_len`).
 fn decode_pending(
     pending: &Pending,
     index: u64,
     max_len: usize,
     expected: Option<&ExpectedSize>,
+    plausible_only: bool,
     image: &mut [u8],
     staging: &mut Vec<u8>,
 ) -> Result<(usize, usize), (DropReason, String)> {
@@ -122,6 +125,10 @@ fn decode_pending(
     };
     if let Some(expected) = expected.filter(|e| !e.matches(&frame)) {
         return Err((DropReason::ImageShape, expected.mismatch(&frame)));
+    }
+    if plausible_only {
+        check_plausible(frame.path(), frame.width(), frame.height())
+            .map_err(|e| (DropReason::ImageShape, e))?;
     }
     if frame.rgb_len() != image.len() {
         return Err((
@@ -219,6 +226,7 @@ impl FrameSource for KittiSource {
             index,
             self.max_len,
             expected.as_ref(),
+            true,
             image,
             &mut self.staging,
         )

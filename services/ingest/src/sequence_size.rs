@@ -1,47 +1,37 @@
-//! The image size every frame of a KITTI sequence must have.
-//!
-//! KITTI's sequences differ (1241x376, 1242x375, 1226x370), so the size is per sequence: that
-//! of the sequence's first readable frame (in dataset order, whatever frame a restarted ingest
-//! resumes at), or a fixed size when the configuration gives one. A frame of another size is
-//! refused (reason `image-shape`) even when it fits `transport.image.max-len`: the coarse stage
-//! projects with the sequence's calibration, which only holds for that size.
+//! The image size every frame of a KITTI sequence must have: the rule of
+//! `flowssc_scene::image_size` (each sequence's first readable frame of a plausible size, in
+//! dataset order, whatever frame a restarted ingest resumes at), or a fixed size when the
+//! configuration gives one. A frame of another size is refused (reason `image-shape`) even when
+//! it fits `transport.image.max-len`: the coarse stage projects with the sequence's
+//! calibration, which only holds for that size.
 
 use std::cell::RefCell;
 use std::collections::HashMap;
 
+use flowssc_scene::image_size::ExpectedSize;
 use flowssc_scene::kitti::KittiRoot;
 
 use crate::FrameRef;
 use crate::png_frame::PngFrame;
 
-/// The size a frame must have, and where that rule comes from (for the drop message).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub(crate) struct ExpectedSize {
-    /// Width in pixels.
-    pub width: u32,
-    /// Height in pixels.
-    pub height: u32,
-    /// Where the size comes from, e.g. "the size of sequence 08's first readable frame 000000".
-    pub origin: String,
+/// A frame's size against the rule, in terms of the opened PNG.
+pub(crate) trait FrameSize {
+    /// Whether `frame` has this size.
+    fn matches(&self, frame: &PngFrame) -> bool;
+    /// Why `frame` is refused: the file, the size found and the size expected.
+    fn mismatch(&self, frame: &PngFrame) -> String;
 }
 
-impl ExpectedSize {
-    /// Whether `frame` has this size.
-    pub fn matches(&self, frame: &PngFrame) -> bool {
-        (frame.width(), frame.height()) == (self.width, self.height)
+impl FrameSize for ExpectedSize {
+    fn matches(&self, frame: &PngFrame) -> bool {
+        self.check(frame.path(), frame.width(), frame.height())
+            .is_ok()
     }
 
-    /// Why `frame` is refused: the file, the size found and the size expected.
-    pub fn mismatch(&self, frame: &PngFrame) -> String {
-        format!(
-            "{}: image of {}x{}, expected {}x{} ({})",
-            frame.path().display(),
-            frame.width(),
-            frame.height(),
-            self.width,
-            self.height,
-            self.origin
-        )
+    fn mismatch(&self, frame: &PngFrame) -> String {
+        self.check(frame.path(), frame.width(), frame.height())
+            .err()
+            .unwrap_or_default()
     }
 }
 
@@ -87,19 +77,17 @@ impl SequenceSizes {
     }
 }
 
-/// The size of the first frame of `scene` (in `frames` order) whose PNG header reads.
+/// The size of the first frame of `scene` (in `frames` order) whose PNG header reads and whose
+/// size is plausible for a camera.
 fn first_readable(data: &KittiRoot, frames: &[FrameRef], scene: u32) -> Option<ExpectedSize> {
-    frames.iter().filter(|f| f.scene == scene).find_map(|f| {
-        let png = PngFrame::open(&data.image_path(&f.sequence, &f.frame)).ok()?;
-        Some(ExpectedSize {
-            width: png.width(),
-            height: png.height(),
-            origin: format!(
-                "the size of sequence {}'s first readable frame {}",
-                f.sequence, f.frame
-            ),
-        })
-    })
+    let of_scene: Vec<&FrameRef> = frames.iter().filter(|f| f.scene == scene).collect();
+    let seq = &of_scene.first()?.sequence;
+    ExpectedSize::of_sequence(
+        seq,
+        of_scene
+            .iter()
+            .map(|f| (f.frame.as_str(), data.image_path(&f.sequence, &f.frame))),
+    )
 }
 
 #[cfg(test)]
@@ -138,44 +126,54 @@ mod tests {
     }
 
     #[test]
-    fn a_frame_of_another_size_than_its_sequence_is_refused() {
+    fn a_frame_of_another_size_than_its_sequence_is_refused_and_a_broken_first_one_sets_no_size() {
         let root = std::env::temp_dir().join(format!("flowssc-seqsize-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
-        // 08: broken, 8x4, 6x4 (smaller: fits max-len), 8x4; 09: 10x3 (another sequence size).
+        // 08: broken, 64x32, 48x32 (smaller: fits max-len), 64x32; 09: 80x40 (another sequence
+        // size), 64x32; 10: 2x2 (a broken export: never the reference), 64x32.
         frame(&root, "08", "000000", 0, 0);
-        frame(&root, "08", "000001", 8, 4);
-        frame(&root, "08", "000002", 6, 4);
-        frame(&root, "08", "000003", 8, 4);
-        frame(&root, "09", "000000", 10, 3);
-        frame(&root, "09", "000001", 8, 4);
+        frame(&root, "08", "000001", 64, 32);
+        frame(&root, "08", "000002", 48, 32);
+        frame(&root, "08", "000003", 64, 32);
+        frame(&root, "09", "000000", 80, 40);
+        frame(&root, "09", "000001", 64, 32);
+        frame(&root, "10", "000000", 2, 2);
+        frame(&root, "10", "000001", 64, 32);
 
         // A resumed ingest asks for frame 3 first: the size still comes from frame 000001.
-        let mut source = KittiSource::new(&root, 0, 1000).unwrap();
-        assert_eq!(read(&mut source, 3), Ok(vec![4, 8, 3]));
+        let mut source = KittiSource::new(&root, 0, 20_000).unwrap();
+        assert_eq!(read(&mut source, 3), Ok(vec![32, 64, 3]));
         assert_eq!(read(&mut source, 0).unwrap_err().0, DropReason::SourceRead);
-        assert_eq!(read(&mut source, 1), Ok(vec![4, 8, 3]));
+        assert_eq!(read(&mut source, 1), Ok(vec![32, 64, 3]));
         let (reason, message) = read(&mut source, 2).unwrap_err();
         assert_eq!(reason, DropReason::ImageShape);
         for part in [
             "08/000002",
             "000002.png",
-            "6x4",
-            "expected 8x4",
+            "48x32",
+            "expected 64x32",
             "first readable frame 000001",
         ] {
             assert!(message.contains(part), "{part:?} missing: {message}");
         }
-        assert_eq!(read(&mut source, 4), Ok(vec![3, 10, 3]));
+        assert_eq!(read(&mut source, 4), Ok(vec![40, 80, 3]));
         let (reason, message) = read(&mut source, 5).unwrap_err();
         assert_eq!(reason, DropReason::ImageShape);
-        assert!(message.contains("expected 10x3"), "{message}");
+        assert!(message.contains("expected 80x40"), "{message}");
+        let (reason, message) = read(&mut source, 6).unwrap_err();
+        assert_eq!(reason, DropReason::ImageShape);
+        assert!(
+            message.contains("2x2") && message.contains("expected 64x32"),
+            "{message}"
+        );
+        assert_eq!(read(&mut source, 7), Ok(vec![32, 64, 3]));
 
-        // A fixed size: only 8x4 images pass, in every sequence.
-        let mut exact = KittiSource::new(&root, 0, 1000)
+        // A fixed size: only 64x32 images pass, in every sequence.
+        let mut exact = KittiSource::new(&root, 0, 20_000)
             .unwrap()
-            .with_exact_size(8, 4);
+            .with_exact_size(64, 32);
         assert_eq!(read(&mut exact, 2).unwrap_err().0, DropReason::ImageShape);
-        assert_eq!(read(&mut exact, 5), Ok(vec![4, 8, 3]));
+        assert_eq!(read(&mut exact, 5), Ok(vec![32, 64, 3]));
         let (reason, message) = read(&mut exact, 4).unwrap_err();
         assert_eq!(reason, DropReason::ImageShape);
         assert!(message.contains("source.exact-image-shape"), "{message}");

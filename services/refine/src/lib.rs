@@ -24,7 +24,7 @@ impl ModelRefine {
     pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
         let flowssc_coarse::LoadedModel { cfg, file, id } =
             flowssc_coarse::load_model(&config.model, Stage::Refine)?;
-        let loader = Loader::new(&file, cfg.runtime.dtype);
+        let loader = Loader::new(&file, cfg.runtime_dtype());
         let refiner = Refiner::new(&cfg, &loader).map_err(|e| SetupError {
             stage: Stage::Refine,
             message: e.to_string(),

@@ -13,6 +13,9 @@ pub struct ComputeError {
     pub reason: DropReason,
     /// What went wrong (expected versus found).
     pub message: String,
+    /// The stage's output cannot be written at all (a full or read-only file system): in
+    /// dataset mode the run stops instead of dropping every later frame the same way.
+    pub stops_run: bool,
 }
 
 impl ComputeError {
@@ -22,7 +25,14 @@ impl ComputeError {
             frame_id,
             reason,
             message: message.into(),
+            stops_run: false,
         }
+    }
+
+    /// The same failure, marked as one that stops a dataset-mode run ([`ComputeError::stops_run`]).
+    pub fn stopping_run(mut self) -> Self {
+        self.stops_run = true;
+        self
     }
 }
 

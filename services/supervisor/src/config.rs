@@ -102,7 +102,19 @@ pub struct ModelSection {
     /// refined grid, as `flowssc infer --png`), off the publish path.
     #[serde(default)]
     pub png: bool,
+    /// Runtime dtype of every stage (`auto`, `f32`, `bf16`), overriding the model config's
+    /// `runtime.dtype`; absent = the model config's (the presets say `auto`: bf16 where the CPU
+    /// has avx512_bf16, f32 elsewhere).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dtype: Option<String>,
+    /// With `out`: `fsync` every `.label` and manifest row (and their directory) before the
+    /// frame counts as written, so the output survives a power loss. Slower.
+    #[serde(default)]
+    pub fsync: bool,
 }
+
+/// The values `model.dtype` accepts.
+pub const MODEL_DTYPES: [&str; 3] = ["auto", "f32", "bf16"];
 
 /// The `[flow]` section: credits, replays, heartbeats.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -243,6 +255,8 @@ impl Default for PipelineConfig {
                 coarse_class_indices: false,
                 out: None,
                 png: false,
+                dtype: None,
+                fsync: false,
             },
             flow: FlowConfig {
                 window: 4,
@@ -426,6 +440,14 @@ impl PipelineConfig {
                     format!("stages.{stage}.threads: expected >= 1, found 0"),
                 ));
             }
+        }
+        if let Some(dtype) = &self.model.dtype
+            && !MODEL_DTYPES.contains(&dtype.as_str())
+        {
+            return Err(invalid(
+                "model.dtype",
+                format!("expected one of auto, f32, bf16, found `{dtype}`"),
+            ));
         }
         if self.model.png && self.model.out.is_none() {
             return Err(invalid(

@@ -42,7 +42,7 @@ pub use process::{
     ProcessError, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,
 };
 pub use report::{FrameTotals, ProcessFigures, RunReport, StageReport};
-pub use runtime::{StageError, StageExit, node_name, run_transform};
+pub use runtime::{STAGE_EXIT_OUTPUT_REFUSED, StageError, StageExit, node_name, run_transform};
 pub use supervise::{RunOutcome, SuperviseError, Supervisor};
 
 use flowssc_wire::{CoarseHop, ImageHop, LabelsHop, LatentHop, Stage};

@@ -51,7 +51,22 @@ pub enum StageError {
         /// iceoryx2's error.
         detail: String,
     },
+    /// Dataset mode: the output file system refuses writes (full, read-only), so every later
+    /// frame would be dropped the same way; the stage exits with [`STAGE_EXIT_OUTPUT_REFUSED`]
+    /// and the supervisor stops the run.
+    #[error("stage {stage}: the output file system refuses writes: {message}")]
+    OutputRefused {
+        /// The stage.
+        stage: Stage,
+        /// The failed write, naming the file and the cause.
+        message: String,
+    },
 }
+
+/// Exit status of a stage process whose output file system refuses writes
+/// ([`StageError::OutputRefused`]): the supervisor does not restart it but stops the run
+/// (74 is `EX_IOERR` of sysexits.h).
+pub const STAGE_EXIT_OUTPUT_REFUSED: i32 = 74;
 
 /// The iceoryx2 node name of a stage process, e.g. `flowssc-coarse`.
 pub fn node_name(stage: Stage) -> String {
@@ -233,6 +248,12 @@ impl<C: StageCompute> Transform<'_, C> {
         self.health.dropped(reason)?;
         if sent {
             self.finish(&header)?;
+        }
+        if err.stops_run && self.ordered {
+            return Err(StageError::OutputRefused {
+                stage: self.stage,
+                message: err.message,
+            });
         }
         Ok(true)
     }

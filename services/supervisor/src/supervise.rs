@@ -46,6 +46,15 @@ pub enum SuperviseError {
         /// The OS error.
         source: std::io::Error,
     },
+    /// Dataset mode: a stage's output file system refuses writes (full, read-only); the run
+    /// stops, since every later frame would be dropped the same way.
+    #[error(
+        "stage {stage} stopped the run: its output file system refuses writes (a full or read-only disk; its error above names the file); the manifest lists every frame written so far"
+    )]
+    OutputRefused {
+        /// The stage.
+        stage: Stage,
+    },
     /// A stage failed more often than `supervisor.max-restarts`.
     #[error("stage {stage} failed {restarts} times (supervisor.max-restarts); giving up")]
     TooManyRestarts {
@@ -268,6 +277,10 @@ impl Supervisor {
                         tracing::info!("ingest delivered every frame");
                         slot.child = None;
                         return Ok(Some(RunOutcome::Finished));
+                    }
+                    if status.code() == Some(crate::runtime::STAGE_EXIT_OUTPUT_REFUSED) {
+                        slot.child = None;
+                        return Err(SuperviseError::OutputRefused { stage: slot.stage });
                     }
                     let why = match status.signal() {
                         Some(sig) => format!("killed by signal {sig}"),

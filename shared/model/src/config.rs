@@ -6,6 +6,7 @@
 
 use std::path::Path;
 
+use flowssc_kernels::Isa;
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
@@ -51,12 +52,80 @@ pub enum RuntimeDtype {
     Bf16,
 }
 
+impl RuntimeDtype {
+    /// The name as configs and `--dtype` spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            RuntimeDtype::F32 => "f32",
+            RuntimeDtype::Bf16 => "bf16",
+        }
+    }
+}
+
+/// The runtime dtype a config or `--dtype` asks for: a fixed one, or `auto`, the faster one
+/// on the CPU at hand for the same weight file ([`DtypeChoice::resolve`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DtypeChoice {
+    /// bf16 where the CPU has native bf16 dot products (`avx512_bf16`), f32 everywhere else.
+    Auto,
+    /// Always f32.
+    F32,
+    /// Always bf16 weights (widened in software where the CPU lacks bf16 instructions).
+    Bf16,
+}
+
+impl DtypeChoice {
+    /// The dtype to run on a CPU whose kernels take dispatch path `isa`.
+    ///
+    /// `auto` picks bf16 only with `avx512_bf16`: without it every bf16 kernel widens its
+    /// operands in software and runs at a quarter to a half of the f32 path (measured on an
+    /// AVX2-only EPYC: an edge frame 827 ms in bf16, 439 ms in f32).
+    pub fn resolve(self, isa: Isa) -> RuntimeDtype {
+        match self {
+            DtypeChoice::F32 => RuntimeDtype::F32,
+            DtypeChoice::Bf16 => RuntimeDtype::Bf16,
+            DtypeChoice::Auto if isa == Isa::Avx512Bf16 => RuntimeDtype::Bf16,
+            DtypeChoice::Auto => RuntimeDtype::F32,
+        }
+    }
+
+    /// Parses `auto`, `f32` or `bf16` (the `--dtype` values).
+    pub fn parse(name: &str) -> Result<Self, String> {
+        match name {
+            "auto" => Ok(DtypeChoice::Auto),
+            "f32" => Ok(DtypeChoice::F32),
+            "bf16" => Ok(DtypeChoice::Bf16),
+            other => Err(format!("expected auto, f32 or bf16, found `{other}`")),
+        }
+    }
+
+    /// The name as configs and `--dtype` spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            DtypeChoice::Auto => "auto",
+            DtypeChoice::F32 => "f32",
+            DtypeChoice::Bf16 => "bf16",
+        }
+    }
+}
+
+impl From<RuntimeDtype> for DtypeChoice {
+    fn from(dtype: RuntimeDtype) -> Self {
+        match dtype {
+            RuntimeDtype::F32 => DtypeChoice::F32,
+            RuntimeDtype::Bf16 => DtypeChoice::Bf16,
+        }
+    }
+}
+
 /// Runtime choices.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct RuntimeConfig {
-    /// Runtime element type; the weight file may store any of f32, bf16, f16.
-    pub dtype: RuntimeDtype,
+    /// Runtime element type (`auto`, `f32`, `bf16`); the weight file may store any of f32,
+    /// bf16, f16.
+    pub dtype: DtypeChoice,
 }
 
 /// The output voxel grid.
@@ -252,6 +321,24 @@ impl ModelConfig {
             source,
         })?;
         Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The dtype this process runs: the config's choice resolved for the active dispatch path.
+    pub fn runtime_dtype(&self) -> RuntimeDtype {
+        self.runtime.dtype.resolve(Isa::active())
+    }
+
+    /// The dtype this process runs and why, e.g. `f32 (auto: avx2 has no native bf16)`.
+    pub fn runtime_dtype_text(&self) -> String {
+        let isa = Isa::active();
+        let dtype = self.runtime_dtype();
+        match self.runtime.dtype {
+            DtypeChoice::Auto if dtype == RuntimeDtype::Bf16 => {
+                format!("bf16 (auto: {isa} has native bf16)")
+            }
+            DtypeChoice::Auto => format!("{} (auto: {isa} has no native bf16)", dtype.name()),
+            fixed => format!("{} (forced; dispatch path {isa})", fixed.name()),
+        }
     }
 
     /// Every violated rule, or `Ok(())`.

@@ -119,7 +119,7 @@ struct Model {
 impl Model {
     fn new(cfg: &ModelConfig) -> Self {
         let file = WeightFile::open_validated(&data("tiny_seed0.safetensors"), cfg).unwrap();
-        let loader = Loader::new(&file, cfg.runtime.dtype);
+        let loader = Loader::new(&file, cfg.runtime_dtype());
         Model {
             coarse: CoarsePredictor::new(cfg, &loader).unwrap(),
             refiner: Refiner::new(cfg, &loader).unwrap(),
@@ -164,7 +164,7 @@ fn a_warm_frame_allocates_nothing_in_any_stage() {
         for dtype in [RuntimeDtype::F32, RuntimeDtype::Bf16] {
             for mode in [AttentionMode::Global, AttentionMode::Local] {
                 let mut cfg = ModelConfig::preset("tiny").unwrap();
-                cfg.runtime.dtype = dtype;
+                cfg.runtime.dtype = dtype.into();
                 cfg.vae.encoder.attention = mode;
                 let mut model = Model::new(&cfg);
                 // The first frame grows every buffer; the next ones must not allocate.

@@ -100,3 +100,43 @@ fn non_uniform_factor_is_rejected() {
         .to_string();
     assert!(err.contains("triplane.size"), "{err}");
 }
+
+#[test]
+fn auto_dtype_is_bf16_only_where_the_cpu_has_native_bf16() {
+    use flowssc_kernels::Isa;
+    use flowssc_model::config::{DtypeChoice, RuntimeDtype};
+    for isa in Isa::ALL {
+        let want = if isa == Isa::Avx512Bf16 {
+            RuntimeDtype::Bf16
+        } else {
+            RuntimeDtype::F32
+        };
+        assert_eq!(DtypeChoice::Auto.resolve(isa), want, "{isa}");
+        assert_eq!(DtypeChoice::F32.resolve(isa), RuntimeDtype::F32, "{isa}");
+        assert_eq!(DtypeChoice::Bf16.resolve(isa), RuntimeDtype::Bf16, "{isa}");
+    }
+    for choice in [DtypeChoice::Auto, DtypeChoice::F32, DtypeChoice::Bf16] {
+        assert_eq!(DtypeChoice::parse(choice.name()), Ok(choice));
+    }
+    let err = DtypeChoice::parse("f16").unwrap_err();
+    assert!(
+        err.contains("auto, f32 or bf16") && err.contains("f16"),
+        "{err}"
+    );
+}
+
+#[test]
+fn the_edge_preset_asks_for_auto_and_a_file_may_force_a_dtype() {
+    use flowssc_model::config::DtypeChoice;
+    let edge = ModelConfig::preset("edge").unwrap();
+    assert_eq!(edge.runtime.dtype, DtypeChoice::Auto);
+    let text = include_str!("../../../config/models/edge.toml")
+        .replace("dtype = \"auto\"", "dtype = \"bf16\"");
+    let forced = ModelConfig::from_toml_str(&text, "forced.toml").unwrap();
+    assert_eq!(forced.runtime.dtype, DtypeChoice::Bf16);
+    let bad = text.replace("dtype = \"bf16\"", "dtype = \"f64\"");
+    let err = ModelConfig::from_toml_str(&bad, "bad.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("bad.toml") && err.contains("auto"), "{err}");
+}

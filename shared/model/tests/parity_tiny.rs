@@ -88,7 +88,7 @@ impl Fixtures {
 
 fn config(dtype: RuntimeDtype) -> ModelConfig {
     let mut cfg = ModelConfig::preset("tiny").unwrap();
-    cfg.runtime.dtype = dtype;
+    cfg.runtime.dtype = dtype.into();
     cfg
 }
 

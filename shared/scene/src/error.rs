@@ -66,6 +66,35 @@ impl SceneError {
             cause: source,
         }
     }
+
+    /// Whether the file system itself refused the write ([`io_refuses_writes`]): every later
+    /// write there fails the same way, so a run should stop rather than drop every frame.
+    pub fn refuses_writes(&self) -> bool {
+        matches!(self, SceneError::Io { cause, .. } if io_refuses_writes(cause))
+    }
+}
+
+/// Whether `e` says the file system takes no more writes: full, over quota or read-only.
+pub fn io_refuses_writes(e: &std::io::Error) -> bool {
+    use std::io::ErrorKind;
+    matches!(
+        e.kind(),
+        ErrorKind::StorageFull | ErrorKind::QuotaExceeded | ErrorKind::ReadOnlyFilesystem
+    )
+}
+
+/// Process-wide: whether [`write_file`] makes its files durable (`fsync`, as `--fsync` asks).
+static DURABLE_WRITES: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Makes every later [`write_file`] of this process durable (`fsync` of the file before its
+/// rename and of the directory after it) or not (the default): the `--fsync` switch.
+pub fn set_durable_writes(durable: bool) {
+    DURABLE_WRITES.store(durable, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Whether [`write_file`] currently makes its files durable.
+pub fn durable_writes() -> bool {
+    DURABLE_WRITES.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Reads a whole file, mapping the failure to [`SceneError::Io`].
@@ -73,10 +102,10 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| SceneError::io(path, "read", e))
 }
 
-/// Writes a whole file atomically ([`write_atomic`], no `fsync`), creating its parent
-/// directories, mapping failures to [`SceneError::Io`].
+/// Writes a whole file atomically ([`write_atomic`]; durable after [`set_durable_writes`]),
+/// creating its parent directories, mapping failures to [`SceneError::Io`].
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomic(path, bytes, false)
+    write_atomic(path, bytes, durable_writes())
 }
 
 /// Writes `bytes` to `path` so that `path` is either its old content or the whole new content,

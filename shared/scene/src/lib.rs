@@ -12,6 +12,7 @@ pub mod downsample;
 pub mod error;
 pub mod grid;
 pub mod image_io;
+pub mod image_size;
 pub mod kitti;
 pub mod labels;
 pub mod metrics;
@@ -22,5 +23,7 @@ pub mod synth;
 pub mod voxel_io;
 
 pub use calib::{Calib, Mat34};
-pub use error::{Result, SceneError, write_atomic};
+pub use error::{
+    Result, SceneError, durable_writes, io_refuses_writes, set_durable_writes, write_atomic,
+};
 pub use grid::{GridDims, LabelGrid, VoxelMask};

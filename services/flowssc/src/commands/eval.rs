@@ -15,7 +15,7 @@ use flowssc_scene::coarse::{LabelEncoding, read_prediction};
 use flowssc_scene::grid::GridDims;
 use flowssc_scene::kitti::{KittiRoot, list_frames};
 use flowssc_scene::labels::CLASS_NAMES;
-use flowssc_scene::metrics::{Confusion, Scores, range_mask};
+use flowssc_scene::metrics::{Confusion, MetricsError, Scores, range_mask};
 use flowssc_scene::voxel_io;
 use rayon::prelude::*;
 
@@ -110,10 +110,30 @@ fn score_frame(
     let pred_path = pred_root.prediction_path(seq, frame);
     let pred = read_prediction(&pred_path, encoding)?;
     let mut confusion = Confusion::new();
-    confusion
-        .add_frame(&pred, &gt, Some(&invalid), region)
-        .with_context(|| format!("{}", pred_path.display()))?;
+    if let Err(err) = confusion.add_frame(&pred, &gt, Some(&invalid), region) {
+        if let (MetricsError::Prediction { voxel, .. }, LabelEncoding::OriginalIds) =
+            (&err, encoding)
+            && let Some(id) = original_id_at(&pred_path, *voxel)
+        {
+            bail!(
+                "{}: voxel {voxel} holds original id {id}, which semantic-kitti.yaml's learning_map sends to 0 and the SSC rule to ignore (255): a prediction must hold one of learning_map_inv's ids (0, 10, 11, 15, 18, 20, 30, 31, 32, 40, 44, 48, 49, 50, 51, 70, 71, 72, 80, 81)",
+                pred_path.display()
+            );
+        }
+        return Err(anyhow::Error::new(err).context(pred_path.display().to_string()));
+    }
     Ok(confusion)
+}
+
+/// The original id stored at `voxel` of a `.label` of original ids (for the error message of a
+/// prediction voxel that maps to ignore).
+fn original_id_at(path: &std::path::Path, voxel: usize) -> Option<u16> {
+    if path.extension().and_then(|e| e.to_str()) != Some("label") {
+        return None;
+    }
+    let bytes = std::fs::read(path).ok()?;
+    let pair = bytes.get(2 * voxel..2 * voxel + 2)?;
+    Some(u16::from_le_bytes([pair[0], pair[1]]))
 }
 
 /// Every (sequence, frame) with a `.label` in `ROOT/sequences/SS/<sub>/`.

@@ -1,7 +1,8 @@
 //! `flowssc infer`: the whole model in one process over every frame of a KITTI-layout root,
 //! writing `OUT/sequences/SS/predictions/NNNNNN.label` (original ids) and the frame manifest
-//! `OUT/sequences/SS/frames.csv` (as `flowssc run` does). A bad frame (unreadable image,
-//! calibration or coarse input, a failed write) is dropped with a warning naming the file and
+//! `OUT/sequences/SS/frames.csv` (as `flowssc run` does). A bad frame (unreadable image, an
+//! image of another size than its sequence's first readable one, unreadable calibration or
+//! coarse input, a failed write) is dropped with a warning naming the file and
 //! recorded in the manifest with its reason, and the run goes on; it then exits 3
 //! (`--fail-fast`: stops at the first, exit 1). A full or read-only output file system stops
 //! the run (exit 1) with the manifest consistent so far.
@@ -11,8 +12,9 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use flowssc_decode::{FrameStatus, Manifest};
 use flowssc_model::ModelConfig;
-use flowssc_model::config::RuntimeDtype;
+use flowssc_model::config::DtypeChoice;
 use flowssc_scene::Calib;
+use flowssc_scene::image_size::ExpectedSize;
 use flowssc_scene::kitti::{KittiRoot, list_frames};
 use flowssc_wire::{DROP_REASONS, DropReason, reason_counts_text};
 
@@ -64,9 +66,10 @@ pub struct InferArgs {
     /// Also write the coarse labels to `OUT/sequences/SS/coarse/NNNNNN.label`.
     #[arg(long)]
     pub write_coarse: bool,
-    /// Runtime dtype override (`f32` or `bf16`); default: the config's.
-    #[arg(long, value_parser = ["f32", "bf16"])]
-    pub dtype: Option<String>,
+    /// Runtime dtype (`auto`: bf16 where the CPU has avx512_bf16, f32 elsewhere; `f32`;
+    /// `bf16`); default: the config's (the presets say `auto`).
+    #[arg(long, value_parser = DtypeChoice::parse)]
+    pub dtype: Option<DtypeChoice>,
     /// Run at most this many frames (in sequence and frame order).
     #[arg(long)]
     pub max_frames: Option<usize>,
@@ -85,17 +88,18 @@ pub struct InferArgs {
     /// Stop at the first bad frame (exit 1) instead of dropping it and going on.
     #[arg(long)]
     pub fail_fast: bool,
+    /// Make every output durable before it counts as written: each file and the manifest are
+    /// `fsync`ed (and their directory), so they survive a power loss. Slower.
+    #[arg(long)]
+    pub fsync: bool,
 }
 
 /// Runs the subcommand.
 pub fn run(args: InferArgs) -> anyhow::Result<()> {
     let mut cfg = ModelConfig::load(&args.model)
         .with_context(|| format!("loading model config `{}`", args.model))?;
-    match args.dtype.as_deref() {
-        Some("f32") => cfg.runtime.dtype = RuntimeDtype::F32,
-        Some("bf16") => cfg.runtime.dtype = RuntimeDtype::Bf16,
-        Some(other) => bail!("--dtype: expected f32 or bf16, found `{other}`"),
-        None => {}
+    if let Some(choice) = args.dtype {
+        cfg.runtime.dtype = choice;
     }
     crate::args::check_input_root(&args.data, "--data").map_err(anyhow::Error::msg)?;
     let weights = resolve_weights(&cfg, args.weights.as_deref())?;
@@ -120,7 +124,8 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
     if args.max_frames == Some(0) {
         bail!("--max-frames: expected at least 1, found 0");
     }
-    let mut manifest = Manifest::new(KittiRoot::new(&args.out));
+    flowssc_scene::set_durable_writes(args.fsync);
+    let mut manifest = Manifest::new(KittiRoot::new(&args.out)).durable(args.fsync);
     manifest
         .start_afresh(sequences.iter().map(String::as_str))
         .map_err(anyhow::Error::msg)?;
@@ -148,10 +153,18 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
                 .map_err(|e| (DropReason::Calibration, anyhow::Error::new(e))),
             Some(_) => Ok(None),
         };
+        // Every image of a sequence must have the size of its first readable, plausible one.
+        let size = match &args.coarse_from {
+            None => ExpectedSize::of_sequence(
+                seq,
+                frames.iter().map(|f| (f.as_str(), data.image_path(seq, f))),
+            ),
+            Some(_) => None,
+        };
         for frame in &frames {
             frames_seen += 1;
             let outcome = match &calib {
-                Ok(calib) => job.run(&mut engine, seq, frame, calib.as_ref()),
+                Ok(calib) => job.run(&mut engine, seq, frame, calib.as_ref(), size.as_ref()),
                 Err((reason, e)) => Err(FrameFailure {
                     reason: *reason,
                     error: anyhow::anyhow!("{e:#}"),
@@ -231,9 +244,9 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
         );
     }
     println!(
-        "{frames_done} frames, model {} ({:?}, {} threads, {}), mean per frame: {}",
+        "{frames_done} frames, model {} ({}, {} threads, {}), mean per frame: {}",
         cfg.name,
-        cfg.runtime.dtype,
+        cfg.runtime_dtype_text(),
         rayon::current_num_threads(),
         weights.display(),
         summary(&total.scaled(frames_done as f64), steps)
@@ -248,7 +261,7 @@ fn infer(args: &InferArgs, cfg: &ModelConfig, weights: &std::path::Path) -> anyh
     if let Some(path) = &args.timings_json {
         let report = TimingsReport {
             model: cfg.name.clone(),
-            dtype: cfg.runtime.dtype,
+            dtype: cfg.runtime_dtype(),
             threads: rayon::current_num_threads(),
             steps,
             seed: args.seed,

@@ -1,5 +1,6 @@
-//! One frame of `flowssc infer`: read its inputs, run the model, write its outputs; a failure
-//! says why the frame is dropped ([`DropReason`]) and whether the whole run must stop.
+//! One frame of `flowssc infer`: read its inputs (an image of its sequence's size, as the
+//! pipeline's ingest requires), run the model, write its outputs; a failure says why the frame
+//! is dropped ([`DropReason`]) and whether the whole run must stop.
 
 use std::path::{Path, PathBuf};
 
@@ -7,6 +8,7 @@ use anyhow::Context;
 use flowssc_model::ModelConfig;
 use flowssc_scene::coarse::{LabelEncoding, read_method_prediction};
 use flowssc_scene::image_io::read_png;
+use flowssc_scene::image_size::{ExpectedSize, check_plausible};
 use flowssc_scene::kitti::KittiRoot;
 use flowssc_scene::npy::{NpyDtype, write_f32_array, write_grid};
 use flowssc_scene::voxel_io::write_label;
@@ -38,11 +40,7 @@ impl FrameFailure {
 
     /// A failed output write; a full or read-only file system stops the run.
     fn write(error: SceneError) -> Self {
-        let stops_run = matches!(
-            &error,
-            SceneError::Io { cause, .. }
-                if matches!(cause.kind(), std::io::ErrorKind::StorageFull | std::io::ErrorKind::ReadOnlyFilesystem)
-        );
+        let stops_run = error.refuses_writes();
         Self {
             reason: DropReason::Write,
             error: error.into(),
@@ -83,6 +81,7 @@ impl FrameJob<'_> {
         seq: &str,
         frame: &str,
         calib: Option<&Calib>,
+        size: Option<&ExpectedSize>,
     ) -> Result<FrameDone, FrameFailure> {
         let args = self.args;
         let frame_id: u64 = frame.parse().map_err(|_| {
@@ -92,10 +91,19 @@ impl FrameJob<'_> {
             )
         })?;
         let image = match &args.coarse_from {
-            None => Some(
-                read_png(&self.data.image_path(seq, frame))
-                    .map_err(|e| FrameFailure::new(DropReason::SourceRead, e))?,
-            ),
+            None => {
+                let path = self.data.image_path(seq, frame);
+                let image =
+                    read_png(&path).map_err(|e| FrameFailure::new(DropReason::SourceRead, e))?;
+                let shape =
+                    |e: String| FrameFailure::new(DropReason::ImageShape, anyhow::anyhow!(e));
+                if let Some(size) = size {
+                    size.check(&path, image.width, image.height)
+                        .map_err(shape)?;
+                }
+                check_plausible(&path, image.width, image.height).map_err(shape)?;
+                Some(image)
+            }
             Some(_) => None,
         };
         let coarse = match &args.coarse_from {

@@ -68,6 +68,9 @@ pub fn json_report(cfg: &ModelConfig, cost: &ModelCost) -> serde_json::Value {
         "total_params": total_params(cfg),
         "frame_gflops": cost.frame_flops(steps) / 1e9,
         "default_steps": steps,
+        "dtype_choice": cfg.runtime.dtype.name(),
+        "dtype": cfg.runtime_dtype().name(),
+        "isa": flowssc_kernels::Isa::active().name(),
     })
 }
 
@@ -100,6 +103,10 @@ fn text_report(cfg: &ModelConfig, cost: &ModelCost) -> String {
         ));
     }
     out.push_str(&format!("total params {}\n", total_params(cfg)));
+    out.push_str(&format!(
+        "runtime dtype on this CPU: {}\n",
+        cfg.runtime_dtype_text()
+    ));
     let steps = cfg.sampler.default_steps;
     out.push_str(&format!(
         "frame ({steps} step(s), encoder at {} tokens): {:.3} GFLOP\n",

@@ -5,10 +5,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 
 use crate::exit::DroppedFrames;
 use clap::Args;
+use flowssc_model::config::DtypeChoice;
 use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, RunOutcome, SourceKind};
 
 use super::stage::supervise;
@@ -49,6 +50,14 @@ pub struct RunArgs {
     /// Also write a picture per frame to `OUT/sequences/SS/render/NNNNNN.png` (`model.png`).
     #[arg(long)]
     pub png: bool,
+    /// Runtime dtype of every stage (`auto`: bf16 where the CPU has avx512_bf16, f32
+    /// elsewhere; `f32`; `bf16`) (`model.dtype`); default: the model config's.
+    #[arg(long, value_parser = DtypeChoice::parse)]
+    pub dtype: Option<DtypeChoice>,
+    /// `fsync` every output file and manifest row before the frame counts as written
+    /// (`model.fsync`), so the output survives a power loss. Slower.
+    #[arg(long)]
+    pub fsync: bool,
 }
 
 const DEFAULT_CONFIG: &str = "config/pipeline.toml";
@@ -82,11 +91,15 @@ pub fn run(args: RunArgs) -> Result<()> {
     }
     m.coarse_class_indices |= args.coarse_class_indices;
     m.png |= args.png;
+    m.fsync |= args.fsync;
     if let Some(steps) = args.steps {
         m.steps = steps;
     }
     if let Some(seed) = args.seed {
         m.seed = seed;
+    }
+    if let Some(dtype) = args.dtype {
+        m.dtype = Some(dtype.name().to_owned());
     }
     if let Some(prefix) = args.prefix {
         config.transport.prefix = prefix;
@@ -104,6 +117,16 @@ pub fn run(args: RunArgs) -> Result<()> {
         );
     }
     config.validate(&origin)?;
+    let mut model = flowssc_model::ModelConfig::load(&config.model.config)
+        .with_context(|| format!("model.config: loading `{}`", config.model.config))?;
+    if let Some(dtype) = &config.model.dtype {
+        model.runtime.dtype = DtypeChoice::parse(dtype).map_err(anyhow::Error::msg)?;
+    }
+    println!(
+        "model {}: runtime dtype {}",
+        model.name,
+        model.runtime_dtype_text()
+    );
     if config.source.kind == SourceKind::Kitti {
         crate::args::check_input_root(&config.source.root, "--data (source.root)")
             .map_err(anyhow::Error::msg)?;

@@ -12,9 +12,9 @@ use flowssc_ingest::{CameraSource, KittiSource};
 use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_refine::ModelRefine;
 use flowssc_supervisor::{
-    ComputeKind, Launcher, PipelineConfig, RunOutcome, RunReport, SourceKind, StageExit,
-    Supervisor, apply_stage_resources, exit_with_parent, run_ingest, run_test_stage, run_transform,
-    supervisor_pid,
+    ComputeKind, Launcher, PipelineConfig, RunOutcome, RunReport, STAGE_EXIT_OUTPUT_REFUSED,
+    SourceKind, StageError, StageExit, Supervisor, apply_stage_resources, exit_with_parent,
+    run_ingest, run_test_stage, run_transform, supervisor_pid,
 };
 
 use crate::engine::resolve_weights;
@@ -66,10 +66,21 @@ pub fn run(args: StageArgs) -> Result<()> {
         exit_with_parent(pid)?;
     }
     apply_stage_resources(config.stages.get(stage))?;
-    let exit = match config.compute {
-        ComputeKind::TestTransform => run_test_stage(&config, stage)?,
+    let result = match config.compute {
+        ComputeKind::TestTransform => run_test_stage(&config, stage).map_err(anyhow::Error::from),
         // Its errors name the stage and the user's file; the config path is the run's own.
-        ComputeKind::Model => run_model_stage(&config, stage)?,
+        ComputeKind::Model => run_model_stage(&config, stage),
+    };
+    let exit = match result {
+        Ok(exit) => exit,
+        Err(err) => {
+            if let Some(refused @ StageError::OutputRefused { .. }) = err.downcast_ref() {
+                // Not a crash to restart from: the supervisor stops the run on this status.
+                eprintln!("error: {refused}");
+                std::process::exit(STAGE_EXIT_OUTPUT_REFUSED);
+            }
+            return Err(err);
+        }
     };
     tracing::debug!(%stage, ?exit, "stage exit");
     if exit == StageExit::Orphaned {

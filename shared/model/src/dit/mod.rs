@@ -70,7 +70,7 @@ impl Dit {
         let spec = ConvSpec::conv2d(2 * c, m.dim, [m.patch; 2], [m.patch; 2], [0, 0]);
         let x_embed = weights.conv("dit.x_embed", spec, ConvActivation::None)?;
         let tokens = cfg.token_grid();
-        let precision = match cfg.runtime.dtype {
+        let precision = match weights.dtype() {
             RuntimeDtype::F32 => Precision::F32,
             RuntimeDtype::Bf16 => Precision::Bf16,
         };

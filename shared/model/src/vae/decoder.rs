@@ -327,7 +327,7 @@ mod tests {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("tests/data/tiny_seed0.safetensors");
         let file = WeightFile::open_validated(&path, &cfg).unwrap();
-        let mut decoder = Decoder::new(&cfg, &Loader::new(&file, cfg.runtime.dtype)).unwrap();
+        let mut decoder = Decoder::new(&cfg, &Loader::new(&file, cfg.runtime_dtype())).unwrap();
         let n = cfg.num_queries() * cfg.triplane.channels;
         let z: Vec<f32> = (0..n)
             .map(|i| ((i * 7919) % 201) as f32 / 50.0 - 2.0)
@@ -362,7 +362,7 @@ mod tests {
     fn fused_last_layers_agree_with_the_generic_kernels() {
         for dtype in [RuntimeDtype::F32, RuntimeDtype::Bf16] {
             let mut cfg = ModelConfig::preset("tiny").unwrap();
-            cfg.runtime.dtype = dtype;
+            cfg.runtime.dtype = dtype.into();
             let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join("tests/data/tiny_seed0.safetensors");
             let file = WeightFile::open_validated(&path, &cfg).unwrap();

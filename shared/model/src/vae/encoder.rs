@@ -119,7 +119,7 @@ impl Encoder {
             classes: cfg.grid.classes,
             channels: cfg.triplane.channels,
             radius: e.local_radius,
-            precision: match cfg.runtime.dtype {
+            precision: match weights.dtype() {
                 RuntimeDtype::F32 => Precision::F32,
                 RuntimeDtype::Bf16 => Precision::Bf16,
             },
@@ -452,7 +452,7 @@ mod tests {
             let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join("tests/data/tiny_seed0.safetensors");
             let file = WeightFile::open_validated(&path, &cfg).unwrap();
-            let mut encoder = Encoder::new(&cfg, &Loader::new(&file, cfg.runtime.dtype)).unwrap();
+            let mut encoder = Encoder::new(&cfg, &Loader::new(&file, cfg.runtime_dtype())).unwrap();
             // Every 3rd voxel occupied, classes cycling: 2731 tokens.
             let labels: Vec<u8> = (0..cfg.num_voxels())
                 .map(|v| if v % 3 == 0 { (v % 19 + 1) as u8 } else { 0 })
@@ -481,7 +481,7 @@ mod tests {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("tests/data/tiny_seed0.safetensors");
         let file = WeightFile::open_validated(&path, &cfg).unwrap();
-        let mut encoder = Encoder::new(&cfg, &Loader::new(&file, cfg.runtime.dtype)).unwrap();
+        let mut encoder = Encoder::new(&cfg, &Loader::new(&file, cfg.runtime_dtype())).unwrap();
         let labels: Vec<u8> = (0..cfg.num_voxels())
             .map(|v| if v % 5 < 2 { (v % 19 + 1) as u8 } else { 0 })
             .collect();

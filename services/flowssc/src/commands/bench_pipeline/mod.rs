@@ -7,7 +7,9 @@
 //! * `sequential`: the same computes one after another in this process ([`sequential`]).
 //!
 //! Timestamps come from the output headers (ingest start, per-stage start/end) and the bench's
-//! receive time, all on the same clock ([`flowssc_wire::now_ns`]).
+//! receive time, all on the same clock ([`flowssc_wire::now_ns`]). A layout that dropped
+//! frames still gets its figures printed, and the command then exits 3 (finished with dropped
+//! frames), as `infer` and `run` do.
 
 mod copying;
 mod measurement;
@@ -93,6 +95,15 @@ pub fn run(args: PipelineArgs) -> Result<()> {
         write!(out, "{}", report.table())?;
     }
     out.flush()?;
+    // Figures over fewer frames than asked for are still printed, but the status says so.
+    let dropped: u64 = report.layouts.iter().map(|l| l.dropped.total).sum();
+    if dropped > 0 {
+        return Err(crate::exit::DroppedFrames {
+            dropped,
+            frames: report.frames_requested * report.layouts.len() as u64,
+        }
+        .into());
+    }
     Ok(())
 }
 
