@@ -370,7 +370,16 @@ def test_resume_with_another_config_is_refused(tmp_path):
     assert run_cli(train_cmd("coarse", tmp_path, "--steps", "1")).returncode == 0
     res = run_cli([PY, "-m", "flowssc_ref.train", "coarse", "--config", "edge", "--data", str(DEMO), "--out", str(tmp_path), *ONE_SEQ, "--steps", "1"])
     assert res.returncode != 0
-    assert "settings.json: this run was trained with config 'tiny'" in res.stderr
+    assert "settings.json: this run was trained with another config 'tiny'" in res.stderr
+    assert "differ" in res.stderr
+
+
+def test_a_resume_ignores_the_runtime_dtype_but_not_the_networks():
+    from flowssc_ref.train.cli import trained_keys_changed
+
+    old = {"name": "edge", "runtime": {"dtype": "bf16"}, "dit": {"depth": 4}, "vae": {"x": 1}}
+    assert trained_keys_changed(old, {**old, "runtime": {"dtype": "auto"}}) == []
+    assert trained_keys_changed(old, {**old, "dit": {"depth": 6}, "vae": {"x": 2}}) == ["dit", "vae"]
 
 
 def test_root_without_voxels_is_a_clear_error(tmp_path):

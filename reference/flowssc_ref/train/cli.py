@@ -102,6 +102,13 @@ def git_commit() -> str:
         return "unknown"
 
 
+def trained_keys_changed(old: dict, new: dict) -> list[str]:
+    """Top-level config sections that differ, ignoring `runtime` (the Rust runtime's dtype
+    choice, which training never reads)."""
+    keys = (set(old) | set(new)) - {"runtime"}
+    return sorted(k for k in keys if old.get(k) != new.get(k))
+
+
 def write_settings(out: Path, stage: str, cfg: Config, args, opts: dict, train, val) -> None:
     """RUN_DIR/STAGE/settings.json; a resumed stage must have been trained with the same config."""
     path = out / "settings.json"
@@ -110,8 +117,9 @@ def write_settings(out: Path, stage: str, cfg: Config, args, opts: dict, train, 
                 "torch": torch.__version__, "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if path.exists():
         old = json.loads(path.read_text())
-        if old["config"] != cfg.raw:
-            raise SystemExit(f"error: {path}: this run was trained with config {old['config'].get('name')!r} ({old['config_source']}), not {args.config!r}; resume it with that config or use another --out")
+        changed = trained_keys_changed(old["config"], cfg.raw)
+        if changed:
+            raise SystemExit(f"error: {path}: this run was trained with another config {old['config'].get('name')!r} ({old['config_source']}) than {args.config!r}: {', '.join(changed)} differ; resume it with that config or use another --out")
         if old["options"].get("seed") != opts.get("seed"):
             raise SystemExit(f"error: {path}: this run was trained with seed {old['options'].get('seed')}, not {opts.get('seed')}")
         settings["started"] = old["started"]

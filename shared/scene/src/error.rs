@@ -109,8 +109,9 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Writes `bytes` to `path` so that `path` is either its old content or the whole new content,
-/// never a part: into a temporary file in the same directory (`.NAME.tmp-PID`), then renamed
-/// over `path`; on any failure (a full disk, a read-only folder) the temporary file is removed.
+/// never a part: into a temporary file in the same directory (`.NAME.tmp-PID-N`, unique per
+/// call), then renamed over `path`; on any failure (a full disk, a read-only folder) the
+/// temporary file is removed.
 /// With `durable`, the file is `fsync`ed before the rename and the directory after it, so the
 /// new content also survives a power loss. Parent directories are created.
 pub fn write_atomic(path: &Path, bytes: &[u8], durable: bool) -> Result<()> {
@@ -122,10 +123,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8], durable: bool) -> Result<()> {
             .map_err(|e| SceneError::io(parent, "create directory", e))?;
     }
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+    // Unique per call (process id + counter): two threads writing one path never share it.
+    static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let tmp = path.with_file_name(format!(
-        ".{}.tmp-{}",
+        ".{}.tmp-{}-{}",
         name.unwrap_or_default(),
-        std::process::id()
+        std::process::id(),
+        WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     ));
     let written = (|| {
         let mut file = std::fs::File::create(&tmp)?;
@@ -151,6 +155,30 @@ pub fn write_atomic(path: &Path, bytes: &[u8], durable: bool) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn threads_writing_one_path_at_once_all_succeed_and_leave_one_whole_file() {
+        let dir = std::env::temp_dir().join(format!("flowssc-atomic-mt-{}", std::process::id()));
+        let path = dir.join("shared.bin");
+        std::thread::scope(|scope| {
+            for t in 0..8u8 {
+                let path = &path;
+                scope.spawn(move || {
+                    for _ in 0..20 {
+                        write_atomic(path, &[t; 4096], false).unwrap();
+                    }
+                });
+            }
+        });
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(bytes.len() == 4096 && bytes.iter().all(|&b| b == bytes[0]));
+        assert_eq!(
+            std::fs::read_dir(&dir).unwrap().count(),
+            1,
+            "temporary files left"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn an_atomic_write_replaces_the_file_whole_and_a_failed_one_leaves_nothing_behind() {
