@@ -147,71 +147,38 @@ fn check_stopped_at_frame_1(out: &Output, kept: &Path, reference: &[u8], want_er
     );
 }
 
-#[test]
-fn a_full_disk_stops_run_at_the_frame_that_does_not_fit() {
-    let dir = scratch("run");
+/// Runs `flowssc COMMAND ... EXTRA` (tiny model, the demo, output on the full disk) and checks
+/// that it stopped at frame 1 with `want_error`; returns the log.
+fn stops_at_frame_1(tag: &str, command: &str, extra: &[&str], want_error: &str) -> Option<String> {
+    let dir = scratch(tag);
     let weights = tiny_weights(&dir);
     let reference = reference_frame0(&dir, &weights);
     let (full, keep) = (dir.join("full"), dir.join("keep"));
     std::fs::create_dir_all(&keep).unwrap();
-    let prefix = format!("flowssc-full-{}", std::process::id());
-    let args = [
-        "run",
-        "--model",
-        "tiny",
-        "--data",
-        "data/demo",
-        "--weights",
-        weights.to_str().unwrap(),
-        "--out",
-        &format!("{}/o", full.display()),
-        "--prefix",
-        &prefix,
-    ];
-    let Some(out) = flowssc_on_full_disk(&full, &keep, &args) else {
-        return;
-    };
-    check_stopped_at_frame_1(
-        &out,
-        &keep,
-        &reference,
-        "stopped the run: its output file system refuses writes",
-    );
-    let log = text(&out);
-    assert!(
-        !log.contains("restarting"),
-        "decode was restarted instead of stopping:\n{log}"
-    );
+    let out_root = format!("{}/o", full.display());
+    let mut args = vec![command, "--model", "tiny", "--data", "data/demo"];
+    args.extend(["--weights", weights.to_str().unwrap(), "--out", &out_root]);
+    args.extend_from_slice(extra);
+    let out = flowssc_on_full_disk(&full, &keep, &args)?;
+    check_stopped_at_frame_1(&out, &keep, &reference, want_error);
     let _ = std::fs::remove_dir_all(&dir);
+    Some(text(&out))
+}
+
+#[test]
+fn a_full_disk_stops_run_at_the_frame_that_does_not_fit() {
+    let prefix = format!("flowssc-full-{}", std::process::id());
+    let want = "stopped the run: its output file system refuses writes";
+    if let Some(log) = stops_at_frame_1("run", "run", &["--prefix", &prefix], want) {
+        assert!(
+            !log.contains("restarting"),
+            "decode was restarted instead of stopping:\n{log}"
+        );
+    }
 }
 
 #[test]
 fn a_full_disk_stops_infer_at_the_frame_that_does_not_fit() {
-    let dir = scratch("infer");
-    let weights = tiny_weights(&dir);
-    let reference = reference_frame0(&dir, &weights);
-    let (full, keep) = (dir.join("full"), dir.join("keep"));
-    std::fs::create_dir_all(&keep).unwrap();
-    let args = [
-        "infer",
-        "--model",
-        "tiny",
-        "--data",
-        "data/demo",
-        "--weights",
-        weights.to_str().unwrap(),
-        "--out",
-        &format!("{}/o", full.display()),
-        "--fsync",
-    ];
-    let Some(out) = flowssc_on_full_disk(&full, &keep, &args) else {
-        return;
-    };
-    check_stopped_at_frame_1(
-        &out,
-        &keep,
-        &reference,
-        "stopped: the output file system refuses writes",
-    );
-    let _ = std::fs::remove_dir_all(&dir);
+    let want = "stopped: the output file system refuses writes";
+    stops_at_frame_1("infer", "infer", &["--fsync"], want);
 }
