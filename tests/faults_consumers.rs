@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use flowssc_supervisor::PipelineConfig;
+use flowssc_stage::PipelineConfig;
 use flowssc_wire::{LabelsHop, create_node, open_tensor_service};
 use pipeline_support::*;
 

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use flowssc_scene::image_io::{RgbImage, write_png};
-use flowssc_supervisor::ComputeKind;
+use flowssc_stage::ComputeKind;
 use flowssc_wire::DropReason;
 use pipeline_support::{Consumer, Pipeline, assert_clean, test_config};
 
@@ -143,7 +143,7 @@ fn the_tombstone_reaches_the_output_with_its_scene_frame_and_shape() {
     let _ = std::fs::remove_dir_all(&dir);
     let mut config = test_config("fisout", 0);
     config.compute = ComputeKind::Model;
-    config.source = flowssc_supervisor::PipelineConfig::default().source;
+    config.source = flowssc_stage::PipelineConfig::default().source;
     config.source.root = bad_data(&dir);
     config.transport.image.max_len = 3 * 376 * 1241;
     config.transport.coarse.max_len = 256 * 256 * 32;

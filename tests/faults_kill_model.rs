@@ -9,7 +9,7 @@ mod pipeline_support;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-use flowssc_supervisor::PipelineConfig;
+use flowssc_stage::PipelineConfig;
 use pipeline_support::{HoldPoint, hold, send_signal, shm_files, wait_for_marker};
 
 const BIN: &str = env!("CARGO_BIN_EXE_flowssc");

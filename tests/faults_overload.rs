@@ -9,8 +9,8 @@ mod pipeline_support;
 use std::collections::HashMap;
 use std::time::Duration;
 
-use flowssc_supervisor::Mode;
-use flowssc_supervisor::test_transform::faults::Slow;
+use flowssc_stage::Mode;
+use flowssc_stage::test_transform::faults::Slow;
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{DropReason, Heartbeat, Stage, create_node, open_health};
 use pipeline_support::*;

@@ -12,7 +12,7 @@ use std::time::Duration;
 use flowssc_scene::Calib;
 use flowssc_scene::camera::{Camera, Projection};
 use flowssc_scene::image_io::{RgbImage, write_png};
-use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
+use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::{DropReason, MODEL_ID_LEN, TransportConfig, flags};
 use pipeline_support::*;
 
@@ -94,7 +94,7 @@ fn a_looping_camera_folder_flows_and_a_wrong_sized_image_is_dropped_and_counted(
         let h = &f.header;
         if h.is_dropped() && h.reason() == DropReason::Overload {
             // Superseded before it reached decode (latest frame wins): its id is unknown there.
-            assert_eq!(h.frame_id, flowssc_supervisor::UNKNOWN_FRAME_ID, "{h:?}");
+            assert_eq!(h.frame_id, flowssc_stage::UNKNOWN_FRAME_ID, "{h:?}");
         } else if h.is_dropped() {
             // Only the small image is refused; the frame id says which file it was.
             assert_eq!(h.reason(), DropReason::ImageShape, "{h:?}");

@@ -9,7 +9,7 @@ fn committed_config_equals_the_defaults() {
     let committed = std::fs::read_to_string(path).expect("config/pipeline.toml");
     assert_eq!(
         committed,
-        flowssc_supervisor::default_config_text(),
+        flowssc_stage::default_config_text(),
         "config/pipeline.toml drifted: regenerate it with `flowssc gen-config > config/pipeline.toml`"
     );
     let out = Command::new(env!("CARGO_BIN_EXE_flowssc"))
@@ -25,7 +25,7 @@ fn an_unknown_key_is_refused_with_file_and_key() {
     let dir = std::env::temp_dir().join(format!("flowssc-badcfg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("bad.toml");
-    let text = flowssc_supervisor::default_config_text().replace("[flow]", "[flow]\nwindw = 2");
+    let text = flowssc_stage::default_config_text().replace("[flow]", "[flow]\nwindw = 2");
     std::fs::write(&path, text).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_flowssc"))
         .args(["stage", "supervisor", "--config"])

@@ -10,9 +10,9 @@ mod pipeline_support;
 
 use std::time::{Duration, Instant};
 
-use flowssc_supervisor::test_transform::faults::Slow;
-use flowssc_supervisor::test_transform::{expected_coarse, expected_output};
-use flowssc_supervisor::{Mode, PipelineConfig};
+use flowssc_stage::test_transform::faults::Slow;
+use flowssc_stage::test_transform::{expected_coarse, expected_output};
+use flowssc_stage::{Mode, PipelineConfig};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
     IpcNode, LabelsHop, TensorService, TensorSubscriber, create_node, flags, open_tensor_service,
@@ -35,10 +35,7 @@ struct Out {
     correct: bool,
 }
 
-fn drain(
-    sub: &TensorSubscriber<LabelsHop>,
-    config: &flowssc_supervisor::PipelineConfig,
-) -> Vec<Out> {
+fn drain(sub: &TensorSubscriber<LabelsHop>, config: &flowssc_stage::PipelineConfig) -> Vec<Out> {
     let t = &config.transport;
     let image_len = config.source.image_shape.iter().product();
     let mut got = Vec::new();

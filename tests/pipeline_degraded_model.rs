@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use flowssc_decode::to_dataset_grid;
 use flowssc_scene::voxel_io::encode_label;
-use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
+use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{FrameHeader, LabelsHop, TransportConfig, create_node, flags};
 use flowssc_wire::{TensorSubscriber, open_tensor_service};

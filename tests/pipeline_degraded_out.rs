@@ -19,7 +19,7 @@ use flowssc_scene::Calib;
 use flowssc_scene::camera::{Camera, Projection};
 use flowssc_scene::image_io::{RgbImage, write_png};
 use flowssc_scene::voxel_io::encode_label;
-use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind, UNKNOWN_FRAME_ID};
+use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind, UNKNOWN_FRAME_ID};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
     DropReason, FrameHeader, LabelsHop, TransportConfig, create_node, flags, open_tensor_service,

@@ -11,7 +11,7 @@ mod pipeline_support;
 
 use std::time::Duration;
 
-use flowssc_supervisor::{Mode, PipelineConfig, claim_path};
+use flowssc_stage::{Mode, PipelineConfig, claim_path};
 use flowssc_wire::flags;
 use pipeline_support::*;
 

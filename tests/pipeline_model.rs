@@ -171,8 +171,7 @@ fn run_headers_carry_the_model_identity_and_png_renders_are_written() {
 
     let prefix = format!("fpm{}id_", std::process::id());
     let config_path = format!("{ROOT}/config/pipeline.toml");
-    let mut config =
-        flowssc_supervisor::PipelineConfig::from_file(Path::new(&config_path)).unwrap();
+    let mut config = flowssc_stage::PipelineConfig::from_file(Path::new(&config_path)).unwrap();
     config.transport.prefix = prefix.clone();
     let mut consumer = pipeline_support::Consumer::new(&config);
     let out = dir.join("out");

@@ -3,10 +3,10 @@
 
 mod pipeline_support;
 
-use flowssc_supervisor::Mode;
+use flowssc_stage::Mode;
 use pipeline_support::*;
 
-fn live_config(tag: &str) -> flowssc_supervisor::PipelineConfig {
+fn live_config(tag: &str) -> flowssc_stage::PipelineConfig {
     let mut config = test_config(tag, 0);
     config.mode = Mode::Live;
     config.source.rate_hz = 50.0;

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
 
-use flowssc_supervisor::test_transform::expected_output;
+use flowssc_stage::test_transform::expected_output;
 use flowssc_wire::{flags, fnv1a64};
 use pipeline_support::*;
 

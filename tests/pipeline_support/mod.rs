@@ -9,10 +9,10 @@ use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use flowssc_supervisor::test_transform::faults::release_path;
-pub use flowssc_supervisor::test_transform::faults::{Hold, HoldPoint};
-use flowssc_supervisor::test_transform::{expected_coarse, expected_output};
-use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
+use flowssc_stage::test_transform::faults::release_path;
+pub use flowssc_stage::test_transform::faults::{Hold, HoldPoint};
+use flowssc_stage::test_transform::{expected_coarse, expected_output};
+use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
     FrameHeader, IpcNode, LabelsHop, TensorService, TensorSubscriber, create_node, flags,
@@ -307,7 +307,7 @@ pub fn marker_dir(config: &PipelineConfig) -> PathBuf {
 }
 
 /// A TEST ONLY hold of `stage` at `point` of frame `sequence`, marked by `marker` (see
-/// `flowssc_supervisor::test_transform::faults`); it lasts until released or killed.
+/// `flowssc_stage::test_transform::faults`); it lasts until released or killed.
 pub fn hold(stage: &str, sequence: u64, point: HoldPoint, marker: PathBuf) -> Hold {
     Hold {
         stage: stage.into(),

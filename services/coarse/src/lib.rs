@@ -10,51 +10,14 @@ use std::path::{Path, PathBuf};
 
 use flowssc_kernels::Isa;
 use flowssc_model::coarse::CoarsePredictor;
-use flowssc_model::config::DtypeChoice;
 use flowssc_model::nn::Loader;
-use flowssc_model::{ModelConfig, WeightFile, grid_map};
+use flowssc_model::{LoadedModel, grid_map};
 use flowssc_scene::camera::Camera;
 use flowssc_scene::coarse::read_method_prediction;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
 use flowssc_scene::{Calib, LabelGrid};
-use flowssc_supervisor::{
-    ComputeError, ModelSection, PipelineConfig, SetupError, SourceKind, StageCompute,
-};
+use flowssc_stage::{ComputeError, PipelineConfig, SetupError, SourceKind, StageCompute};
 use flowssc_wire::{CoarseHop, DropReason, FrameHeader, ImageHop, MODEL_ID_LEN, Stage};
-
-mod identity;
-
-pub use identity::{model_id_hex, model_identity};
-
-/// A stage's model: config, validated (memory-mapped) weights and their identity.
-pub struct LoadedModel {
-    /// The model config.
-    pub cfg: ModelConfig,
-    /// The validated weights.
-    pub file: WeightFile,
-    /// [`model_identity`] of the config and weights (the headers' `model_id`).
-    pub id: [u8; MODEL_ID_LEN],
-}
-
-/// Loads the model config and validated weights of `model` for `stage`, and their identity.
-pub fn load_model(model: &ModelSection, stage: Stage) -> Result<LoadedModel, SetupError> {
-    let fail = |message: String| SetupError { stage, message };
-    let mut cfg = ModelConfig::load(&model.config)
-        .map_err(|e| fail(format!("model config `{}`: {e}", model.config)))?;
-    if let Some(dtype) = &model.dtype {
-        cfg.runtime.dtype =
-            DtypeChoice::parse(dtype).map_err(|e| fail(format!("model.dtype: {e}")))?;
-    }
-    let Some(path) = &model.weights else {
-        return Err(fail(
-            "model.weights is not set (the supervisor resolves it before spawning the stages)"
-                .into(),
-        ));
-    };
-    let file = WeightFile::open_validated(path, &cfg).map_err(|e| fail(e.to_string()))?;
-    let id = model_identity(&cfg, path).map_err(fail)?;
-    Ok(LoadedModel { cfg, file, id })
-}
 
 /// Where the built-in predictor's camera calibration comes from.
 enum Calibration {
@@ -166,7 +129,10 @@ pub struct ModelCoarse {
 impl ModelCoarse {
     /// Builds the stage from the pipeline config (loads the weights unless `coarse-from`).
     pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
-        let LoadedModel { cfg, file, id } = load_model(&config.model, Stage::Coarse)?;
+        let m = &config.model;
+        let LoadedModel { cfg, file, id } =
+            LoadedModel::load(&m.config, m.dtype.as_deref(), m.weights.as_deref())
+                .map_err(|e| SetupError::new(Stage::Coarse, e))?;
         let source = match &config.model.coarse_from {
             Some(dir) => Source::External {
                 dir: dir.clone(),

@@ -23,10 +23,11 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use flowssc_kernels::Isa;
+use flowssc_model::LoadedModel;
 use flowssc_model::nn::Loader;
 use flowssc_model::vae::Decoder;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
-use flowssc_supervisor::{
+use flowssc_stage::{
     ComputeError, PipelineConfig, RESUME_AT_ENV, SetupError, SourceKind, StageCompute,
 };
 use flowssc_wire::{
@@ -55,8 +56,10 @@ pub struct ModelDecode {
 impl ModelDecode {
     /// Builds the stage from the pipeline config (loads the weights).
     pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
-        let flowssc_coarse::LoadedModel { cfg, file, id } =
-            flowssc_coarse::load_model(&config.model, Stage::Decode)?;
+        let m = &config.model;
+        let LoadedModel { cfg, file, id } =
+            LoadedModel::load(&m.config, m.dtype.as_deref(), m.weights.as_deref())
+                .map_err(|e| SetupError::new(Stage::Decode, e))?;
         let loader = Loader::new(&file, cfg.runtime_dtype());
         let setup = |message: String| SetupError {
             stage: Stage::Decode,

@@ -4,7 +4,7 @@
 
 use flowssc_model::ModelConfig;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
-use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SetupError, StandbySink};
+use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SetupError, StandbySink};
 use flowssc_wire::{FrameHeader, Stage};
 
 use crate::files::LabelWriter;

@@ -11,7 +11,7 @@ use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 
 use flowssc_scene::kitti::list_frames;
-use flowssc_supervisor::{ComputeError, FrameSource, SetupError};
+use flowssc_stage::{ComputeError, FrameSource, SetupError};
 use flowssc_wire::{FrameHeader, Stage, now_ns};
 
 use crate::{Pending, decode_pending, open_pending, pending_len};

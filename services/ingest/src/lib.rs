@@ -19,7 +19,7 @@ use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 
 use flowssc_scene::kitti::{KittiRoot, frame_name, list_frames, sequence_name};
-use flowssc_supervisor::{ComputeError, FrameSource, SetupError};
+use flowssc_stage::{ComputeError, FrameSource, SetupError};
 use flowssc_wire::{DropReason, FrameHeader, Stage, now_ns};
 
 use flowssc_scene::image_size::{ExpectedSize, check_plausible};

@@ -95,7 +95,7 @@ mod tests {
     use std::path::Path;
 
     use flowssc_scene::image_io::{RgbImage, write_png};
-    use flowssc_supervisor::FrameSource;
+    use flowssc_stage::FrameSource;
     use flowssc_wire::{DropReason, FrameHeader};
 
     use crate::KittiSource;

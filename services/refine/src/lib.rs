@@ -3,9 +3,10 @@
 //! `[num_queries, channels]`, written straight into the loaned sample.
 
 use flowssc_kernels::Isa;
+use flowssc_model::LoadedModel;
 use flowssc_model::nn::Loader;
 use flowssc_model::refiner::Refiner;
-use flowssc_supervisor::{ComputeError, PipelineConfig, SetupError, StageCompute};
+use flowssc_stage::{ComputeError, PipelineConfig, SetupError, StageCompute};
 use flowssc_wire::{CoarseHop, DropReason, FrameHeader, LatentHop, MODEL_ID_LEN, Stage};
 
 /// The refine stage compute.
@@ -22,8 +23,10 @@ pub struct ModelRefine {
 impl ModelRefine {
     /// Builds the stage from the pipeline config (loads the weights).
     pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
-        let flowssc_coarse::LoadedModel { cfg, file, id } =
-            flowssc_coarse::load_model(&config.model, Stage::Refine)?;
+        let m = &config.model;
+        let LoadedModel { cfg, file, id } =
+            LoadedModel::load(&m.config, m.dtype.as_deref(), m.weights.as_deref())
+                .map_err(|e| SetupError::new(Stage::Refine, e))?;
         let loader = Loader::new(&file, cfg.runtime_dtype());
         let refiner = Refiner::new(&cfg, &loader).map_err(|e| SetupError {
             stage: Stage::Refine,

@@ -32,21 +32,10 @@ use flowssc_wire::{
     open_health, open_tensor_service,
 };
 
-use crate::account::UNKNOWN_FRAME_ID;
-use crate::claim::OutputClaim;
-use crate::config::{Mode, PipelineConfig};
-use crate::degrade::Fallback;
-use crate::health::HealthReporter;
-use crate::order::Gap;
-use crate::runtime::StageError;
-
-/// Where the standby's frames are also written (e.g. `model.out`'s `.label` files and
-/// manifest, see `flowssc_decode::StandbyFiles`), just before each goes out.
-pub trait StandbySink: Send {
-    /// A frame the standby publishes: `labels` is its DEGRADED grid as it goes out, empty for a
-    /// DROPPED tombstone (`header` says which). An error is logged; the frame still goes out.
-    fn publishing(&mut self, header: &FrameHeader, labels: &[u8]) -> Result<(), String>;
-}
+use flowssc_stage::{
+    Fallback, Gap, HealthReporter, Mode, OutputClaim, PipelineConfig, StageError, StandbySink,
+    UNKNOWN_FRAME_ID,
+};
 
 /// The standby's iceoryx2 ports (the WaitSet borrows its listener while the standby runs).
 pub(crate) struct StandbyPorts {

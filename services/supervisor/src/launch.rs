@@ -5,8 +5,8 @@ use std::process::{Child, Command};
 
 use flowssc_wire::Stage;
 
-use crate::ingest::RESUME_AT_ENV;
-use crate::process::SUPERVISOR_PID_ENV;
+use flowssc_stage::{RESUME_AT_ENV, SUPERVISOR_PID_ENV};
+
 use crate::supervise::SuperviseError;
 
 /// How to start a stage process: `<exe> <args...> <stage-name> --config <path>`.

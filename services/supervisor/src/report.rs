@@ -9,7 +9,8 @@ use flowssc_wire::{
 };
 use serde::{Serialize, Serializer};
 
-use crate::config::Mode;
+use flowssc_stage::Mode;
+
 use crate::supervise::RunOutcome;
 
 /// Counters of one stage over the whole run.

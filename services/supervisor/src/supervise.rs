@@ -14,11 +14,11 @@ use flowssc_wire::{
     create_node, footprints, open_control, open_health, open_progress, release_namespace,
 };
 
-use crate::config::{Mode, PipelineConfig};
-use crate::fallback::{Standby, StandbyPorts, StandbySink};
+use flowssc_stage::{Mode, PipelineConfig, StageError, StandbySink, waitset_error};
+
+use crate::fallback::{Standby, StandbyPorts};
 use crate::launch::{Launcher, signal};
 use crate::report::{Ledger, Outcomes, RunReport, StageReport, frame_totals};
-use crate::runtime::{StageError, waitset_error};
 
 /// How a supervised run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -278,7 +278,7 @@ impl Supervisor {
                         slot.child = None;
                         return Ok(Some(RunOutcome::Finished));
                     }
-                    if status.code() == Some(crate::runtime::STAGE_EXIT_OUTPUT_REFUSED) {
+                    if status.code() == Some(flowssc_stage::STAGE_EXIT_OUTPUT_REFUSED) {
                         slot.child = None;
                         return Err(SuperviseError::OutputRefused { stage: slot.stage });
                     }

@@ -8,6 +8,8 @@
 //! - [`weights`]: the expected tensor list, memory-mapped validated loading, writing.
 //! - [`init`]: deterministic random weights (`flowssc init-weights`).
 //! - [`noise`]: the seeded Gaussian generator shared bit-exactly with the reference.
+//! - [`identity`] and [`LoadedModel`]: the model id of a config and weights file, and the
+//!   loading every stage and `infer` share.
 //! - [`flops`]: parameters, FLOPs and activation memory per stage (`flowssc model-info`).
 //! - The networks, on the `flowssc-kernels` kernels: [`coarse`] (built-in coarse predictor),
 //!   [`vae`] (VecSet encoder and triplane decoder), [`dit`] (triplane DiT), [`sampler`]
@@ -21,7 +23,9 @@ pub mod dit;
 pub mod error;
 pub mod flops;
 pub mod grid_map;
+pub mod identity;
 pub mod init;
+mod loaded;
 pub mod nn;
 pub mod noise;
 pub mod refiner;
@@ -32,5 +36,7 @@ pub mod weights;
 
 pub use config::ModelConfig;
 pub use error::{ConfigError, TensorProblem, WeightsError};
+pub use identity::{IdentityError, MODEL_ID_LEN, ModelId, model_id_hex, model_identity};
+pub use loaded::{LoadError, LoadedModel};
 pub use noise::NoiseStream;
 pub use weights::{StoredDtype, TensorRef, WeightFile};

@@ -9,6 +9,6 @@ pub struct GenConfigArgs {}
 
 /// Prints the default pipeline config to standard output.
 pub fn run(_args: GenConfigArgs) -> Result<()> {
-    print!("{}", flowssc_supervisor::default_config_text());
+    print!("{}", flowssc_stage::default_config_text());
     Ok(())
 }

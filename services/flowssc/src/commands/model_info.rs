@@ -26,9 +26,9 @@ pub fn run(args: ModelInfoArgs) -> anyhow::Result<()> {
         .with_context(|| format!("loading model config `{}`", args.config))?;
     let cost = model_cost(&cfg);
     let model_id = match &args.weights {
-        Some(w) => Some(flowssc_coarse::model_id_hex(
-            &flowssc_coarse::model_identity(&cfg, w).map_err(anyhow::Error::msg)?,
-        )),
+        Some(w) => Some(flowssc_model::model_id_hex(&flowssc_model::model_identity(
+            &cfg, w,
+        )?)),
         None => None,
     };
     if args.json {

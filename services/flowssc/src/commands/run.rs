@@ -10,7 +10,8 @@ use anyhow::{Context, Result, bail};
 use crate::exit::DroppedFrames;
 use clap::Args;
 use flowssc_model::config::DtypeChoice;
-use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, RunOutcome, SourceKind};
+use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
+use flowssc_supervisor::RunOutcome;
 
 use super::stage::supervise;
 

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use flowssc_model::ModelConfig;
-use flowssc_supervisor::{ComputeKind, Mode, PipelineConfig, SourceKind};
+use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::iceoryx2::waitset::WaitSetRunResult;
 use flowssc_wire::{DropReason, Stage, cleanup_dead_nodes, release_namespace};

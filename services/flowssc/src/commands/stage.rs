@@ -11,14 +11,15 @@ use flowssc_decode::ModelDecode;
 use flowssc_ingest::{CameraSource, KittiSource};
 use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_refine::ModelRefine;
-use flowssc_supervisor::{
-    ComputeKind, Launcher, PipelineConfig, RunOutcome, RunReport, STAGE_EXIT_OUTPUT_REFUSED,
-    SourceKind, StageError, StageExit, Supervisor, apply_stage_resources, exit_with_parent,
-    run_ingest, run_test_stage, run_transform, supervisor_pid,
+use flowssc_stage::{
+    ComputeKind, PipelineConfig, STAGE_EXIT_OUTPUT_REFUSED, SourceKind, StageError, StageExit,
+    apply_stage_resources, exit_with_parent, run_ingest, run_test_stage, run_transform,
+    supervisor_pid,
 };
+use flowssc_supervisor::{Launcher, RunOutcome, RunReport, Supervisor};
 
 use crate::engine::resolve_weights;
-use flowssc_supervisor::test_transform::faults::{Faulty, FaultySource};
+use flowssc_stage::test_transform::faults::{Faulty, FaultySource};
 use flowssc_wire::Stage;
 
 /// The process roles of the pipeline.

@@ -21,7 +21,9 @@ pub const KITTI_P2: Mat34 = [
     [0.0, 0.0, 1.0, 0.006203223],
 ];
 
-/// Tr (Velodyne -> rectified cam0) of KITTI odometry sequences 04-12.
+/// Tr (Velodyne -> rectified cam0) of KITTI odometry sequences 00-02. Paired here with the P2 of
+/// sequences 04-12, whose own Tr differs by about 5 cm and 0.14 degrees (under a voxel); kept as
+/// it is so the shipped weights' synthetic training data stay reproducible.
 pub const KITTI_TR: Mat34 = [
     [
         4.276802385584e-04,

@@ -1,6 +1,6 @@
 //! Layout "copying": the same four stage processes (same computes, same config) connected by
 //! Unix domain sockets that copy every header and payload
-//! (`flowssc_supervisor::socket_runtime`), to show what the zero-copy hops buy. The bench
+//! (`flowssc_stage::socket_runtime`), to show what the zero-copy hops buy. The bench
 //! spawns the stages as `flowssc bench socket-stage <stage>` children and reads the labels from
 //! the last socket.
 
@@ -13,11 +13,11 @@ use anyhow::{Context, Result, bail};
 use flowssc_coarse::ModelCoarse;
 use flowssc_decode::ModelDecode;
 use flowssc_refine::ModelRefine;
-use flowssc_supervisor::socket_runtime::{
+use flowssc_stage::socket_runtime::{
     accept, await_ready, connect, listen, read_frame, run_socket_ingest, run_socket_transform,
     signal_ready,
 };
-use flowssc_supervisor::{
+use flowssc_stage::{
     PipelineConfig, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,
 };
 use flowssc_wire::{FrameHeader, Hop, LabelsHop, Stage};
@@ -199,7 +199,7 @@ pub fn run_stage(args: SocketStageArgs) -> Result<()> {
     let frames = match stage {
         Stage::Ingest => {
             let source = crate::commands::stage::kitti_source(&config, 0)?;
-            let frames = flowssc_supervisor::FrameSource::frame_count(&source).unwrap_or(0);
+            let frames = flowssc_stage::FrameSource::frame_count(&source).unwrap_or(0);
             await_ready(stage, &mut output)?;
             run_socket_ingest(source, frames, config.source.rate_hz, output)?
         }

@@ -8,7 +8,7 @@ use anyhow::Result;
 use flowssc_coarse::ModelCoarse;
 use flowssc_decode::ModelDecode;
 use flowssc_refine::ModelRefine;
-use flowssc_supervisor::{FrameSource, StageCompute};
+use flowssc_stage::{FrameSource, StageCompute};
 use flowssc_wire::{FrameHeader, Hop, ImageHop, Stage, now_ns};
 
 use super::measurement::{FrameRecord, own_cpu_seconds};

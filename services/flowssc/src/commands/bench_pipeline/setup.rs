@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use flowssc_ingest::{KittiSource, list_dataset};
 use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_scene::kitti::{KittiRoot, frame_name};
-use flowssc_supervisor::{ComputeKind, FrameSource, Mode, PipelineConfig, SourceKind};
+use flowssc_stage::{ComputeKind, FrameSource, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop};
 
 use super::PipelineArgs;

@@ -10,7 +10,7 @@ use flowssc_decode::ModelDecode;
 use flowssc_ingest::{KittiSource, list_dataset};
 use flowssc_refine::ModelRefine;
 use flowssc_scene::kitti::{KittiRoot, frame_name};
-use flowssc_supervisor::{FrameSource, PipelineConfig, StageCompute};
+use flowssc_stage::{FrameSource, PipelineConfig, StageCompute};
 use flowssc_wire::{FrameHeader, Hop, ImageHop, LatentHop};
 
 /// Writes a KITTI-layout root at `dest` with `frames` frames: frame `i` links to the source's

@@ -8,8 +8,8 @@ use std::time::Instant;
 use anyhow::Result;
 
 use super::model::ModelChain;
-use flowssc_supervisor::PipelineConfig;
-use flowssc_supervisor::test_transform::{expected_coarse, expected_output};
+use flowssc_stage::PipelineConfig;
+use flowssc_stage::test_transform::{expected_coarse, expected_output};
 use flowssc_wire::iceoryx2::port::listener::Listener;
 use flowssc_wire::iceoryx2::prelude::ipc;
 use flowssc_wire::{

@@ -13,24 +13,49 @@
 
 use std::path::Path;
 
-use flowssc_model::config::DtypeChoice;
-use flowssc_model::{ModelConfig, StoredDtype, WeightFile};
-use flowssc_wire::MODEL_ID_LEN;
 use sha2::{Digest, Sha256};
+
+use crate::config::DtypeChoice;
+use crate::error::WeightsError;
+use crate::{ModelConfig, StoredDtype, WeightFile};
+
+/// Bytes of a model identity (a SHA-256 digest; the wire headers' `model_id` has this size).
+pub const MODEL_ID_LEN: usize = 32;
+
+/// A model identity: see the module documentation.
+pub type ModelId = [u8; MODEL_ID_LEN];
+
+/// Computing a model identity failed.
+#[derive(Debug, thiserror::Error)]
+pub enum IdentityError {
+    /// The loaded config could not be written back as TOML (a bug, not a user error).
+    #[error("model config `{config}`: cannot serialise: {message}")]
+    Serialise {
+        /// The config's name.
+        config: String,
+        /// The serialiser's message.
+        message: String,
+    },
+    /// The weights file could not be read.
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+}
 
 /// Domain tag of the identity's version.
 const TAG: &[u8] = b"flowssc.model-id.v2\n";
 
 /// The identity of `cfg` with the weights file `weights`.
-pub fn model_identity(cfg: &ModelConfig, weights: &Path) -> Result<[u8; MODEL_ID_LEN], String> {
+pub fn model_identity(cfg: &ModelConfig, weights: &Path) -> Result<ModelId, IdentityError> {
     let mut canonical = cfg.clone();
     canonical.runtime.dtype = DtypeChoice::Auto;
-    let config = toml::to_string(&canonical)
-        .map_err(|e| format!("model config `{}`: cannot serialise: {e}", cfg.name))?;
-    let file = WeightFile::open(weights).map_err(|e| e.to_string())?;
+    let config = toml::to_string(&canonical).map_err(|e| IdentityError::Serialise {
+        config: cfg.name.clone(),
+        message: e.to_string(),
+    })?;
+    let file = WeightFile::open(weights)?;
     let mut tensors = Sha256::new();
     for name in file.names() {
-        let t = file.tensor(name).map_err(|e| e.to_string())?;
+        let t = file.tensor(name)?;
         let dtype: &[u8] = match t.dtype {
             StoredDtype::F32 => b"f32",
             StoredDtype::Bf16 => b"bf16",
@@ -58,7 +83,7 @@ pub fn model_identity(cfg: &ModelConfig, weights: &Path) -> Result<[u8; MODEL_ID
 }
 
 /// Lower-case hex of an identity (64 characters).
-pub fn model_id_hex(id: &[u8; MODEL_ID_LEN]) -> String {
+pub fn model_id_hex(id: &ModelId) -> String {
     id.iter().map(|b| format!("{b:02x}")).collect()
 }
 
@@ -66,8 +91,8 @@ pub fn model_id_hex(id: &[u8; MODEL_ID_LEN]) -> String {
 mod tests {
     use super::*;
 
-    use flowssc_model::init::write_init_weights;
-    use flowssc_model::weights::{OwnedTensor, write_safetensors};
+    use crate::init::write_init_weights;
+    use crate::weights::{OwnedTensor, write_safetensors};
     use std::collections::HashMap;
 
     fn tensors_of(path: &Path) -> Vec<OwnedTensor> {
@@ -120,7 +145,9 @@ mod tests {
             assert_eq!(model_identity(&run_as, &path).unwrap(), a, "{choice:?}");
         }
 
-        let err = model_identity(&tiny, &dir.join("absent")).unwrap_err();
+        let err = model_identity(&tiny, &dir.join("absent"))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("absent"), "{err}");
         assert_eq!(model_id_hex(&a).len(), 64);
         let _ = std::fs::remove_dir_all(&dir);

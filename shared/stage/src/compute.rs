@@ -92,6 +92,14 @@ pub trait FrameSource {
     ) -> Result<(), ComputeError>;
 }
 
+/// Where the supervisor's standby frames (DEGRADED grids while decode is silent) are also written (e.g. `model.out`'s `.label` files and
+/// manifest, see `flowssc_decode::StandbyFiles`), just before each goes out.
+pub trait StandbySink: Send {
+    /// A frame the standby publishes: `labels` is its DEGRADED grid as it goes out, empty for a
+    /// DROPPED tombstone (`header` says which). An error is logged; the frame still goes out.
+    fn publishing(&mut self, header: &FrameHeader, labels: &[u8]) -> Result<(), String>;
+}
+
 /// A stage compute that could not be built (bad model config, weights, data root).
 #[derive(Debug, thiserror::Error)]
 #[error("stage {stage}: {message}")]
@@ -100,4 +108,14 @@ pub struct SetupError {
     pub stage: flowssc_wire::Stage,
     /// What went wrong (the file, field, expected and found value where known).
     pub message: String,
+}
+
+impl SetupError {
+    /// The failure of `stage` to start, described by `error`.
+    pub fn new(stage: flowssc_wire::Stage, error: impl std::fmt::Display) -> Self {
+        Self {
+            stage,
+            message: error.to_string(),
+        }
+    }
 }

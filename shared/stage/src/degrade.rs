@@ -37,7 +37,7 @@ impl DecodeClaim {
 }
 
 /// The held coarse samples of the frames decode has not published yet.
-pub(crate) struct Fallback<'a> {
+pub struct Fallback<'a> {
     subscriber: &'a TensorSubscriber<CoarseHop>,
     held: VecDeque<TensorSample<CoarseHop>>,
     capacity: usize,
@@ -50,7 +50,7 @@ impl<'a> Fallback<'a> {
     /// Holds samples of `subscriber`, whose service allows `max_borrowed` (>= 2) borrows per
     /// subscriber: at most `max_borrowed - 1` between calls. A frame is due `deadline` after
     /// its capture.
-    pub(crate) fn new(
+    pub fn new(
         subscriber: &'a TensorSubscriber<CoarseHop>,
         max_borrowed: usize,
         deadline: Duration,
@@ -69,7 +69,7 @@ impl<'a> Fallback<'a> {
     /// Takes the queued coarse samples in. Frames at or before `published` are released at
     /// once; beyond the capacity the oldest is released (that frame loses its fallback, not its
     /// refined result).
-    pub(crate) fn take_in(&mut self, published: Option<u64>) -> Result<(), WireError> {
+    pub fn take_in(&mut self, published: Option<u64>) -> Result<(), WireError> {
         self.subscriber.clear_events()?;
         while let Some(sample) = self.subscriber.receive()? {
             if published.is_some_and(|p| sample.user_header().sequence <= p) {
@@ -90,7 +90,7 @@ impl<'a> Fallback<'a> {
 
     /// The oldest held sample if it must go out now: a newer frame `overtaken_by` was
     /// published, or its deadline passed at `now_ns`.
-    pub(crate) fn next_due(
+    pub fn next_due(
         &mut self,
         overtaken_by: Option<u64>,
         now_ns: u64,
@@ -106,7 +106,7 @@ impl<'a> Fallback<'a> {
     }
 
     /// Records that `sequence` went out DEGRADED.
-    pub(crate) fn mark_degraded(&mut self, sequence: u64) {
+    pub fn mark_degraded(&mut self, sequence: u64) {
         if self.degraded.len() == DEGRADED_MEMORY {
             self.degraded.pop_front();
         }
@@ -114,12 +114,12 @@ impl<'a> Fallback<'a> {
     }
 
     /// Whether `sequence` recently went out DEGRADED.
-    pub(crate) fn was_degraded(&self, sequence: u64) -> bool {
+    pub fn was_degraded(&self, sequence: u64) -> bool {
         self.degraded.contains(&sequence)
     }
 
     /// Releases the held samples of `sequence` and earlier (their frame went out).
-    pub(crate) fn release_through(&mut self, sequence: u64) {
+    pub fn release_through(&mut self, sequence: u64) {
         while self
             .held
             .front()
@@ -133,7 +133,7 @@ impl<'a> Fallback<'a> {
 impl<C: StageCompute> Transform<'_, C> {
     /// Publishes the DEGRADED fallback of every held frame that is due (deadline passed, or
     /// overtaken by `overtaken_by`), oldest first.
-    pub(crate) fn degrade_due(&mut self, overtaken_by: Option<u64>) -> Result<(), StageError> {
+    pub fn degrade_due(&mut self, overtaken_by: Option<u64>) -> Result<(), StageError> {
         self.follow_claim();
         let Some(fallback) = &mut self.fallback else {
             return Ok(());
@@ -154,7 +154,7 @@ impl<C: StageCompute> Transform<'_, C> {
     /// claimed beyond this process's last frame went out from the standby (while this process
     /// was stalled, or before it started): they count as published, their refined results
     /// come late, and the next gap starts after them.
-    pub(crate) fn follow_claim(&mut self) {
+    pub fn follow_claim(&mut self) {
         if let Some(next) = self.claim.as_ref().map(|c| c.shared.next()) {
             self.continue_after(next);
         }
@@ -186,7 +186,7 @@ impl<C: StageCompute> Transform<'_, C> {
     /// (the frame's gap, which decode then tombstones: the gap starts where the claimed range
     /// starts, so the standby's frames are never tombstoned again); `false` when the standby
     /// already published `sequence` (the frame is then late). Always `true` without a claim.
-    pub(crate) fn reserve_output(&mut self, sequence: u64) -> bool {
+    pub fn reserve_output(&mut self, sequence: u64) -> bool {
         let Some(claim) = &self.claim else {
             return true;
         };
@@ -208,7 +208,7 @@ impl<C: StageCompute> Transform<'_, C> {
     /// meanwhile (this process was stopped while computing it; the result is then late). The
     /// window between the claim and the send is a few instructions, so the output stays in
     /// order. Always `true` without a claim.
-    pub(crate) fn claim_at_send(&mut self, sequence: u64) -> bool {
+    pub fn claim_at_send(&mut self, sequence: u64) -> bool {
         let Some(claim) = &mut self.claim else {
             return true;
         };
@@ -237,7 +237,7 @@ impl<C: StageCompute> Transform<'_, C> {
     /// Tells the compute about a frame just before it goes out (decode writes its `.label` and
     /// the manifest row); on a failure the caller drops the frame instead
     /// ([`Transform::drop_unwritten`]).
-    pub(crate) fn pass_on(
+    pub fn pass_on(
         &mut self,
         header: &FrameHeader,
         output: &[<C::Out as Hop>::Elem],

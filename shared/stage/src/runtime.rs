@@ -73,7 +73,8 @@ pub fn node_name(stage: Stage) -> String {
     format!("flowssc-{stage}")
 }
 
-pub(crate) fn waitset_error(stage: Stage, e: impl core::fmt::Debug) -> StageError {
+/// A WaitSet failure of `stage` as a stage error (the detail is iceoryx2's debug text).
+pub fn waitset_error(stage: Stage, e: impl core::fmt::Debug) -> StageError {
     StageError::WaitSet {
         stage,
         detail: format!("{e:?}"),

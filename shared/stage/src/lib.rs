@@ -1,0 +1,89 @@
+//! The FlowSSC stage framework: what every pipeline process is built on. It depends on the
+//! wire layer only; the stages (ingest, coarse, refine, decode) and the supervisor build on it.
+//!
+//! * [`PipelineConfig`]: `config/pipeline.toml` (kebab-case, unknown keys rejected).
+//! * [`StageCompute`] / [`FrameSource`]: what a stage computes; [`StandbySink`]: where the
+//!   supervisor's standby writes its frames.
+//! * [`run_transform`] (`runtime.rs`) runs a [`StageCompute`] and [`run_ingest`] (`ingest.rs`) a
+//!   [`FrameSource`] as one process each, blocking on iceoryx2 events: credits, order, health
+//!   ([`HealthReporter`]), accounting, the output claim ([`OutputClaim`]) and the live-mode
+//!   DEGRADED fallback ([`Fallback`], `degrade.rs`).
+//! * Process set-up: [`apply_stage_resources`], [`exit_with_parent`].
+//! * [`test_transform`]: TEST ONLY deterministic stand-ins for the models.
+
+mod account;
+mod claim;
+mod compute;
+mod config;
+mod degrade;
+mod health;
+mod ingest;
+mod order;
+mod process;
+mod runtime;
+pub mod socket_runtime;
+pub mod test_transform;
+
+pub use account::UNKNOWN_FRAME_ID;
+pub use claim::{ClaimError, OutputClaim, claim_path};
+pub use compute::{ComputeError, FrameSource, SetupError, StageCompute, StandbySink};
+pub use config::{
+    ComputeKind, ConfigError, FlowConfig, Mode, ModelSection, PipelineConfig, SourceConfig,
+    SourceKind, StageConfig, StagesConfig, SupervisorConfig, default_config_text,
+};
+pub use degrade::Fallback;
+pub use health::HealthReporter;
+pub use ingest::{RESUME_AT_ENV, run_ingest};
+pub use order::{Gap, GapCounter, OrderGate};
+pub use process::{
+    ProcessError, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,
+};
+pub use runtime::{
+    STAGE_EXIT_OUTPUT_REFUSED, StageError, StageExit, node_name, run_transform, waitset_error,
+};
+
+use flowssc_wire::{CoarseHop, ImageHop, LabelsHop, LatentHop, Stage};
+
+/// Runs `stage` with the TEST ONLY transform / test-pattern source of [`test_transform`].
+pub fn run_test_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit, StageError> {
+    use test_transform::faults::{Faulty, FaultySource};
+    use test_transform::{HashTransform, TestPatternSource};
+    let t = &config.transport;
+    let f = &config.test_faults;
+    match stage {
+        Stage::Ingest => run_ingest(
+            config,
+            FaultySource::new(
+                f,
+                TestPatternSource::new(config.source.frames, config.source.image_shape),
+            ),
+        ),
+        Stage::Coarse => run_transform(
+            config,
+            stage,
+            Faulty::new(
+                f,
+                stage,
+                HashTransform::<ImageHop, CoarseHop>::new(stage, t.coarse.max_len),
+            ),
+        ),
+        Stage::Refine => run_transform(
+            config,
+            stage,
+            Faulty::new(
+                f,
+                stage,
+                HashTransform::<CoarseHop, LatentHop>::new(stage, t.latent.max_len),
+            ),
+        ),
+        Stage::Decode => run_transform(
+            config,
+            stage,
+            Faulty::new(
+                f,
+                stage,
+                HashTransform::<LatentHop, LabelsHop>::new(stage, t.labels.max_len),
+            ),
+        ),
+    }
+}
