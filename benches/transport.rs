@@ -21,7 +21,7 @@ use std::os::unix::net::UnixStream;
 use std::time::Duration;
 
 use criterion::{BenchmarkGroup, Criterion, Throughput, measurement::WallTime};
-use flowssc_stage::socket_runtime::{read_frame, write_frame};
+use flowssc_cli::commands::bench_pipeline::socket_runtime::{read_frame, write_frame};
 use flowssc_wire::{
     CoarseHop, FrameHeader, LabelsHop, LatentHop, TransportConfig, create_node,
     open_tensor_service, release_namespace,

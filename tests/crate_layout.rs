@@ -114,3 +114,34 @@ fn every_crate_depends_only_in_the_direction_the_architecture_draws() {
         wrong.join("\n")
     );
 }
+
+#[test]
+fn release_builds_leave_the_test_kit_out() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("Cargo.toml")).unwrap();
+    let manifest: toml::Table = toml::from_str(&text).unwrap();
+    let kit = &manifest["dependencies"]["flowssc-testkit"];
+    assert_eq!(
+        kit.get("optional").and_then(|o| o.as_bool()),
+        Some(true),
+        "the binary takes flowssc-testkit only with its test-kit feature"
+    );
+    let features = manifest["features"].as_table().unwrap();
+    let default = features
+        .get("default")
+        .and_then(|d| d.as_array())
+        .cloned()
+        .unwrap_or_default();
+    assert!(
+        !default.iter().any(|f| f.as_str() == Some("test-kit")),
+        "test-kit must not be a default feature (release builds would carry it)"
+    );
+}
+
+/// The fault and pipeline tests are compiled only with the kit: a run without it would skip
+/// them silently, so this one fails instead.
+#[cfg(not(feature = "test-kit"))]
+#[test]
+fn the_suite_runs_with_the_test_kit() {
+    panic!("run the tests with the README's command (cargo test --workspace --features test-kit)");
+}

@@ -3,6 +3,8 @@
 //! latest wins); a dead consumer (a child process) is SIGKILLed while holding borrowed samples.
 //! The pipeline keeps delivering every frame to the test's own consumer, finishes, and leaves no
 //! shared memory behind.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 
@@ -57,7 +59,8 @@ fn slow_and_dead_output_consumers_never_block_the_pipeline() {
     let dir = marker_dir(&config);
     // Decode holds frame 40 until the dead consumer is dead, so it dies mid-run.
     let decode_marker = dir.join("decode-40");
-    config.test_faults.holds.push(hold(
+    let mut faults = TestFaults::default();
+    faults.holds.push(hold(
         "decode",
         40,
         HoldPoint::Received,
@@ -65,7 +68,7 @@ fn slow_and_dead_output_consumers_never_block_the_pipeline() {
     ));
     // Decode holds the last frame, so the slow consumer's queue is read while its publisher lives.
     let last_marker = dir.join("decode-last");
-    config.test_faults.holds.push(hold(
+    faults.holds.push(hold(
         "decode",
         frames - 1,
         HoldPoint::Received,
@@ -100,7 +103,7 @@ fn slow_and_dead_output_consumers_never_block_the_pipeline() {
         wait_for_marker_file(&subscribed),
         "the child never subscribed"
     );
-    let mut pipeline = Pipeline::start(&config);
+    let mut pipeline = Pipeline::start_with_faults(&config, &faults);
 
     assert!(
         consumer.wait_until(|_| child_marker.exists()),

@@ -4,6 +4,8 @@
 //! and the size expected; the frames around it are written byte-identical to `flowssc infer`,
 //! and the run exits 3 (finished with dropped frames).
 //! Its tombstone reaches the output with the frame's identity (scene, frame id) and shape `[0]`.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 

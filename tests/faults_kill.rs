@@ -4,6 +4,8 @@
 //! after touching a marker file; the test kills the pid the marker names). The run still
 //! delivers every frame exactly once, as the single-process chain computes it, in order,
 //! finishes, and leaves nothing in /dev/shm.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 
@@ -24,8 +26,9 @@ struct Kill {
 #[test]
 fn stages_killed_idle_holding_input_and_mid_write_lose_no_frame() {
     let frames = 48;
-    let mut config = test_config("kill", frames);
+    let config = test_config("kill", frames);
     let dir = marker_dir(&config);
+    let mut faults = TestFaults::default();
     let mut kills = Vec::new();
     let mut decode_kills = 0usize;
     for (cycle, base) in [4u64, 24].into_iter().enumerate() {
@@ -33,10 +36,7 @@ fn stages_killed_idle_holding_input_and_mid_write_lose_no_frame() {
         for stage in ["coarse", "refine", "decode"] {
             for point in [HoldPoint::Received, HoldPoint::Loaned] {
                 let marker = dir.join(format!("c{cycle}-{stage}-{point:?}"));
-                config
-                    .test_faults
-                    .holds
-                    .push(hold(stage, seq, point, marker.clone()));
+                faults.holds.push(hold(stage, seq, point, marker.clone()));
                 kills.push(Kill {
                     marker,
                     idle_after: None,
@@ -48,8 +48,7 @@ fn stages_killed_idle_holding_input_and_mid_write_lose_no_frame() {
         }
         // Ingest mid-write (its loaned image half written).
         let marker = dir.join(format!("c{cycle}-ingest-loaned"));
-        config
-            .test_faults
+        faults
             .holds
             .push(hold("ingest", seq, HoldPoint::Loaned, marker.clone()));
         kills.push(Kill {
@@ -61,8 +60,7 @@ fn stages_killed_idle_holding_input_and_mid_write_lose_no_frame() {
         // Ingest holds before loaning frame `seq`: once every earlier frame is out, the other
         // stages are idle; kill each of them, then ingest itself.
         let marker = dir.join(format!("c{cycle}-idle"));
-        config
-            .test_faults
+        faults
             .holds
             .push(hold("ingest", seq, HoldPoint::Received, marker.clone()));
         kills.push(Kill {
@@ -74,7 +72,7 @@ fn stages_killed_idle_holding_input_and_mid_write_lose_no_frame() {
     }
 
     let mut consumer = Consumer::new(&config);
-    let mut pipeline = Pipeline::start(&config);
+    let mut pipeline = Pipeline::start_with_faults(&config, &faults);
     let mut killed = 0;
     for kill in &kills {
         let holder = wait_for_marker(&kill.marker);
@@ -175,15 +173,15 @@ fn wait_for_restart(pipeline: &Pipeline, stage: &str, old: i32) -> bool {
 #[test]
 fn ingest_restarted_after_decode_resumes_after_the_last_acknowledged_frame() {
     let frames = 30;
-    let mut config = test_config("kill2", frames);
+    let config = test_config("kill2", frames);
     let dir = marker_dir(&config);
+    let mut faults = TestFaults::default();
     let marker = dir.join("ingest-idle");
-    config
-        .test_faults
+    faults
         .holds
         .push(hold("ingest", 10, HoldPoint::Received, marker.clone()));
     let mut consumer = Consumer::new(&config);
-    let mut pipeline = Pipeline::start(&config);
+    let mut pipeline = Pipeline::start_with_faults(&config, &faults);
     let ingest = wait_for_marker(&marker).expect("ingest never held");
     assert!(
         consumer.wait_until(|got| got.len() >= 10),

@@ -3,6 +3,8 @@
 //! frame 1 and decode while holding its received latent of frame 2. The frames in flight are
 //! processed again after each restart: every `.label` is still written, byte-identical to the
 //! single-process `flowssc infer`, the run exits 0 and leaves no shared memory behind.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 
@@ -10,7 +12,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 use flowssc_stage::PipelineConfig;
-use pipeline_support::{HoldPoint, hold, send_signal, shm_files, wait_for_marker};
+use pipeline_support::{
+    HoldPoint, TEST_FAULTS_ENV, TestFaults, hold, send_signal, shm_files, wait_for_marker,
+};
 
 const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
@@ -60,13 +64,15 @@ fn model_run_with_killed_stages_writes_what_infer_writes() {
         String::from_utf8_lossy(&infer.stderr)
     );
 
-    let mut config =
+    let config =
         PipelineConfig::from_file(Path::new(&format!("{ROOT}/config/pipeline.toml"))).unwrap();
     let refine_marker = dir.join("refine-1");
     let decode_marker = dir.join("decode-2");
-    let faults = &mut config.test_faults.holds;
-    faults.push(hold("refine", 1, HoldPoint::Loaned, refine_marker.clone()));
-    faults.push(hold(
+    let mut faults = TestFaults::default();
+    faults
+        .holds
+        .push(hold("refine", 1, HoldPoint::Loaned, refine_marker.clone()));
+    faults.holds.push(hold(
         "decode",
         2,
         HoldPoint::Received,
@@ -74,6 +80,8 @@ fn model_run_with_killed_stages_writes_what_infer_writes() {
     ));
     let config_path = dir.join("pipeline.toml");
     std::fs::write(&config_path, config.to_toml()).unwrap();
+    let faults_path = dir.join("faults.toml");
+    faults.write(&faults_path).unwrap();
     let prefix = format!("ffkm{}_", std::process::id());
     let log_path = dir.join("run.log");
     let mut run = Command::new(BIN)
@@ -86,6 +94,7 @@ fn model_run_with_killed_stages_writes_what_infer_writes() {
         .arg(&run_out)
         .current_dir(ROOT)
         .env("FLOWSSC_LOG", "info")
+        .env(TEST_FAULTS_ENV, &faults_path)
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&log_path).unwrap())
         .spawn()

@@ -3,6 +3,8 @@
 //! current frames, drops are counted with reason Overload (every input frame is delivered,
 //! counted as dropped, or in flight), no stage crashes, and the stages' memory stays bounded
 //! (RSS compared before/after with a generous factor, never a timing).
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 
@@ -10,7 +12,7 @@ use std::collections::HashMap;
 use std::time::Duration;
 
 use flowssc_stage::Mode;
-use flowssc_stage::test_transform::faults::Slow;
+use flowssc_testkit::faults::Slow;
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{DropReason, Heartbeat, Stage, create_node, open_health};
 use pipeline_support::*;
@@ -21,7 +23,8 @@ fn overload_drops_are_counted_and_memory_stays_bounded() {
     config.mode = Mode::Live;
     // Refine sustains at most ~50 frames/s; ingest sends 150.
     config.source.rate_hz = 150.0;
-    config.test_faults.slow.push(Slow {
+    let mut faults = TestFaults::default();
+    faults.slow.push(Slow {
         stage: "refine".into(),
         per_frame: Duration::from_millis(20),
     });
@@ -31,7 +34,7 @@ fn overload_drops_are_counted_and_memory_stays_bounded() {
         .receiver()
         .unwrap();
     let mut consumer = Consumer::new(&config);
-    let mut pipeline = Pipeline::start(&config);
+    let mut pipeline = Pipeline::start_with_faults(&config, &faults);
 
     assert!(
         consumer.wait_until(|got| got.len() >= 20),

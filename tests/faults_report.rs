@@ -3,6 +3,8 @@
 //! tombstone of a bad coarse file (frame 1) queued behind it, so ingest re-sends frames 0..2
 //! and coarse drops frame 1 a second time. The report still says 3 frames in, 2 out and 1
 //! dropped, and the `.label` files equal `flowssc infer`'s.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -126,12 +128,12 @@ fn a_replayed_bad_frame_and_re_sent_frames_are_counted_once() {
 
     // Decode holds frame 0 (received) until killed; frames 1 and 2 queue behind it.
     let marker = dir.join("decode-holds-0");
-    let base = std::fs::read_to_string(Path::new(ROOT).join("config/pipeline.toml")).unwrap();
-    let config = dir.join("pipeline.toml");
+    let config = Path::new(ROOT).join("config/pipeline.toml");
+    let faults = dir.join("faults.toml");
     std::fs::write(
-        &config,
+        &faults,
         format!(
-            "{base}\n[test-faults]\nholds = [{{ stage = \"decode\", sequence = 0, point = \"received\", marker = \"{}\", hold = \"2m\" }}]\n",
+            "holds = [{{ stage = \"decode\", sequence = 0, point = \"received\", marker = \"{}\", hold = \"2m\" }}]\n",
             marker.display()
         ),
     )
@@ -145,6 +147,7 @@ fn a_replayed_bad_frame_and_re_sent_frames_are_counted_once() {
         .args(["--out", run_out.to_str().unwrap()])
         .current_dir(ROOT)
         .env("FLOWSSC_LOG", "info")
+        .env("FLOWSSC_TEST_FAULTS", &faults)
         .stdout(Stdio::piped())
         .stderr(std::fs::File::create(dir.join("run.log")).unwrap())
         .spawn()

@@ -2,6 +2,8 @@
 //! output, and prints one JSON object with the invariant report's keys; it exits 0 because no
 //! output was corrupted, every frame was accounted for exactly and no shared memory was left
 //! behind.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 use std::process::Command;
 

@@ -2,6 +2,8 @@
 //! by themselves (no orphans), and a new supervisor on the same prefix starts cleanly (the
 //! dead supervisor's stale node is removed) and runs the dataset to completion: every frame
 //! delivered, in order, as the single-process chain computes it, nothing left in /dev/shm.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 
@@ -10,16 +12,16 @@ use pipeline_support::*;
 #[test]
 fn a_new_supervisor_on_the_prefix_of_a_killed_one_runs_to_completion() {
     let frames = 30;
-    let mut config = test_config("super", frames);
+    let config = test_config("super", frames);
     let dir = marker_dir(&config);
+    let mut faults = TestFaults::default();
     // Refine holds frame 12 (released below), so the kill lands mid-run for certain.
     let marker = dir.join("refine-12");
-    config
-        .test_faults
+    faults
         .holds
         .push(hold("refine", 12, HoldPoint::Received, marker.clone()));
     let mut first = Consumer::new(&config);
-    let mut pipeline = Pipeline::start(&config);
+    let mut pipeline = Pipeline::start_with_faults(&config, &faults);
     assert!(
         wait_for_marker(&marker).is_some(),
         "refine never reached frame 12\n{}",
@@ -52,7 +54,7 @@ fn a_new_supervisor_on_the_prefix_of_a_killed_one_runs_to_completion() {
 
     // Same prefix, same config (the hold's marker exists, so it does not fire again).
     let mut consumer = Consumer::new(&config);
-    let mut second = Pipeline::start(&config);
+    let mut second = Pipeline::start_with_faults(&config, &faults);
     let all = consumer.wait_until(|got| got.len() as u64 >= frames);
     let status = second.wait();
     let log = second.log();

@@ -3,6 +3,8 @@
 //! to end carrying the model identity, and a frame whose image does not match the camera's size
 //! arrives as a DROPPED tombstone with reason `image-shape` (counted, never a stall). No timing
 //! is asserted.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 

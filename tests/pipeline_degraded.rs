@@ -5,14 +5,16 @@
 //! results dropped as `late`. Every output equals its frame's expected refined (or, when
 //! DEGRADED, coarse) labels, no sequence number comes out twice, and /dev/shm is clean
 //! afterwards.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 
 use std::time::{Duration, Instant};
 
-use flowssc_stage::test_transform::faults::Slow;
-use flowssc_stage::test_transform::{expected_coarse, expected_output};
 use flowssc_stage::{Mode, PipelineConfig};
+use flowssc_testkit::faults::Slow;
+use flowssc_testkit::{expected_coarse, expected_output};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
     IpcNode, LabelsHop, TensorService, TensorSubscriber, create_node, flags, open_tensor_service,
@@ -73,18 +75,19 @@ struct Live {
 }
 
 impl Live {
-    fn start(tag: &str, configure: impl FnOnce(&mut PipelineConfig)) -> Self {
+    fn start(tag: &str, configure: impl FnOnce(&mut PipelineConfig, &mut TestFaults)) -> Self {
         let mut config = test_config(tag, 0);
         config.mode = Mode::Live;
         config.source.rate_hz = 20.0;
         config.flow.frame_deadline = Duration::from_millis(300);
         config.transport.coarse.max_borrowed = 8;
-        configure(&mut config);
+        let mut faults = TestFaults::default();
+        configure(&mut config, &mut faults);
         assert!(shm_files(&config.transport.prefix).is_empty());
         let node = create_node(&config.transport, "flowssc-test-degraded").unwrap();
         let service = open_tensor_service::<LabelsHop>(&node, &config.transport).unwrap();
         let sub = service.subscriber().unwrap();
-        let pipeline = Pipeline::start(&config);
+        let pipeline = Pipeline::start_with_faults(&config, &faults);
         Self {
             config,
             pipeline,
@@ -195,7 +198,7 @@ fn report_row(log: &str, stage: &str) -> (Vec<u64>, String) {
 
 #[test]
 fn a_stalled_refine_yields_degraded_coarse_frames_then_refined_ones_again() {
-    let mut live = Live::start("degr", |c| {
+    let mut live = Live::start("degr", |c, _| {
         c.stages.refine.deadline = Duration::from_secs(3)
     });
     assert!(
@@ -242,10 +245,10 @@ fn a_stalled_refine_yields_degraded_coarse_frames_then_refined_ones_again() {
 
 #[test]
 fn a_refine_slower_than_the_deadline_gets_its_late_results_dropped() {
-    let mut live = Live::start("late", |c| {
+    let mut live = Live::start("late", |c, faults| {
         c.source.rate_hz = 10.0;
         c.flow.frame_deadline = Duration::from_millis(100);
-        c.test_faults.slow.push(Slow {
+        faults.slow.push(Slow {
             stage: "refine".into(),
             per_frame: Duration::from_millis(400),
         });
@@ -274,7 +277,7 @@ fn a_refine_slower_than_the_deadline_gets_its_late_results_dropped() {
 
 #[test]
 fn after_an_ingest_restart_live_sequence_numbers_keep_increasing() {
-    let mut live = Live::start("ingr", |_| {});
+    let mut live = Live::start("ingr", |_, _| {});
     assert!(live.wait_for(5, Kind::Refined), "{}", live.pipeline.log());
     let ingest = live.pipeline.stage_pid("ingest").expect("ingest node");
     send_signal(ingest, libc::SIGKILL);
@@ -296,7 +299,7 @@ fn after_an_ingest_restart_live_sequence_numbers_keep_increasing() {
 
 #[test]
 fn after_a_decode_restart_live_sequence_numbers_keep_increasing() {
-    let mut live = Live::start("decr", |_| {});
+    let mut live = Live::start("decr", |_, _| {});
     assert!(live.wait_for(5, Kind::Refined), "{}", live.pipeline.log());
     let decode = live.pipeline.stage_pid("decode").expect("decode node");
     send_signal(decode, libc::SIGKILL);

@@ -4,6 +4,8 @@
 //! frame id and every other grid the refined labels, both as the single-process `flowssc infer`
 //! writes them (`--write-coarse`: the coarse labels too). No timing is asserted; every wait is on
 //! a condition, bounded generously.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 
@@ -43,7 +45,7 @@ fn kitti_root(dir: &Path) -> PathBuf {
     root
 }
 
-fn live_config(root: &Path, marker: PathBuf) -> PipelineConfig {
+fn live_config(root: &Path) -> PipelineConfig {
     let mut c = test_config("dgm", FRAMES);
     c.compute = ComputeKind::Model;
     c.mode = Mode::Live;
@@ -63,9 +65,6 @@ fn live_config(root: &Path, marker: PathBuf) -> PipelineConfig {
     t.latent.max_len = d.latent.max_len;
     t.labels.max_len = d.labels.max_len;
     t.coarse.max_borrowed = 8;
-    c.test_faults
-        .holds
-        .push(hold("refine", HELD, HoldPoint::Received, marker));
     c
 }
 
@@ -107,7 +106,11 @@ fn degraded_frames_are_the_coarse_labels_and_the_others_the_refined_ones() {
         .unwrap();
     assert!(status.success(), "flowssc infer: {status}");
     let marker = dir.join("refine-held");
-    let config = live_config(&root, marker.clone());
+    let config = live_config(&root);
+    let faults = TestFaults {
+        holds: vec![hold("refine", HELD, HoldPoint::Received, marker.clone())],
+        slow: vec![],
+    };
     config.validate(Path::new("degraded-model test")).unwrap();
 
     let mut got = Vec::new();
@@ -115,7 +118,7 @@ fn degraded_frames_are_the_coarse_labels_and_the_others_the_refined_ones() {
         let node = create_node(&config.transport, "flowssc-test-consumer").unwrap();
         let service = open_tensor_service::<LabelsHop>(&node, &config.transport).unwrap();
         let sub = service.subscriber().unwrap();
-        let mut pipeline = Pipeline::start(&config);
+        let mut pipeline = Pipeline::start_with_faults(&config, &faults);
         let waitset = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
         let _guard = waitset.attach_notification(sub.listener()).unwrap();
         let wait_until = |got: &mut Vec<Got>, done: &dyn Fn(&[Got]) -> bool| {

@@ -7,6 +7,8 @@
 //! The same holds for the frames the supervisor's standby publishes (and writes) while decode
 //! itself is stopped (SIGSTOP). No timing is asserted; every wait is on a condition, bounded
 //! generously.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 
@@ -56,7 +58,7 @@ fn camera_folder(dir: &Path) -> PathBuf {
     images
 }
 
-fn live_config(dir: &Path, tag: &str, refine_hold: Option<PathBuf>) -> PipelineConfig {
+fn live_config(dir: &Path, tag: &str) -> PipelineConfig {
     let mut c = test_config(tag, 0);
     c.compute = ComputeKind::Model;
     c.mode = Mode::Live;
@@ -78,11 +80,6 @@ fn live_config(dir: &Path, tag: &str, refine_hold: Option<PathBuf>) -> PipelineC
     t.latent.max_len = d.latent.max_len;
     t.labels.max_len = d.labels.max_len;
     t.coarse.max_borrowed = 8;
-    if let Some(marker) = refine_hold {
-        c.test_faults
-            .holds
-            .push(hold("refine", HELD, HoldPoint::Received, marker));
-    }
     c
 }
 
@@ -115,7 +112,11 @@ fn degraded_frames_are_written_as_labels_and_listed_in_the_manifest() {
     let markers = dir.join("markers");
     std::fs::create_dir_all(&markers).unwrap();
     let marker = markers.join("refine-held");
-    let config = live_config(&dir, "dgo", Some(marker.clone()));
+    let config = live_config(&dir, "dgo");
+    let faults = TestFaults {
+        holds: vec![hold("refine", HELD, HoldPoint::Received, marker.clone())],
+        slow: vec![],
+    };
     config.validate(Path::new("degraded-out test")).unwrap();
     let out = dir.join("out/sequences/00");
 
@@ -124,7 +125,7 @@ fn degraded_frames_are_written_as_labels_and_listed_in_the_manifest() {
         let node = create_node(&config.transport, "flowssc-test-consumer").unwrap();
         let service = open_tensor_service::<LabelsHop>(&node, &config.transport).unwrap();
         let sub = service.subscriber().unwrap();
-        let mut pipeline = Pipeline::start(&config);
+        let mut pipeline = Pipeline::start_with_faults(&config, &faults);
         let waitset = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
         let _guard = waitset.attach_notification(sub.listener()).unwrap();
         let wait_until = |got: &mut Vec<Got>, done: &dyn Fn(&[Got]) -> bool| {
@@ -261,7 +262,7 @@ fn frames_the_standby_publishes_while_decode_is_stopped_are_written_too() {
     let dir = std::env::temp_dir().join(format!("flowssc-dgs-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let config = live_config(&dir, "dgs", None);
+    let config = live_config(&dir, "dgs");
     config.validate(Path::new("standby-out test")).unwrap();
     let out = dir.join("out/sequences/00");
 

@@ -6,6 +6,8 @@
 //! exactly once, the standby's included, and neither shared memory nor the output claim file
 //! is left behind. Every wait is on a condition with a generous bound; no timing
 //! is asserted.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 

@@ -1,6 +1,8 @@
 //! End-to-end runs of the real pipeline processes (TEST ONLY transform): dataset mode is
 //! lossless and in order, a SIGKILLed stage is restarted and the run still delivers every frame,
 //! and a finished run leaves no shared memory behind.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 

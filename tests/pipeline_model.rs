@@ -2,6 +2,8 @@
 //! processes: every `.label` it writes for the bundled demo frames is byte-identical to the
 //! single-process `flowssc infer`, with the built-in coarse predictor and with external coarse
 //! predictions (`--coarse-from`), and a finished run leaves no shared memory behind.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

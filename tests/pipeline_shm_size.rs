@@ -5,6 +5,8 @@
 //! within 1 MiB of the hops' summed footprint. Sizes, not timings: asserting them is stable.
 //!
 //! [`HopQos::footprint_bytes`]: flowssc_wire::HopQos::footprint_bytes
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 

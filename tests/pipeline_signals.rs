@@ -1,5 +1,7 @@
 //! Shutdown paths of the real pipeline processes: SIGTERM to the supervisor stops everything
 //! cleanly; a SIGKILLed supervisor takes its stages with it (no orphans).
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 

@@ -3,6 +3,8 @@
 //! names and QoS, and sees every frame exactly once with the right header fields and payload
 //! checksums. The virtual environment lives under the cargo target dir and is reused; the test
 //! is skipped (saying why) only when `python3 -m venv` itself is unavailable.
+// TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
+#![cfg(feature = "test-kit")]
 
 mod pipeline_support;
 
@@ -11,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
 
-use flowssc_stage::test_transform::expected_output;
+use flowssc_testkit::expected_output;
 use flowssc_wire::{flags, fnv1a64};
 use pipeline_support::*;
 

@@ -9,10 +9,11 @@ use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use flowssc_stage::test_transform::faults::release_path;
-pub use flowssc_stage::test_transform::faults::{Hold, HoldPoint};
-use flowssc_stage::test_transform::{expected_coarse, expected_output};
 use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
+use flowssc_testkit::faults::release_path;
+pub use flowssc_testkit::faults::{Hold, HoldPoint};
+pub use flowssc_testkit::{TEST_FAULTS_ENV, TestFaults};
+use flowssc_testkit::{expected_coarse, expected_output};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
     FrameHeader, IpcNode, LabelsHop, TensorService, TensorSubscriber, create_node, flags,
@@ -119,6 +120,11 @@ impl Consumer {
             let correct = if header.is_dropped() {
                 // A tombstone: no payload, a reason.
                 payload.is_empty() && header.reason() != flowssc_wire::DropReason::None
+            } else if config.compute != ComputeKind::TestTransform {
+                // The models' grids: the test checks them itself. (Recomputing the test
+                // transform's chain here would only cost time, and on a loaded machine a live
+                // source could then outpace this loop for ever.)
+                true
             } else if header.has_flag(flags::DEGRADED) {
                 let expected = expected_coarse(header.frame_id, image_len, t.coarse.max_len);
                 payload == expected.as_slice() && header.verify_checksum(payload) != Some(false)
@@ -196,16 +202,25 @@ pub struct Pipeline {
 impl Pipeline {
     /// Writes the config and starts the supervisor.
     pub fn start(config: &PipelineConfig) -> Self {
+        Self::start_with_faults(config, &TestFaults::default())
+    }
+
+    /// Writes the config and the faults file, and starts the supervisor with
+    /// [`TEST_FAULTS_ENV`] naming it (every stage process inherits it).
+    pub fn start_with_faults(config: &PipelineConfig, faults: &TestFaults) -> Self {
         let dir = std::env::temp_dir()
             .join("flowssc-pipeline-tests")
             .join(&config.transport.prefix);
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("pipeline.toml");
         std::fs::write(&path, config.to_toml()).unwrap();
+        let faults_path = dir.join("faults.toml");
+        faults.write(&faults_path).unwrap();
         let log = dir.join("supervisor.log");
         let child = Command::new(env!("CARGO_BIN_EXE_flowssc"))
             .args(["stage", "supervisor", "--config"])
             .arg(&path)
+            .env(TEST_FAULTS_ENV, &faults_path)
             .env("FLOWSSC_LOG", "info")
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(&log).unwrap())
@@ -307,7 +322,7 @@ pub fn marker_dir(config: &PipelineConfig) -> PathBuf {
 }
 
 /// A TEST ONLY hold of `stage` at `point` of frame `sequence`, marked by `marker` (see
-/// `flowssc_stage::test_transform::faults`); it lasts until released or killed.
+/// `flowssc_testkit::faults`); it lasts until released or killed.
 pub fn hold(stage: &str, sequence: u64, point: HoldPoint, marker: PathBuf) -> Hold {
     Hold {
         stage: stage.into(),

@@ -9,11 +9,12 @@ use std::collections::hash_map::Entry;
 use std::path::{Path, PathBuf};
 
 use flowssc_kernels::Isa;
+use flowssc_model::LoadedModel;
 use flowssc_model::coarse::CoarsePredictor;
 use flowssc_model::nn::Loader;
-use flowssc_model::{LoadedModel, grid_map};
 use flowssc_scene::camera::Camera;
 use flowssc_scene::coarse::read_method_prediction;
+use flowssc_scene::grid_map;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
 use flowssc_scene::{Calib, LabelGrid};
 use flowssc_stage::{ComputeError, PipelineConfig, SetupError, SourceKind, StageCompute};

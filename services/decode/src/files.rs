@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use flowssc_model::grid_map;
+use flowssc_scene::grid_map;
 use flowssc_scene::voxel_io::encode_label_into;
 use flowssc_scene::{LabelGrid, write_atomic};
 

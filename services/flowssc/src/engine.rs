@@ -8,12 +8,12 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use flowssc_kernels::Isa;
 use flowssc_model::coarse::CoarsePredictor;
-use flowssc_model::grid_map;
 use flowssc_model::init::write_init_weights;
 use flowssc_model::nn::Loader;
 use flowssc_model::refiner::Refiner;
 use flowssc_model::vae::Decoder;
 use flowssc_model::{ModelConfig, StoredDtype, WeightFile};
+use flowssc_scene::grid_map;
 use flowssc_scene::image_io::RgbImage;
 use flowssc_scene::{Calib, LabelGrid};
 

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use flowssc_model::grid_map::downsample;
+use flowssc_scene::grid_map::downsample;
 use flowssc_scene::image_io::{RgbImage, write_png};
 use flowssc_scene::render::{self, Palette};
 use flowssc_scene::voxel_io::{read_label, read_mask};

@@ -1,14 +1,14 @@
 //! The FlowSSC supervisor: spawns the stage processes ([`Launcher`]), watches their health,
 //! restarts them with backoff, stops them cleanly, reports the run ([`RunReport`]) and, in live
 //! mode with a frame deadline, publishes DEGRADED frames while decode is silent (the standby,
-//! `fallback.rs`). Built on the stage framework (`flowssc-stage`).
+//! `standby.rs`). Built on the stage framework (`flowssc-stage`).
 //!
 //! Process layout: the single `flowssc` binary is every process; the supervisor starts
 //! `flowssc stage <name> --config <file>` for each stage.
 
-mod fallback;
 mod launch;
 mod report;
+mod standby;
 mod supervise;
 
 pub use launch::Launcher;

@@ -16,9 +16,9 @@ use flowssc_wire::{
 
 use flowssc_stage::{Mode, PipelineConfig, StageError, StandbySink, waitset_error};
 
-use crate::fallback::{Standby, StandbyPorts};
 use crate::launch::{Launcher, signal};
 use crate::report::{Ledger, Outcomes, RunReport, StageReport, frame_totals};
+use crate::standby::{Standby, StandbyPorts};
 
 /// How a supervised run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]

@@ -22,7 +22,6 @@ pub mod config;
 pub mod dit;
 pub mod error;
 pub mod flops;
-pub mod grid_map;
 pub mod identity;
 pub mod init;
 mod loaded;

@@ -6,7 +6,7 @@
 //! label among the values 1..=254, ties going to the lowest value (numpy `argmax(bincount)`).
 
 use crate::grid::LabelGrid;
-use crate::labels::{EMPTY, IGNORE};
+use crate::labels::EMPTY;
 
 /// Downsamples `grid` by `factor` along every axis; `None` unless `factor` divides each axis.
 pub fn downsample(grid: &LabelGrid, factor: usize) -> Option<LabelGrid> {
@@ -17,48 +17,19 @@ pub fn downsample(grid: &LabelGrid, factor: usize) -> Option<LabelGrid> {
 }
 
 /// [`downsample`] into a caller-provided grid of the downsampled dims; `None` (and nothing
-/// written) when the dims do not match.
+/// written) when the dims do not match. The rule itself is [`crate::grid_map::downsample`]'s
+/// (one implementation for the ground truths and the model grids).
 pub fn downsample_into(grid: &LabelGrid, factor: usize, out: &mut LabelGrid) -> Option<()> {
     let dims = grid.dims();
     let small = dims.downsampled(factor)?;
     if out.dims() != small {
         return None;
     }
-    let block = factor * factor * factor;
-    // count > 0.95 * block, in integers: 20 * count > 19 * block.
-    let values = grid.as_slice();
-    let out_values = out.as_mut_slice();
-    let mut counts = [0u32; 256];
-    for si in 0..small.nx {
-        for sj in 0..small.ny {
-            for sk in 0..small.nz {
-                counts.fill(0);
-                for i in si * factor..(si + 1) * factor {
-                    for j in sj * factor..(sj + 1) * factor {
-                        let row = dims.index(i, j, sk * factor);
-                        for &v in &values[row..row + factor] {
-                            counts[v as usize] += 1;
-                        }
-                    }
-                }
-                out_values[small.index(si, sj, sk)] = block_label(&counts, block);
-            }
-        }
-    }
-    Some(())
-}
-
-fn block_label(counts: &[u32; 256], block: usize) -> u8 {
-    let empty = counts[EMPTY as usize] as usize;
-    let ignore = counts[IGNORE as usize] as usize;
-    if 20 * (empty + ignore) > 19 * block {
-        return if empty > ignore { EMPTY } else { IGNORE };
-    }
-    let mut best = 1usize;
-    for v in 2..255 {
-        if counts[v] > counts[best] {
-            best = v;
-        }
-    }
-    best as u8
+    crate::grid_map::downsample(
+        grid.as_slice(),
+        [dims.nx, dims.ny, dims.nz],
+        out.as_mut_slice(),
+        [small.nx, small.ny, small.nz],
+    )
+    .ok()
 }

@@ -11,6 +11,7 @@ pub mod coarse;
 pub mod downsample;
 pub mod error;
 pub mod grid;
+pub mod grid_map;
 pub mod image_io;
 pub mod image_size;
 pub mod kitti;

@@ -7,8 +7,6 @@ use std::time::Duration;
 use flowssc_wire::{Stage, TransportConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::test_transform::faults::TestFaults;
-
 /// How frames are paced through the pipeline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -28,7 +26,7 @@ pub enum ComputeKind {
     /// The FlowSSC models (wired by the models issue).
     Model,
     /// TEST ONLY: a deterministic hash transform that proves the transport and supervision
-    /// without models (see `test_transform`).
+    /// without models (`flowssc-testkit`; refused by builds without the test-kit feature).
     TestTransform,
 }
 
@@ -36,7 +34,8 @@ pub enum ComputeKind {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SourceKind {
-    /// TEST ONLY: deterministic synthetic images (frame index -> pixels).
+    /// TEST ONLY: deterministic synthetic images (frame index -> pixels; `flowssc-testkit`;
+    /// refused by builds without the test-kit feature).
     TestPattern,
     /// Every frame of a KITTI-layout root (`ROOT/sequences/SS/image_2/*.png` + `calib.txt`).
     Kitti,
@@ -221,9 +220,6 @@ pub struct PipelineConfig {
     pub stages: StagesConfig,
     /// Restart policy.
     pub supervisor: SupervisorConfig,
-    /// TEST ONLY fault hooks (`[test-faults]`); absent in production configs.
-    #[serde(default, skip_serializing_if = "TestFaults::is_empty")]
-    pub test_faults: TestFaults,
 }
 
 impl Default for PipelineConfig {
@@ -280,7 +276,6 @@ impl Default for PipelineConfig {
                 shutdown_grace: Duration::from_secs(10),
                 tick: Duration::from_millis(100),
             },
-            test_faults: TestFaults::default(),
         }
     }
 }
@@ -461,8 +456,19 @@ impl PipelineConfig {
                 "source.kind = \"camera\" needs a camera calibration TOML, found none".into(),
             ));
         }
-        if let Err((field, message)) = self.test_faults.validate() {
-            return Err(invalid(field, message));
+        if !cfg!(feature = "test-kit") {
+            if self.compute == ComputeKind::TestTransform {
+                return Err(invalid(
+                    "compute",
+                    "expected \"model\": \"test-transform\" is the test suite's stand-in, in builds with the test-kit feature only".into(),
+                ));
+            }
+            if self.source.kind == SourceKind::TestPattern {
+                return Err(invalid(
+                    "source.kind",
+                    "expected \"kitti\" or \"camera\": \"test-pattern\" is the test suite's source, in builds with the test-kit feature only".into(),
+                ));
+            }
         }
         if self.flow.heartbeat_interval.is_zero() || self.supervisor.tick.is_zero() {
             return Err(invalid(
@@ -479,7 +485,7 @@ impl PipelineConfig {
 pub fn default_config_text() -> String {
     format!(
         "# FlowSSC pipeline config (`flowssc gen-config` prints these defaults).\n\
-         # Keys are documented in services/supervisor/src/config.rs and the README.\n\n{}",
+         # Keys are documented in shared/stage/src/config.rs and docs/pipeline.md.\n\n{}",
         PipelineConfig::default().to_toml()
     )
 }

@@ -9,7 +9,8 @@
 //!   ([`HealthReporter`]), accounting, the output claim ([`OutputClaim`]) and the live-mode
 //!   DEGRADED fallback ([`Fallback`], `degrade.rs`).
 //! * Process set-up: [`apply_stage_resources`], [`exit_with_parent`].
-//! * [`test_transform`]: TEST ONLY deterministic stand-ins for the models.
+//! * The TEST ONLY stand-ins (`compute = "test-transform"`, `source.kind = "test-pattern"`)
+//!   live in `flowssc-testkit`; without the `test-kit` feature a config naming them is refused.
 
 mod account;
 mod claim;
@@ -21,8 +22,6 @@ mod ingest;
 mod order;
 mod process;
 mod runtime;
-pub mod socket_runtime;
-pub mod test_transform;
 
 pub use account::UNKNOWN_FRAME_ID;
 pub use claim::{ClaimError, OutputClaim, claim_path};
@@ -41,49 +40,3 @@ pub use process::{
 pub use runtime::{
     STAGE_EXIT_OUTPUT_REFUSED, StageError, StageExit, node_name, run_transform, waitset_error,
 };
-
-use flowssc_wire::{CoarseHop, ImageHop, LabelsHop, LatentHop, Stage};
-
-/// Runs `stage` with the TEST ONLY transform / test-pattern source of [`test_transform`].
-pub fn run_test_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit, StageError> {
-    use test_transform::faults::{Faulty, FaultySource};
-    use test_transform::{HashTransform, TestPatternSource};
-    let t = &config.transport;
-    let f = &config.test_faults;
-    match stage {
-        Stage::Ingest => run_ingest(
-            config,
-            FaultySource::new(
-                f,
-                TestPatternSource::new(config.source.frames, config.source.image_shape),
-            ),
-        ),
-        Stage::Coarse => run_transform(
-            config,
-            stage,
-            Faulty::new(
-                f,
-                stage,
-                HashTransform::<ImageHop, CoarseHop>::new(stage, t.coarse.max_len),
-            ),
-        ),
-        Stage::Refine => run_transform(
-            config,
-            stage,
-            Faulty::new(
-                f,
-                stage,
-                HashTransform::<CoarseHop, LatentHop>::new(stage, t.latent.max_len),
-            ),
-        ),
-        Stage::Decode => run_transform(
-            config,
-            stage,
-            Faulty::new(
-                f,
-                stage,
-                HashTransform::<LatentHop, LabelsHop>::new(stage, t.labels.max_len),
-            ),
-        ),
-    }
-}

@@ -36,7 +36,8 @@ use crate::engine::resolve_weights;
 /// What the stages compute during a soak.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum SoakCompute {
-    /// TEST ONLY deterministic transform (default: fast, every output checkable).
+    /// TEST ONLY deterministic transform (default: fast, every output checkable; builds with
+    /// the test-kit feature only).
     TestTransform,
     /// The FlowSSC models.
     Model,
@@ -142,6 +143,11 @@ fn soak_config(args: &SoakArgs, work: &Path) -> Result<PipelineConfig> {
     } else {
         if args.data.is_some() || args.model.is_some() || args.weights.is_some() {
             bail!("--data, --model and --weights need --compute model");
+        }
+        if !cfg!(feature = "test-kit") {
+            bail!(
+                "--compute test-transform is the test suite's stand-in, in builds with the test-kit feature only (cargo build --release --features test-kit); soak the models with --compute model --data ROOT"
+            );
         }
         c.compute = ComputeKind::TestTransform;
         c.source.kind = SourceKind::TestPattern;

@@ -12,14 +12,13 @@ use flowssc_ingest::{CameraSource, KittiSource};
 use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_refine::ModelRefine;
 use flowssc_stage::{
-    ComputeKind, PipelineConfig, STAGE_EXIT_OUTPUT_REFUSED, SourceKind, StageError, StageExit,
-    apply_stage_resources, exit_with_parent, run_ingest, run_test_stage, run_transform,
+    ComputeKind, FrameSource, PipelineConfig, STAGE_EXIT_OUTPUT_REFUSED, SourceKind, StageCompute,
+    StageError, StageExit, apply_stage_resources, exit_with_parent, run_ingest, run_transform,
     supervisor_pid,
 };
 use flowssc_supervisor::{Launcher, RunOutcome, RunReport, Supervisor};
 
 use crate::engine::resolve_weights;
-use flowssc_stage::test_transform::faults::{Faulty, FaultySource};
 use flowssc_wire::Stage;
 
 /// The process roles of the pipeline.
@@ -68,7 +67,7 @@ pub fn run(args: StageArgs) -> Result<()> {
     }
     apply_stage_resources(config.stages.get(stage))?;
     let result = match config.compute {
-        ComputeKind::TestTransform => run_test_stage(&config, stage).map_err(anyhow::Error::from),
+        ComputeKind::TestTransform => run_test_stage(&config, stage),
         // Its errors name the stage and the user's file; the config path is the run's own.
         ComputeKind::Model => run_model_stage(&config, stage),
     };
@@ -98,37 +97,59 @@ fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
         );
     }
     let t = &config.transport;
-    // TEST ONLY hooks; no-ops unless the config has a `[test-faults]` section.
-    let f = &config.test_faults;
     let s = &config.source;
     Ok(match stage {
-        Stage::Ingest if s.kind == SourceKind::Camera => run_ingest(
+        Stage::Ingest if s.kind == SourceKind::Camera => ingest(
             config,
-            FaultySource::new(
-                f,
-                CameraSource::new(&s.root, s.repeat, s.frames, t.image.max_len)?,
-            ),
+            CameraSource::new(&s.root, s.repeat, s.frames, t.image.max_len)?,
         )?,
-        Stage::Ingest => run_ingest(
-            config,
-            FaultySource::new(f, kitti_source(config, s.frames)?),
-        )?,
-        Stage::Coarse => run_transform(
-            config,
-            stage,
-            Faulty::new(f, stage, ModelCoarse::new(config)?),
-        )?,
-        Stage::Refine => run_transform(
-            config,
-            stage,
-            Faulty::new(f, stage, ModelRefine::new(config)?),
-        )?,
-        Stage::Decode => run_transform(
-            config,
-            stage,
-            Faulty::new(f, stage, ModelDecode::new(config)?),
-        )?,
+        Stage::Ingest => ingest(config, kitti_source(config, s.frames)?)?,
+        Stage::Coarse => transform(config, stage, ModelCoarse::new(config)?)?,
+        Stage::Refine => transform(config, stage, ModelRefine::new(config)?)?,
+        Stage::Decode => transform(config, stage, ModelDecode::new(config)?)?,
     })
+}
+
+/// Runs a model stage's compute; with the test kit, inside the faults of the run's faults file.
+fn transform<C: StageCompute>(
+    config: &PipelineConfig,
+    stage: Stage,
+    compute: C,
+) -> Result<StageExit> {
+    #[cfg(feature = "test-kit")]
+    let compute = flowssc_testkit::faults::Faulty::new(&test_faults()?, stage, compute);
+    Ok(run_transform(config, stage, compute)?)
+}
+
+/// Runs the ingest loop over `source`; with the test kit, inside the run's ingest faults.
+fn ingest<S: FrameSource>(config: &PipelineConfig, source: S) -> Result<StageExit> {
+    #[cfg(feature = "test-kit")]
+    let source = flowssc_testkit::faults::FaultySource::new(&test_faults()?, source);
+    Ok(run_ingest(config, source)?)
+}
+
+/// TEST ONLY: the faults of the file `FLOWSSC_TEST_FAULTS` names (none when unset).
+#[cfg(feature = "test-kit")]
+fn test_faults() -> Result<flowssc_testkit::TestFaults> {
+    Ok(flowssc_testkit::TestFaults::from_env()?)
+}
+
+/// TEST ONLY: `stage` with the test kit's hash transform / test pattern (`compute =
+/// "test-transform"`).
+#[cfg(feature = "test-kit")]
+fn run_test_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
+    Ok(flowssc_testkit::run_test_stage(
+        config,
+        stage,
+        &test_faults()?,
+    )?)
+}
+
+/// Builds without the test kit refuse `compute = "test-transform"` when the config is read,
+/// so this is reached only by a config that skipped validation.
+#[cfg(not(feature = "test-kit"))]
+fn run_test_stage(_config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
+    bail!("stage {stage}: compute = \"test-transform\" needs a build with the test-kit feature")
 }
 
 /// The KITTI source a pipeline config describes (root, at most `frames` frames or all of them

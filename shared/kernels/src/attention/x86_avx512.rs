@@ -361,80 +361,90 @@ unsafe fn scores_exp_rows<const R: usize, const MASKED: bool>(
     finish_sums(R, &lanes, sums)
 }
 
-impl Kernel for Avx512 {
-    const V_KEYS_PER_ROW: usize = 1;
+/// The [`Kernel`] impl of an AVX-512 path (f32 here, bf16 pairs in `x86_bf16.rs`): the same
+/// row and vector dispatch over the invoking module's own `scores_rows`, `scores_exp_rows` and
+/// `pv_chunk`, and the given row-max and exp-row functions.
+macro_rules! avx512_kernel {
+    ($path:ty, $v_keys_per_row:expr, $row_max:ident, $exp_row:ident) => {
+        impl Kernel for $path {
+            const V_KEYS_PER_ROW: usize = $v_keys_per_row;
 
-    unsafe fn scores(
-        q: *const f32,
-        q_row: usize,
-        rows: usize,
-        k: *const f32,
-        n: usize,
-        c: f32,
-        bias: *const f32,
-        s: *mut f32,
-    ) {
-        // SAFETY: the caller guarantees AVX-512 and the extents; group `g` covers keys
-        // `64 g .. 64 g + 64 <= n`.
-        unsafe { with_rows!(rows, R => scores_rows::<R>(q, q_row, k, n, c, bias, s)) }
-    }
+            unsafe fn scores(
+                q: *const f32,
+                q_row: usize,
+                rows: usize,
+                k: *const f32,
+                n: usize,
+                c: f32,
+                bias: *const f32,
+                s: *mut f32,
+            ) {
+                // SAFETY: the caller guarantees the path's CPU features and the extents; group `g`
+                // covers keys `64 g .. 64 g + 64 <= n`.
+                unsafe { with_rows!(rows, R => scores_rows::<R>(q, q_row, k, n, c, bias, s)) }
+            }
 
-    unsafe fn scores_exp(
-        q: *const f32,
-        q_row: usize,
-        rows: usize,
-        k: *const f32,
-        n: usize,
-        c: f32,
-        bias: *const f32,
-        masked: bool,
-        base: &[f32; MR],
-        sums: &mut [f32; MR],
-        s: *mut f32,
-    ) -> bool {
-        // SAFETY: the caller guarantees the CPU features and the extents.
-        unsafe {
-            if masked {
-                with_rows!(rows, R => scores_exp_rows::<R, true>(q, q_row, k, n, c, bias, base, sums, s))
-            } else {
-                with_rows!(rows, R => scores_exp_rows::<R, false>(q, q_row, k, n, c, bias, base, sums, s))
+            unsafe fn scores_exp(
+                q: *const f32,
+                q_row: usize,
+                rows: usize,
+                k: *const f32,
+                n: usize,
+                c: f32,
+                bias: *const f32,
+                masked: bool,
+                base: &[f32; MR],
+                sums: &mut [f32; MR],
+                s: *mut f32,
+            ) -> bool {
+                // SAFETY: the caller guarantees the CPU features and the extents.
+                unsafe {
+                    if masked {
+                        with_rows!(rows, R => scores_exp_rows::<R, true>(q, q_row, k, n, c, bias, base, sums, s))
+                    } else {
+                        with_rows!(rows, R => scores_exp_rows::<R, false>(q, q_row, k, n, c, bias, base, sums, s))
+                    }
+                }
+            }
+
+            unsafe fn row_max(s: *const f32, n: usize) -> f32 {
+                // SAFETY: `s` holds `n` values and the CPU has the path's features (contract).
+                unsafe { $row_max(std::slice::from_raw_parts(s, n)) }
+            }
+
+            unsafe fn exp_row(s: *mut f32, n: usize, base: f32) -> f32 {
+                // SAFETY: `s` holds `n` values and the CPU has the path's features (contract).
+                unsafe { $exp_row(std::slice::from_raw_parts_mut(s, n), base) }
+            }
+
+            unsafe fn pv(
+                p: *const f32,
+                rows: usize,
+                v: *const f32,
+                head_dim: usize,
+                dh16: usize,
+                n: usize,
+                alpha: &[f32; MR],
+                o: *mut f32,
+                o_stride: usize,
+            ) {
+                for d0 in (0..head_dim).step_by(64) {
+                    let width = 64.min(head_dim - d0);
+                    let nv = width.div_ceil(16);
+                    let last = last_mask(width, nv);
+                    // SAFETY: columns `d0 .. d0 + width` are within `head_dim` (outputs) and `dh16`
+                    // (packed V); the rest is the caller's contract.
+                    unsafe {
+                        let (v, o) = (v.add(d0), o.add(d0));
+                        with_rows!(rows, R => with_vectors!(nv, NV => {
+                            pv_chunk::<R, NV>(p, v, dh16, n, alpha, o, o_stride, last)
+                        }))
+                    }
+                }
             }
         }
-    }
-
-    unsafe fn row_max(s: *const f32, n: usize) -> f32 {
-        // SAFETY: `s` holds `n` values and the CPU has AVX-512 (contract).
-        unsafe { row_max_avx512(std::slice::from_raw_parts(s, n)) }
-    }
-
-    unsafe fn exp_row(s: *mut f32, n: usize, base: f32) -> f32 {
-        // SAFETY: `s` holds `n` values and the CPU has AVX-512 (contract).
-        unsafe { exp_row_avx512(std::slice::from_raw_parts_mut(s, n), base) }
-    }
-
-    unsafe fn pv(
-        p: *const f32,
-        rows: usize,
-        v: *const f32,
-        head_dim: usize,
-        dh16: usize,
-        n: usize,
-        alpha: &[f32; MR],
-        o: *mut f32,
-        o_stride: usize,
-    ) {
-        for d0 in (0..head_dim).step_by(64) {
-            let width = 64.min(head_dim - d0);
-            let nv = width.div_ceil(16);
-            let last = last_mask(width, nv);
-            // SAFETY: columns `d0 .. d0 + width` are within `head_dim` (outputs) and `dh16`
-            // (packed V); the rest is the caller's contract.
-            unsafe {
-                let (v, o) = (v.add(d0), o.add(d0));
-                with_rows!(rows, R => with_vectors!(nv, NV => {
-                    pv_chunk::<R, NV>(p, v, dh16, n, alpha, o, o_stride, last)
-                }))
-            }
-        }
-    }
+    };
 }
+pub(super) use avx512_kernel;
+
+avx512_kernel!(Avx512, 1, row_max_avx512, exp_row_avx512);

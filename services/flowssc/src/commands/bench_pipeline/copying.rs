@@ -1,6 +1,6 @@
 //! Layout "copying": the same four stage processes (same computes, same config) connected by
 //! Unix domain sockets that copy every header and payload
-//! (`flowssc_stage::socket_runtime`), to show what the zero-copy hops buy. The bench
+//! (`super::socket_runtime`), to show what the zero-copy hops buy. The bench
 //! spawns the stages as `flowssc bench socket-stage <stage>` children and reads the labels from
 //! the last socket.
 
@@ -9,14 +9,14 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use super::socket_runtime::{
+    accept, await_ready, connect, listen, read_frame, run_socket_ingest, run_socket_transform,
+    signal_ready,
+};
 use anyhow::{Context, Result, bail};
 use flowssc_coarse::ModelCoarse;
 use flowssc_decode::ModelDecode;
 use flowssc_refine::ModelRefine;
-use flowssc_stage::socket_runtime::{
-    accept, await_ready, connect, listen, read_frame, run_socket_ingest, run_socket_transform,
-    signal_ready,
-};
 use flowssc_stage::{
     PipelineConfig, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,
 };

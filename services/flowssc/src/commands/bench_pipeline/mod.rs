@@ -17,6 +17,7 @@ mod pipelined;
 mod report;
 mod sequential;
 mod setup;
+pub mod socket_runtime;
 mod table;
 
 use std::io::Write;

@@ -68,7 +68,7 @@ pub struct SoakReport {
     pub missing_at_consumer: u64,
     /// Of those, frames decode did publish (`missing_at_consumer - in_flight_at_stop`): lost to
     /// this consumer alone (iceoryx2 0.10 connects a subscriber to a restarted decode lazily,
-    /// see README; or the consumer's own buffer overflowed).
+    /// see docs/faults-and-soak.md; or the consumer's own buffer overflowed).
     pub lost_at_consumer: u64,
     /// Sequence numbers the consumer received more than once (must be 0).
     pub duplicates: u64,

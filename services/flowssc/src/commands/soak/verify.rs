@@ -9,7 +9,6 @@ use anyhow::Result;
 
 use super::model::ModelChain;
 use flowssc_stage::PipelineConfig;
-use flowssc_stage::test_transform::{expected_coarse, expected_output};
 use flowssc_wire::iceoryx2::port::listener::Listener;
 use flowssc_wire::iceoryx2::prelude::ipc;
 use flowssc_wire::{
@@ -64,12 +63,7 @@ impl Expected {
     fn matches(&mut self, frame_id: u64, degraded: bool, payload: &[u8]) -> bool {
         match self {
             Self::TestTransform { image_len, lens } => {
-                let expected = if degraded {
-                    expected_coarse(frame_id, *image_len, lens[0])
-                } else {
-                    expected_output(frame_id, *image_len, *lens)
-                };
-                payload == expected.as_slice()
+                payload == test_transform_output(frame_id, degraded, *image_len, *lens).as_slice()
             }
             Self::Model(chain) => chain
                 .matches(frame_id, degraded, payload)
@@ -79,6 +73,27 @@ impl Expected {
                 }),
         }
     }
+}
+
+/// The test transform's grid of `frame_id` (its coarse labels when `degraded`).
+#[cfg(feature = "test-kit")]
+fn test_transform_output(
+    frame_id: u64,
+    degraded: bool,
+    image_len: usize,
+    lens: [usize; 3],
+) -> Vec<u8> {
+    if degraded {
+        flowssc_testkit::expected_coarse(frame_id, image_len, lens[0])
+    } else {
+        flowssc_testkit::expected_output(frame_id, image_len, lens)
+    }
+}
+
+/// Without the test kit the soak refuses `--compute test-transform` before it starts.
+#[cfg(not(feature = "test-kit"))]
+fn test_transform_output(_: u64, _: bool, _: usize, _: [usize; 3]) -> Vec<u8> {
+    unreachable!("the soak refuses --compute test-transform in builds without the test kit")
 }
 
 /// The consumer's ports (borrowed by the soak's wait set).

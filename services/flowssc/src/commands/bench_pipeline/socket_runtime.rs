@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use flowssc_wire::{FrameHeader, Hop, ImageHop, Stage, flags, now_ns};
 
-use crate::compute::{FrameSource, StageCompute};
+use flowssc_stage::{FrameSource, StageCompute};
 
 /// Failures of a socket-connected stage.
 #[derive(Debug, thiserror::Error)]
@@ -375,9 +375,10 @@ mod tests {
         assert_eq!(err.kind(), io::ErrorKind::UnexpectedEof);
     }
 
+    #[cfg(feature = "test-kit")]
     #[test]
     fn a_transform_chain_processes_every_frame_in_order() {
-        use crate::test_transform::{HashTransform, TestPatternSource};
+        use flowssc_testkit::{HashTransform, TestPatternSource};
         use flowssc_wire::CoarseHop;
         let (tx, rx) = UnixStream::pair().unwrap();
         let (out_tx, mut out_rx) = UnixStream::pair().unwrap();

@@ -1,8 +1,9 @@
-//! TEST ONLY fault hooks (`[test-faults]` config section): a stage can hold a frame at a chosen
+//! TEST ONLY fault hooks (a TOML file named by [`TEST_FAULTS_ENV`], which every stage process
+//! of a run inherits from the supervisor): a stage can hold a frame at a chosen
 //! point, having touched a marker file first, so a test kills it deterministically while it
 //! holds a received sample or a half-written loan (wait for the marker, never sleep-and-hope);
-//! and a stage can be made slow per frame (overload tests). Empty by default; production
-//! configs never set it.
+//! and a stage can be made slow per frame (overload tests). No file, no faults; the
+//! production config has no field for them.
 //!
 //! [`Faulty`] wraps any [`StageCompute`] and [`FaultySource`] any [`FrameSource`], so the hooks
 //! work with the test transform and with the real models alike.
@@ -13,7 +14,7 @@ use std::time::{Duration, Instant};
 use flowssc_wire::{FrameHeader, Hop, Stage};
 use serde::{Deserialize, Serialize};
 
-use crate::compute::{ComputeError, FrameSource, StageCompute};
+use flowssc_stage::{ComputeError, FrameSource, StageCompute};
 
 /// Where in its frame loop a stage holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -58,7 +59,41 @@ pub struct Slow {
     pub per_frame: Duration,
 }
 
-/// TEST ONLY: the `[test-faults]` section.
+/// The environment variable naming the faults file (TOML, the fields of [`TestFaults`]).
+pub const TEST_FAULTS_ENV: &str = "FLOWSSC_TEST_FAULTS";
+
+/// The faults file named by [`TEST_FAULTS_ENV`] is unusable.
+#[derive(Debug, thiserror::Error)]
+pub enum FaultsError {
+    /// The file cannot be read.
+    #[error("{TEST_FAULTS_ENV}={path}: cannot read: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed or has unknown fields.
+    #[error("{TEST_FAULTS_ENV}={path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message (names the field and line).
+        message: String,
+    },
+    /// A field has a value outside its range.
+    #[error("{TEST_FAULTS_ENV}={path}: {field}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The field.
+        field: &'static str,
+        /// Expected versus found.
+        message: String,
+    },
+}
+
+/// TEST ONLY: the faults of a run (the file named by [`TEST_FAULTS_ENV`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct TestFaults {
@@ -71,9 +106,43 @@ pub struct TestFaults {
 }
 
 impl TestFaults {
-    /// No fault configured (the production case; the section is then not serialised).
+    /// No fault configured.
     pub fn is_empty(&self) -> bool {
         self.holds.is_empty() && self.slow.is_empty()
+    }
+
+    /// The faults of the file [`TEST_FAULTS_ENV`] names; none when it is unset.
+    pub fn from_env() -> Result<Self, FaultsError> {
+        match std::env::var_os(TEST_FAULTS_ENV) {
+            Some(path) => Self::from_file(Path::new(&path)),
+            None => Ok(Self::default()),
+        }
+    }
+
+    /// Reads and checks a faults file.
+    pub fn from_file(path: &Path) -> Result<Self, FaultsError> {
+        let text = std::fs::read_to_string(path).map_err(|source| FaultsError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        let faults: Self = toml::from_str(&text).map_err(|e| FaultsError::Parse {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        faults
+            .validate()
+            .map_err(|(field, message)| FaultsError::Invalid {
+                path: path.to_owned(),
+                field,
+                message,
+            })?;
+        Ok(faults)
+    }
+
+    /// Writes the faults as the TOML [`TestFaults::from_file`] reads.
+    pub fn write(&self, path: &Path) -> std::io::Result<()> {
+        let text = toml::to_string(self).map_err(std::io::Error::other)?;
+        std::fs::write(path, text)
     }
 
     /// Checks the stage names: `Err((field, expected versus found))`.
@@ -81,12 +150,8 @@ impl TestFaults {
         let names = self
             .holds
             .iter()
-            .map(|h| ("test-faults.holds.stage", &h.stage))
-            .chain(
-                self.slow
-                    .iter()
-                    .map(|s| ("test-faults.slow.stage", &s.stage)),
-            );
+            .map(|h| ("holds.stage", &h.stage))
+            .chain(self.slow.iter().map(|s| ("slow.stage", &s.stage)));
         for (field, name) in names {
             if Stage::from_name(name).is_none() {
                 return Err((
@@ -322,8 +387,28 @@ mod tests {
             }],
         };
         let (field, msg) = faults.validate().unwrap_err();
-        assert_eq!(field, "test-faults.slow.stage");
+        assert_eq!(field, "slow.stage");
         assert!(msg.contains("\"refiner\""), "{msg}");
+        // Through a file: the error names the variable, the file and the field.
+        let dir = scratch("file");
+        let path = dir.join("faults.toml");
+        faults.write(&path).unwrap();
+        let err = TestFaults::from_file(&path).unwrap_err().to_string();
+        assert!(
+            err.contains(TEST_FAULTS_ENV) && err.contains("faults.toml"),
+            "{err}"
+        );
+        assert!(err.contains("slow.stage"), "{err}");
+        let good = TestFaults {
+            holds: vec![],
+            slow: vec![Slow {
+                stage: "refine".into(),
+                per_frame: Duration::from_millis(7),
+            }],
+        };
+        good.write(&path).unwrap();
+        assert_eq!(TestFaults::from_file(&path).unwrap(), good);
+        let _ = std::fs::remove_dir_all(&dir);
         let mut v = [0f32; 4];
         scribble(&mut v);
         assert!(v[..2].iter().all(|x| x.to_bits() == 0xa5a5_a5a5));

@@ -3,13 +3,11 @@
 //! processes. Every output element depends on a hash of the whole input, so a mixed, stale or
 //! corrupted payload gives a different output; [`expected_output`] recomputes the chain.
 
-pub mod faults;
-
 use core::marker::PhantomData;
 
 use flowssc_wire::{DropReason, FrameHeader, Hop, Stage, fnv1a64, now_ns};
 
-use crate::compute::{ComputeError, FrameSource, StageCompute};
+use flowssc_stage::{ComputeError, FrameSource, StageCompute};
 
 /// Element types the test transform can produce from a 64-bit hash.
 pub trait FromHash: Copy {
