@@ -120,12 +120,16 @@ fn the_python_consumer_sees_every_frame_of_a_live_pipeline() {
         );
     }
     let mut pipeline = Pipeline::start(&config);
+    // The Rust consumer receives while the pipeline runs: iceoryx2 0.10 connects a subscriber
+    // to a publisher when it next receives, so one that waited until after the run (decode
+    // gone) would see nothing. (The Python consumer's dozen lines fit the pipe meanwhile.)
+    let rust_got_all = rust.wait_until(|got| got.len() as u64 >= frames);
     let records: Vec<serde_json::Value> = lines
         .map(|l| serde_json::from_str(&l.unwrap()).expect("one JSON object per line"))
         .collect();
     let status = child.wait().unwrap();
     assert!(
-        rust.wait_until(|got| got.len() as u64 >= frames),
+        rust_got_all,
         "the Rust consumer got {:?}; Python printed {records:?}\n{}",
         rust.sequences(),
         pipeline.log()
