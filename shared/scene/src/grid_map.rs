@@ -30,6 +30,40 @@ fn factors(large: [usize; 3], small: [usize; 3]) -> Option<[usize; 3]> {
     Some(f)
 }
 
+/// Which grid is the larger one.
+enum Direction {
+    /// `src` is the larger grid.
+    Down,
+    /// `dst` is the larger grid.
+    Up,
+}
+
+/// The per-axis factors between the two grids, after checking that every axis divides and that
+/// both slices hold their dims' voxels.
+fn checked_factors(
+    src: &[u8],
+    src_dims: [usize; 3],
+    dst: &[u8],
+    dst_dims: [usize; 3],
+    direction: Direction,
+) -> Result<[usize; 3], GridMapError> {
+    let err = GridMapError {
+        from: src_dims,
+        to: dst_dims,
+    };
+    let (large, small) = match direction {
+        Direction::Down => (src_dims, dst_dims),
+        Direction::Up => (dst_dims, src_dims),
+    };
+    let f = factors(large, small).ok_or(err.clone())?;
+    if src.len() != src_dims.iter().product::<usize>()
+        || dst.len() != dst_dims.iter().product::<usize>()
+    {
+        return Err(err);
+    }
+    Ok(f)
+}
+
 /// Reduces `src` (`src_dims`, class values with 255 = ignore) into `dst` (`dst_dims`, each axis
 /// a divisor of the source's) with the SSCNet rule.
 pub fn downsample(
@@ -38,16 +72,7 @@ pub fn downsample(
     dst: &mut [u8],
     dst_dims: [usize; 3],
 ) -> Result<(), GridMapError> {
-    let err = GridMapError {
-        from: src_dims,
-        to: dst_dims,
-    };
-    let f = factors(src_dims, dst_dims).ok_or(err.clone())?;
-    if src.len() != src_dims.iter().product::<usize>()
-        || dst.len() != dst_dims.iter().product::<usize>()
-    {
-        return Err(err);
-    }
+    let f = checked_factors(src, src_dims, dst, dst_dims, Direction::Down)?;
     let block = f[0] * f[1] * f[2];
     let [_, sy, sz] = src_dims;
     let [_, dy, dz] = dst_dims;
@@ -87,16 +112,7 @@ pub fn upsample_nearest(
     dst: &mut [u8],
     dst_dims: [usize; 3],
 ) -> Result<(), GridMapError> {
-    let err = GridMapError {
-        from: src_dims,
-        to: dst_dims,
-    };
-    let f = factors(dst_dims, src_dims).ok_or(err.clone())?;
-    if src.len() != src_dims.iter().product::<usize>()
-        || dst.len() != dst_dims.iter().product::<usize>()
-    {
-        return Err(err);
-    }
+    let f = checked_factors(src, src_dims, dst, dst_dims, Direction::Up)?;
     let [_, sy, sz] = src_dims;
     let [_, dy, dz] = dst_dims;
     if dst.is_empty() {
