@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use flowssc_decode::to_dataset_grid;
+use flowssc_scene::grid_map::to_dataset_grid;
 use flowssc_scene::voxel_io::encode_label;
 use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::iceoryx2::prelude::*;

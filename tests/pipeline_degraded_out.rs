@@ -16,9 +16,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use flowssc_decode::{MANIFEST_NAME, read_manifest, to_dataset_grid};
+use flowssc_decode::{MANIFEST_NAME, read_manifest};
 use flowssc_scene::Calib;
 use flowssc_scene::camera::{Camera, Projection};
+use flowssc_scene::grid_map::to_dataset_grid;
 use flowssc_scene::image_io::{RgbImage, write_png};
 use flowssc_scene::voxel_io::encode_label;
 use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind, UNKNOWN_FRAME_ID};

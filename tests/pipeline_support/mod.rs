@@ -69,6 +69,18 @@ pub fn test_config(tag: &str, frames: u64) -> PipelineConfig {
     c
 }
 
+/// Writes `config` to `pipeline.toml` in the test's own folder (named by its prefix);
+/// returns `(folder, file)`.
+pub fn write_config(config: &PipelineConfig) -> (PathBuf, PathBuf) {
+    let dir = std::env::temp_dir()
+        .join("flowssc-pipeline-tests")
+        .join(&config.transport.prefix);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("pipeline.toml");
+    std::fs::write(&path, config.to_toml()).unwrap();
+    (dir, path)
+}
+
 /// One received output frame.
 #[derive(Debug, Clone)]
 pub struct Received {
@@ -208,12 +220,7 @@ impl Pipeline {
     /// Writes the config and the faults file, and starts the supervisor with
     /// [`TEST_FAULTS_ENV`] naming it (every stage process inherits it).
     pub fn start_with_faults(config: &PipelineConfig, faults: &TestFaults) -> Self {
-        let dir = std::env::temp_dir()
-            .join("flowssc-pipeline-tests")
-            .join(&config.transport.prefix);
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("pipeline.toml");
-        std::fs::write(&path, config.to_toml()).unwrap();
+        let (dir, path) = write_config(config);
         let faults_path = dir.join("faults.toml");
         faults.write(&faults_path).unwrap();
         let log = dir.join("supervisor.log");

@@ -6,19 +6,15 @@
 
 use std::collections::HashMap;
 use std::collections::hash_map::Entry;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use flowssc_kernels::Isa;
-use flowssc_model::LoadedModel;
-use flowssc_model::coarse::CoarsePredictor;
-use flowssc_model::nn::Loader;
+use flowssc_model::{FlowSsc, Parts};
+use flowssc_scene::Calib;
 use flowssc_scene::camera::Camera;
 use flowssc_scene::coarse::read_method_prediction;
-use flowssc_scene::grid_map;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
-use flowssc_scene::{Calib, LabelGrid};
 use flowssc_stage::{ComputeError, PipelineConfig, SetupError, SourceKind, StageCompute};
-use flowssc_wire::{CoarseHop, DropReason, FrameHeader, ImageHop, MODEL_ID_LEN, Stage};
+use flowssc_wire::{CoarseHop, DropReason, FrameHeader, ImageHop, Stage};
 
 /// Where the built-in predictor's camera calibration comes from.
 enum Calibration {
@@ -50,10 +46,8 @@ impl Calibration {
                 calibs: HashMap::new(),
             });
         };
-        let camera = Camera::read_toml(path).map_err(|e| SetupError {
-            stage: Stage::Coarse,
-            message: format!("source.camera: {e}"),
-        })?;
+        let camera = Camera::read_toml(path)
+            .map_err(|e| SetupError::new(Stage::Coarse, format!("source.camera: {e}")))?;
         let c = camera.config();
         let k = &c.intrinsics;
         Ok(Self::Camera {
@@ -83,7 +77,7 @@ impl Calibration {
                 Entry::Occupied(known) => known.into_mut(),
                 Entry::Vacant(slot) => slot.insert(
                     Calib::read(&data.calib_path(&sequence_name(header.scene)))
-                        .map_err(|e| fail(header, DropReason::Calibration, e))?,
+                        .map_err(|e| ComputeError::of_frame(header, DropReason::Calibration, e))?,
                 ),
             }),
             Self::Camera {
@@ -93,7 +87,7 @@ impl Calibration {
                 origin,
             } => {
                 if (width, height) != (*w, *h) {
-                    return Err(fail(
+                    return Err(ComputeError::of_frame(
                         header,
                         DropReason::ImageShape,
                         format!(
@@ -111,78 +105,43 @@ impl Calibration {
 /// Where the coarse labels come from.
 enum Source {
     /// The built-in predictor with the camera calibration.
-    Predictor {
-        net: Box<CoarsePredictor>,
-        calibration: Box<Calibration>,
-    },
+    Predictor { calibration: Box<Calibration> },
     /// Another method's predictions.
     External { dir: PathBuf, class_indices: bool },
 }
 
-/// The coarse stage compute.
+/// The coarse stage compute: the coarse step of [`FlowSsc`].
 pub struct ModelCoarse {
-    grid: [usize; 3],
-    model_id: [u8; MODEL_ID_LEN],
-    isa: Isa,
+    chain: Box<FlowSsc>,
     source: Source,
 }
 
 impl ModelCoarse {
-    /// Builds the stage from the pipeline config (loads the weights unless `coarse-from`).
+    /// Builds the stage from the pipeline config (builds the predictor unless `coarse-from`).
     pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
         let m = &config.model;
-        let LoadedModel { cfg, file, id } =
-            LoadedModel::load(&m.config, m.dtype.as_deref(), m.weights.as_deref())
-                .map_err(|e| SetupError::new(Stage::Coarse, e))?;
-        let source = match &config.model.coarse_from {
-            Some(dir) => Source::External {
-                dir: dir.clone(),
-                class_indices: config.model.coarse_class_indices,
-            },
-            None => {
-                let loader = Loader::new(&file, cfg.runtime_dtype());
-                let net = CoarsePredictor::new(&cfg, &loader).map_err(|e| SetupError {
-                    stage: Stage::Coarse,
-                    message: e.to_string(),
-                })?;
+        let (parts, source) = match &m.coarse_from {
+            Some(dir) => (
+                Parts::NONE,
+                Source::External {
+                    dir: dir.clone(),
+                    class_indices: m.coarse_class_indices,
+                },
+            ),
+            None => (
+                Parts::COARSE,
                 Source::Predictor {
-                    net: Box::new(net),
                     calibration: Box::new(Calibration::for_source(config)?),
-                }
-            }
+                },
+            ),
         };
+        let chain = FlowSsc::load(&m.config, m.dtype.as_deref(), m.weights.as_deref(), parts)
+            .map_err(|e| SetupError::new(Stage::Coarse, e))?;
         Ok(Self {
-            grid: cfg.grid.size,
-            model_id: id,
-            isa: Isa::active(),
+            chain: Box::new(chain),
             source,
         })
     }
-}
-
-fn fail(
-    header: &FrameHeader,
-    reason: DropReason,
-    message: impl core::fmt::Display,
-) -> ComputeError {
-    ComputeError::new(
-        header.frame_id,
-        reason,
-        format!(
-            "scene {} frame {}: {message}",
-            header.scene, header.frame_id
-        ),
-    )
-}
-
-/// Reads another method's prediction (`.label`, else `.npy`) for `seq/frame`.
-fn read_external(
-    dir: &Path,
-    seq: &str,
-    frame: &str,
-    class_indices: bool,
-) -> Result<LabelGrid, String> {
-    read_method_prediction(dir, seq, frame, class_indices).map_err(|e| e.to_string())
 }
 
 impl StageCompute for ModelCoarse {
@@ -190,7 +149,7 @@ impl StageCompute for ModelCoarse {
     type Out = CoarseHop;
 
     fn output_len(&self, _input: &FrameHeader) -> Result<usize, ComputeError> {
-        Ok(self.grid.iter().product())
+        Ok(self.chain.voxels())
     }
 
     fn compute(
@@ -201,24 +160,23 @@ impl StageCompute for ModelCoarse {
         output: &mut [u8],
     ) -> Result<(), ComputeError> {
         let seq = sequence_name(in_header.scene);
-        let frame_id = u32::try_from(in_header.frame_id)
-            .map_err(|_| fail(in_header, DropReason::Compute, "frame id exceeds u32"))?;
+        let frame_id = u32::try_from(in_header.frame_id).map_err(|_| {
+            ComputeError::of_frame(in_header, DropReason::Compute, "frame id exceeds u32")
+        })?;
         match &mut self.source {
             Source::External { dir, class_indices } => {
-                let labels = read_external(dir, &seq, &frame_name(frame_id), *class_indices)
-                    .map_err(|e| fail(in_header, DropReason::CoarseInput, e))?;
-                let d = labels.dims();
-                let dims = [d.nx, d.ny, d.nz];
-                if dims == self.grid {
-                    output.copy_from_slice(labels.as_slice());
-                } else {
-                    grid_map::downsample(labels.as_slice(), dims, output, self.grid)
-                        .map_err(|e| fail(in_header, DropReason::CoarseInput, e))?;
-                }
+                let labels =
+                    read_method_prediction(dir, &seq, &frame_name(frame_id), *class_indices)
+                        .map_err(|e| {
+                            ComputeError::of_frame(in_header, DropReason::CoarseInput, e)
+                        })?;
+                self.chain
+                    .coarse_from_prediction(&labels, output)
+                    .map_err(|e| ComputeError::of_frame(in_header, DropReason::CoarseInput, e))?;
             }
-            Source::Predictor { net, calibration } => {
+            Source::Predictor { calibration } => {
                 let &[height, width, 3] = in_header.dims() else {
-                    return Err(fail(
+                    return Err(ComputeError::of_frame(
                         in_header,
                         DropReason::ImageShape,
                         format!(
@@ -228,24 +186,20 @@ impl StageCompute for ModelCoarse {
                     ));
                 };
                 let (width, height) = (width as usize, height as usize);
-                if input.len() != width * height * 3 {
-                    return Err(fail(
-                        in_header,
-                        DropReason::ImageShape,
-                        format!(
-                            "{} image values, expected {}",
-                            input.len(),
-                            width * height * 3
-                        ),
-                    ));
-                }
                 let calib = calibration.get(in_header, width, height)?;
-                net.forward(self.isa, input, width, height, &calib.p2, &calib.tr, output)
-                    .map_err(|e| fail(in_header, DropReason::Compute, e))?;
+                self.chain
+                    .coarse_from_image(input, width, height, &calib.p2, &calib.tr, output)
+                    .map_err(|e| {
+                        let reason = match e.is_image_size() {
+                            true => DropReason::ImageShape,
+                            false => DropReason::Compute,
+                        };
+                        ComputeError::of_frame(in_header, reason, e)
+                    })?;
             }
         }
-        out_header.set_shape(&self.grid);
-        out_header.model_id = self.model_id;
+        out_header.set_shape(&self.chain.grid());
+        out_header.model_id = self.chain.id();
         Ok(())
     }
 }

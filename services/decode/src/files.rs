@@ -1,65 +1,74 @@
-//! `.label` output with reused buffers: the model-grid labels are mapped into one dataset-grid
-//! buffer and encoded into one byte buffer, both kept across frames (no per-frame allocation).
+//! `.label` output with reused buffers: the model-grid labels are mapped (`grid_map`) into one
+//! dataset-grid buffer and encoded into one byte buffer, both kept across frames (no per-frame allocation).
 
 use std::path::Path;
 
-use flowssc_scene::grid_map;
+use flowssc_scene::grid_map::{GridMapError, to_dataset_grid_into};
 use flowssc_scene::voxel_io::encode_label_into;
-use flowssc_scene::{LabelGrid, write_atomic};
-
-/// The dataset grid every file format uses (SemanticKITTI 256 x 256 x 32).
-pub const DATASET_GRID: [usize; 3] = [256, 256, 32];
-
-/// Model-grid labels into the dataset-grid `out` (a copy when the grids agree, nearest
-/// upsampling when the model is coarser).
-pub fn to_dataset_grid_into(
-    labels: &[u8],
-    grid: [usize; 3],
-    out: &mut LabelGrid,
-) -> Result<(), String> {
-    if grid == DATASET_GRID {
-        if labels.len() != out.as_slice().len() {
-            return Err(format!(
-                "labels for grid {grid:?}: expected {} values, found {}",
-                out.as_slice().len(),
-                labels.len()
-            ));
-        }
-        out.as_mut_slice().copy_from_slice(labels);
-        return Ok(());
-    }
-    grid_map::upsample_nearest(labels, grid, out.as_mut_slice(), DATASET_GRID)
-        .map_err(|e| e.to_string())
-}
-
-/// Model-grid labels at the dataset grid (allocating; see [`to_dataset_grid_into`]).
-pub fn to_dataset_grid(labels: &[u8], grid: [usize; 3]) -> Result<LabelGrid, String> {
-    let mut out = LabelGrid::empty_full();
-    to_dataset_grid_into(labels, grid, &mut out)?;
-    Ok(out)
-}
+use flowssc_scene::{LabelGrid, SceneError, write_atomic};
 
 /// Why an output was not written.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct WriteError {
-    /// What went wrong, naming the file.
-    pub message: String,
-    /// The file system refuses writes (full, read-only): every later frame would fail too.
-    pub refuses_writes: bool,
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    /// The labels do not fill the model grid.
+    #[error("labels: {0}")]
+    Grid(#[from] GridMapError),
+    /// Encoding or writing a `.label` or manifest failed (names the file).
+    #[error(transparent)]
+    File(#[from] SceneError),
+    /// The frame id has no KITTI file name (more than `u32`).
+    #[error("scene {scene} frame {frame_id}: frame id exceeds u32, no KITTI file name")]
+    FrameId {
+        /// The frame's scene.
+        scene: u32,
+        /// Its id.
+        frame_id: u64,
+    },
+    /// A DEGRADED grid does not have the model grid's shape.
+    #[error(
+        "scene {scene} frame {frame_id}: DEGRADED grid of shape {found:?}, expected {expected:?}: no .label written"
+    )]
+    DegradedShape {
+        /// The frame's scene.
+        scene: u32,
+        /// Its id.
+        frame_id: u64,
+        /// The header's shape.
+        found: Vec<usize>,
+        /// The model grid.
+        expected: [usize; 3],
+    },
 }
 
-impl From<String> for WriteError {
-    fn from(message: String) -> Self {
-        Self {
-            message,
-            refuses_writes: false,
+impl WriteError {
+    /// The file system refuses writes (full, read-only): every later frame would fail too.
+    pub fn refuses_writes(&self) -> bool {
+        matches!(self, WriteError::File(e) if e.refuses_writes())
+    }
+
+    /// [`WriteError::FrameId`] of `header`.
+    pub fn frame_id(header: &flowssc_wire::FrameHeader) -> Self {
+        WriteError::FrameId {
+            scene: header.scene,
+            frame_id: header.frame_id,
         }
     }
-}
 
-impl std::fmt::Display for WriteError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.message)
+    /// Checks that a DEGRADED frame's `header` has the model grid's shape `expected`.
+    pub fn check_degraded(
+        header: &flowssc_wire::FrameHeader,
+        expected: [usize; 3],
+    ) -> Result<(), WriteError> {
+        let found: Vec<usize> = header.dims().iter().map(|&d| d as usize).collect();
+        if found != expected {
+            return Err(WriteError::DegradedShape {
+                scene: header.scene,
+                frame_id: header.frame_id,
+                found,
+                expected,
+            });
+        }
+        Ok(())
     }
 }
 
@@ -92,11 +101,8 @@ impl LabelWriter {
     /// Maps `labels` to the dataset grid and writes them to `path` (parent folders created).
     pub fn write(&mut self, path: &Path, labels: &[u8]) -> Result<(), WriteError> {
         to_dataset_grid_into(labels, self.grid, &mut self.dataset)?;
-        encode_label_into(&self.dataset, path, &mut self.encoded).map_err(|e| e.to_string())?;
-        write_atomic(path, &self.encoded, self.durable).map_err(|e| WriteError {
-            refuses_writes: e.refuses_writes(),
-            message: e.to_string(),
-        })
+        encode_label_into(&self.dataset, path, &mut self.encoded)?;
+        Ok(write_atomic(path, &self.encoded, self.durable)?)
     }
 
     /// The dataset-grid labels of the last [`LabelWriter::write`].
@@ -108,6 +114,7 @@ impl LabelWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use flowssc_scene::grid_map::to_dataset_grid;
     use flowssc_scene::voxel_io::{encode_label, read_label};
 
     #[test]
@@ -131,7 +138,10 @@ mod tests {
             assert_eq!(writer.dataset_grid(), &expected);
         }
         let err = writer.write(&dir.join("x.label"), &[0; 5]).unwrap_err();
-        assert!(!err.message.is_empty() && !err.refuses_writes, "{err}");
+        assert!(
+            matches!(err, WriteError::Grid(_)) && !err.refuses_writes(),
+            "{err}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -14,7 +14,7 @@ pub mod manifest;
 mod render;
 mod standby;
 
-pub use files::{DATASET_GRID, LabelWriter, WriteError, to_dataset_grid, to_dataset_grid_into};
+pub use files::{LabelWriter, WriteError};
 pub use manifest::{FrameStatus, MANIFEST_NAME, Manifest, ManifestRow, read_manifest};
 pub use render::Renderer;
 pub use standby::StandbyFiles;
@@ -22,10 +22,8 @@ pub use standby::StandbyFiles;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use flowssc_kernels::Isa;
-use flowssc_model::LoadedModel;
-use flowssc_model::nn::Loader;
-use flowssc_model::vae::Decoder;
+use flowssc_model::{FlowSsc, Parts};
+use flowssc_scene::SceneError;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
 use flowssc_stage::{
     ComputeError, PipelineConfig, RESUME_AT_ENV, SetupError, SourceKind, StageCompute,
@@ -34,13 +32,9 @@ use flowssc_wire::{
     DropReason, FrameHeader, LabelsHop, LatentHop, MODEL_ID_LEN, Stage, flags, now_ns,
 };
 
-/// The decode stage compute.
+/// The decode stage compute: the decode step of [`FlowSsc`], then the files.
 pub struct ModelDecode {
-    decoder: Box<Decoder>,
-    isa: Isa,
-    grid: [usize; 3],
-    latent_len: usize,
-    model_id: [u8; MODEL_ID_LEN],
+    chain: Box<FlowSsc>,
     out: Option<KittiRoot>,
     labels: LabelWriter,
     /// The frame manifest (with `model.out`).
@@ -57,15 +51,13 @@ impl ModelDecode {
     /// Builds the stage from the pipeline config (loads the weights).
     pub fn new(config: &PipelineConfig) -> Result<Self, SetupError> {
         let m = &config.model;
-        let LoadedModel { cfg, file, id } =
-            LoadedModel::load(&m.config, m.dtype.as_deref(), m.weights.as_deref())
-                .map_err(|e| SetupError::new(Stage::Decode, e))?;
-        let loader = Loader::new(&file, cfg.runtime_dtype());
-        let setup = |message: String| SetupError {
-            stage: Stage::Decode,
-            message,
-        };
-        let decoder = Decoder::new(&cfg, &loader).map_err(|e| setup(e.to_string()))?;
+        let chain = FlowSsc::load(
+            &m.config,
+            m.dtype.as_deref(),
+            m.weights.as_deref(),
+            Parts::DECODE,
+        )
+        .map_err(|e| SetupError::new(Stage::Decode, e))?;
         let manifest = config
             .model
             .out
@@ -76,23 +68,21 @@ impl ModelDecode {
         if let Some(manifest) = &manifest
             && std::env::var_os(RESUME_AT_ENV).is_none()
         {
-            let seqs = source_sequences(config).map_err(setup)?;
+            let seqs = source_sequences(config)
+                .map_err(|e| SetupError::new(Stage::Decode, format!("source.root: {e}")))?;
             manifest
                 .start_afresh(seqs.iter().map(String::as_str))
-                .map_err(setup)?;
+                .map_err(|e| SetupError::new(Stage::Decode, e))?;
         }
+        let grid = chain.grid();
         Ok(Self {
-            decoder: Box::new(decoder),
-            isa: Isa::active(),
-            grid: cfg.grid.size,
-            latent_len: cfg.num_queries() * cfg.triplane.channels,
-            model_id: id,
+            chain: Box::new(chain),
             out: config
                 .model
                 .out
                 .as_ref()
                 .map(|p: &PathBuf| KittiRoot::new(p)),
-            labels: LabelWriter::new(cfg.grid.size).durable(config.model.fsync),
+            labels: LabelWriter::new(grid).durable(config.model.fsync),
             manifest,
             renderer: (config.model.png && config.model.out.is_some()).then(Renderer::new),
             camera_root: (config.source.kind == SourceKind::Kitti
@@ -128,8 +118,12 @@ impl StageCompute for ModelDecode {
     type In = LatentHop;
     type Out = LabelsHop;
 
+    fn input_model_id(&self) -> Option<[u8; MODEL_ID_LEN]> {
+        Some(self.chain.id())
+    }
+
     fn output_len(&self, _input: &FrameHeader) -> Result<usize, ComputeError> {
-        Ok(self.grid.iter().product())
+        Ok(self.chain.voxels())
     }
 
     fn compute(
@@ -139,29 +133,12 @@ impl StageCompute for ModelDecode {
         out_header: &mut FrameHeader,
         output: &mut [u8],
     ) -> Result<(), ComputeError> {
-        let fail = |message: String| {
-            ComputeError::new(
-                in_header.frame_id,
-                DropReason::Compute,
-                format!(
-                    "scene {} frame {}: {message}",
-                    in_header.scene, in_header.frame_id
-                ),
-            )
-        };
-        if input.len() != self.latent_len {
-            return Err(fail(format!(
-                "{} latent values, expected {}",
-                input.len(),
-                self.latent_len
-            )));
-        }
         let t0 = Instant::now();
-        self.decoder
-            .forward(self.isa, input, output)
-            .map_err(|e| fail(e.to_string()))?;
-        out_header.set_shape(&self.grid);
-        out_header.model_id = self.model_id;
+        self.chain
+            .decode(input, output)
+            .map_err(|e| ComputeError::of_frame(in_header, DropReason::Compute, e))?;
+        out_header.set_shape(&self.chain.grid());
+        out_header.model_id = self.chain.id();
         // The files are written once the frame surely goes out (`publishing`).
         self.decode_ms = t0.elapsed().as_secs_f64() * 1e3;
         Ok(())
@@ -171,28 +148,16 @@ impl StageCompute for ModelDecode {
         let status = if header.is_dropped() {
             FrameStatus::Dropped(header.reason())
         } else if header.has_flag(flags::DEGRADED) {
-            let dims: Vec<usize> = header.dims().iter().map(|&d| d as usize).collect();
-            if dims != self.grid {
-                return Err(ComputeError::new(
-                    header.frame_id,
-                    DropReason::CoarseInput,
-                    format!(
-                        "scene {} frame {}: DEGRADED grid of shape {dims:?}, expected {:?}: no .label written",
-                        header.scene, header.frame_id, self.grid
-                    ),
-                ));
-            }
+            WriteError::check_degraded(header, self.chain.grid())
+                .map_err(|e| ComputeError::of_frame(header, DropReason::CoarseInput, e))?;
             FrameStatus::Degraded
         } else {
             FrameStatus::Ok
         };
         let written = self.write_frame(header, output, status).map_err(|e| {
-            let err = ComputeError::new(header.frame_id, header.reason(), e.message);
-            if e.refuses_writes {
-                err.stopping_run()
-            } else {
-                err
-            }
+            let stops_run = e.refuses_writes();
+            let err = ComputeError::of_frame(header, header.reason(), e);
+            if stops_run { err.stopping_run() } else { err }
         })?;
         if status == FrameStatus::Ok {
             let decode_ms = self.decode_ms;
@@ -214,12 +179,7 @@ impl ModelDecode {
         let Some(out) = &self.out else {
             return Ok("(not written)".into());
         };
-        let frame = u32::try_from(header.frame_id).map_err(|_| {
-            WriteError::from(format!(
-                "scene {} frame {}: frame id exceeds u32",
-                header.scene, header.frame_id
-            ))
-        })?;
+        let frame = u32::try_from(header.frame_id).map_err(|_| WriteError::frame_id(header))?;
         let (seq, frame) = (sequence_name(header.scene), frame_name(frame));
         let mut written = String::from("(dropped: no .label)");
         if !matches!(status, FrameStatus::Dropped(_)) {
@@ -247,11 +207,9 @@ impl ModelDecode {
 
 /// The sequence names the source produces (their manifests start afresh): every sequence of a
 /// KITTI root, "00" for a camera (scene 0).
-fn source_sequences(config: &PipelineConfig) -> Result<Vec<String>, String> {
+fn source_sequences(config: &PipelineConfig) -> Result<Vec<String>, SceneError> {
     match config.source.kind {
-        SourceKind::Kitti => KittiRoot::new(&config.source.root)
-            .list_sequences()
-            .map_err(|e| format!("source.root: {e}")),
+        SourceKind::Kitti => KittiRoot::new(&config.source.root).list_sequences(),
         SourceKind::Camera | SourceKind::TestPattern => Ok(vec![sequence_name(0)]),
     }
 }

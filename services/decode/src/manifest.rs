@@ -19,6 +19,7 @@ use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use flowssc_scene::SceneError;
 use flowssc_scene::kitti::KittiRoot;
 use flowssc_wire::DropReason;
 
@@ -75,15 +76,18 @@ impl Manifest {
     }
 
     /// Empties the manifests of sequences `seqs` (header line only): a new run's start.
-    pub fn start_afresh<'s>(&self, seqs: impl IntoIterator<Item = &'s str>) -> Result<(), String> {
+    pub fn start_afresh<'s>(
+        &self,
+        seqs: impl IntoIterator<Item = &'s str>,
+    ) -> Result<(), SceneError> {
         for seq in seqs {
             let path = self.path(seq);
             if let Some(parent) = path.parent() {
                 std::fs::create_dir_all(parent)
-                    .map_err(|e| format!("{}: cannot create directory: {e}", parent.display()))?;
+                    .map_err(|e| SceneError::io(parent, "create directory", e))?;
             }
             std::fs::write(&path, format!("{MANIFEST_HEADER}\n"))
-                .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+                .map_err(|e| SceneError::io(&path, "write", e))?;
         }
         Ok(())
     }
@@ -95,7 +99,12 @@ impl Manifest {
 
     /// Appends the row of frame `frame` (e.g. "000042") of sequence `seq`, in one write. A
     /// failed append (a full disk) is cut off again, so the file never holds half a row.
-    pub fn record(&mut self, seq: &str, frame: &str, status: FrameStatus) -> Result<(), String> {
+    pub fn record(
+        &mut self,
+        seq: &str,
+        frame: &str,
+        status: FrameStatus,
+    ) -> Result<(), SceneError> {
         if !self.open.contains_key(seq) {
             let path = self.path(seq);
             let file = open_manifest(&path)?;
@@ -114,18 +123,18 @@ impl Manifest {
             if let Ok(len) = before {
                 let _ = file.set_len(len);
             }
-            format!("{}: cannot append: {e}", path.display())
+            SceneError::io(&path, "append to", e)
         })
     }
 }
 
 /// Opens (creating folders) a manifest for appending; a new one gets the header line.
-fn open_manifest(path: &Path) -> Result<File, String> {
+fn open_manifest(path: &Path) -> Result<File, SceneError> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent)
-            .map_err(|e| format!("{}: cannot create directory: {e}", parent.display()))?;
+            .map_err(|e| SceneError::io(parent, "create directory", e))?;
     }
-    let fail = |e: std::io::Error| format!("{}: cannot open: {e}", path.display());
+    let fail = |e: std::io::Error| SceneError::io(path, "open", e);
     let mut file = OpenOptions::new()
         .create(true)
         .append(true)

@@ -8,9 +8,9 @@ use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
-use flowssc_scene::LabelGrid;
 use flowssc_scene::image_io::{read_png, write_png};
 use flowssc_scene::render::{self, Palette};
+use flowssc_scene::{LabelGrid, SceneError};
 
 /// Panel height of the picture, pixels (as `flowssc infer --png`).
 const HEIGHT: usize = 360;
@@ -97,13 +97,10 @@ impl Drop for Renderer {
     }
 }
 
-fn draw(job: &Job, palette: &Palette) -> Result<(), String> {
+fn draw(job: &Job, palette: &Palette) -> Result<(), SceneError> {
     let mut panels = Vec::with_capacity(2);
     if let Some(camera) = &job.camera {
-        panels.push((
-            "camera".to_string(),
-            read_png(camera).map_err(|e| e.to_string())?,
-        ));
+        panels.push(("camera".to_string(), read_png(camera)?));
     }
     panels.push((
         "refined".to_string(),
@@ -113,9 +110,9 @@ fn draw(job: &Job, palette: &Palette) -> Result<(), String> {
     let picture = render::compose(&panels, &legend, HEIGHT);
     if let Some(parent) = job.out.parent() {
         std::fs::create_dir_all(parent)
-            .map_err(|e| format!("{}: cannot create directory: {e}", parent.display()))?;
+            .map_err(|e| SceneError::io(parent, "create directory", e))?;
     }
-    write_png(&job.out, &picture).map_err(|e| e.to_string())
+    write_png(&job.out, &picture)
 }
 
 #[cfg(test)]

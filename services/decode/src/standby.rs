@@ -4,10 +4,10 @@
 
 use flowssc_model::ModelConfig;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
-use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SetupError, StandbySink};
+use flowssc_stage::{Cause, ComputeKind, Mode, PipelineConfig, SetupError, StandbySink};
 use flowssc_wire::{FrameHeader, Stage};
 
-use crate::files::LabelWriter;
+use crate::files::{LabelWriter, WriteError};
 use crate::manifest::{FrameStatus, Manifest};
 
 /// Writes the standby's frames under `model.out`.
@@ -29,10 +29,8 @@ impl StandbyFiles {
         if config.compute != ComputeKind::Model || !standby {
             return Ok(None);
         }
-        let cfg = ModelConfig::load(&config.model.config).map_err(|e| SetupError {
-            stage: Stage::Decode,
-            message: format!("model.config: {e}"),
-        })?;
+        let cfg = ModelConfig::load(&config.model.config)
+            .map_err(|e| SetupError::new(Stage::Decode, format!("model.config: {e}")))?;
         Ok(Some(Self {
             out: KittiRoot::new(out),
             grid: cfg.grid.size,
@@ -43,29 +41,25 @@ impl StandbyFiles {
 }
 
 impl StandbySink for StandbyFiles {
-    fn publishing(&mut self, header: &FrameHeader, labels: &[u8]) -> Result<(), String> {
-        let frame = u32::try_from(header.frame_id).map_err(|_| {
-            format!(
-                "scene {} frame {}: frame id exceeds u32",
-                header.scene, header.frame_id
-            )
-        })?;
+    fn publishing(&mut self, header: &FrameHeader, labels: &[u8]) -> Result<(), Cause> {
+        Ok(self.write(header, labels)?)
+    }
+}
+
+impl StandbyFiles {
+    /// The `.label` and manifest row of a standby frame (a tombstone: the row alone).
+    fn write(&mut self, header: &FrameHeader, labels: &[u8]) -> Result<(), WriteError> {
+        let frame = u32::try_from(header.frame_id).map_err(|_| WriteError::frame_id(header))?;
         let (seq, frame) = (sequence_name(header.scene), frame_name(frame));
         if header.is_dropped() {
-            return self
-                .manifest
-                .record(&seq, &frame, FrameStatus::Dropped(header.reason()));
+            self.manifest
+                .record(&seq, &frame, FrameStatus::Dropped(header.reason()))?;
+            return Ok(());
         }
-        let dims: Vec<usize> = header.dims().iter().map(|&d| d as usize).collect();
-        if dims != self.grid {
-            return Err(format!(
-                "scene {} frame {}: DEGRADED grid of shape {dims:?}, expected {:?}: no .label written",
-                header.scene, header.frame_id, self.grid
-            ));
-        }
+        WriteError::check_degraded(header, self.grid)?;
         self.labels
-            .write(&self.out.prediction_path(&seq, &frame), labels)
-            .map_err(|e| e.message)?;
-        self.manifest.record(&seq, &frame, FrameStatus::Degraded)
+            .write(&self.out.prediction_path(&seq, &frame), labels)?;
+        self.manifest.record(&seq, &frame, FrameStatus::Degraded)?;
+        Ok(())
     }
 }

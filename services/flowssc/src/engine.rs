@@ -1,24 +1,18 @@
 //! The single-process FlowSSC engine: one frame in (camera image + calibration, or another
-//! method's coarse prediction), refined labels out, with per-stage timings. `flowssc infer` runs
-//! it over a dataset; the multi-process pipeline must produce the same bits.
+//! method's coarse prediction), refined labels out at the dataset grid, with per-stage timings.
+//! The chain itself is [`FlowSsc`] (`shared/model/src/pipeline.rs`), the same one the pipeline
+//! stages call, so `flowssc infer` and `flowssc run` produce the same bits; this file adds the
+//! timings, the dataset-grid outputs and the weights resolution.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, bail};
-use flowssc_kernels::Isa;
-use flowssc_model::coarse::CoarsePredictor;
+use anyhow::Context;
 use flowssc_model::init::write_init_weights;
-use flowssc_model::nn::Loader;
-use flowssc_model::refiner::Refiner;
-use flowssc_model::vae::Decoder;
-use flowssc_model::{ModelConfig, StoredDtype, WeightFile};
-use flowssc_scene::grid_map;
+use flowssc_model::{FlowSsc, LoadedModel, ModelConfig, Parts, StoredDtype, WeightFile};
+use flowssc_scene::grid_map::{DATASET_GRID, to_dataset_grid_into};
 use flowssc_scene::image_io::RgbImage;
 use flowssc_scene::{Calib, LabelGrid};
-
-/// The dataset grid every file format uses (SemanticKITTI 256 x 256 x 32).
-pub const DATASET_GRID: [usize; 3] = [256, 256, 32];
 
 /// Where the coarse labels of a frame come from.
 pub enum CoarseInput<'a> {
@@ -155,13 +149,9 @@ pub struct FrameOutput<'a> {
     pub times: StageTimes,
 }
 
-/// The three networks of one model, loaded once and run frame after frame.
+/// The chain of one model, loaded once and run frame after frame.
 pub struct Engine {
-    cfg: ModelConfig,
-    isa: Isa,
-    coarse: CoarsePredictor,
-    refiner: Refiner,
-    decoder: Decoder,
+    chain: FlowSsc,
     /// Model-grid labels; empty when the model grid is the dataset grid (the networks then
     /// write straight into `coarse` / `refined`).
     model_coarse: Vec<u8>,
@@ -228,25 +218,21 @@ pub fn resolve_weights(cfg: &ModelConfig, weights: Option<&Path>) -> anyhow::Res
 impl Engine {
     /// Loads and validates the weights (every problem reported at once) and builds the networks.
     pub fn new(cfg: &ModelConfig, weights: &Path) -> anyhow::Result<Self> {
-        let file = WeightFile::open_validated(weights, cfg)?;
-        let loader = Loader::new(&file, cfg.runtime_dtype());
-        let voxels = if cfg.grid.size == DATASET_GRID {
+        let model = LoadedModel::with_config(cfg.clone(), weights)?;
+        let chain = FlowSsc::build(&model, Parts::ALL)?;
+        let voxels = if chain.grid() == DATASET_GRID {
             0
         } else {
-            cfg.num_voxels()
+            chain.voxels()
         };
         Ok(Engine {
-            cfg: cfg.clone(),
-            isa: Isa::active(),
-            coarse: CoarsePredictor::new(cfg, &loader)?,
-            refiner: Refiner::new(cfg, &loader)?,
-            decoder: Decoder::new(cfg, &loader)?,
             model_coarse: vec![0; voxels],
             model_refined: vec![0; voxels],
             coarse_labels: LabelGrid::empty_full(),
             refined_labels: LabelGrid::empty_full(),
-            latent: vec![0.0; cfg.num_queries() * cfg.triplane.channels],
+            latent: vec![0.0; chain.latent_len()],
             logits: Vec::new(),
+            chain,
         })
     }
 
@@ -255,7 +241,7 @@ impl Engine {
     /// once).
     pub fn keep_logits(&mut self, keep: bool) {
         self.logits = if keep {
-            vec![0.0; self.cfg.num_voxels() * self.decoder.classes()]
+            vec![0.0; self.chain.voxels() * self.chain.classes()]
         } else {
             Vec::new()
         };
@@ -263,7 +249,7 @@ impl Engine {
 
     /// The model config.
     pub fn config(&self) -> &ModelConfig {
-        &self.cfg
+        self.chain.config()
     }
 
     /// Runs one frame: coarse labels, refinement with `steps` sampler steps from the noise of
@@ -277,7 +263,7 @@ impl Engine {
         seed: u64,
         frame_id: u64,
     ) -> anyhow::Result<FrameOutput<'_>> {
-        let grid = self.cfg.grid.size;
+        let grid = self.chain.grid();
         let direct = self.model_coarse.is_empty();
         let t0 = Stamp::now();
         let model_coarse = if direct {
@@ -286,19 +272,16 @@ impl Engine {
             &mut self.model_coarse[..]
         };
         match input {
-            CoarseInput::Image { image, calib } => {
-                self.coarse.forward(
-                    self.isa,
-                    &image.pixels,
-                    image.width as usize,
-                    image.height as usize,
-                    &calib.p2,
-                    &calib.tr,
-                    model_coarse,
-                )?;
-            }
+            CoarseInput::Image { image, calib } => self.chain.coarse_from_image(
+                &image.pixels,
+                image.width as usize,
+                image.height as usize,
+                &calib.p2,
+                &calib.tr,
+                model_coarse,
+            )?,
             CoarseInput::External(labels) => {
-                to_model_grid(labels, grid, model_coarse)?;
+                self.chain.coarse_from_prediction(labels, model_coarse)?
             }
         }
         if !direct {
@@ -310,10 +293,9 @@ impl Engine {
         } else {
             &self.model_coarse[..]
         };
-        let tokens = self.refiner.encode(self.isa, model_coarse)?;
+        let tokens = self.chain.encode(model_coarse)?;
         let t2 = Stamp::now();
-        self.refiner
-            .sample(self.isa, steps, seed, frame_id, &mut self.latent)?;
+        self.chain.sample(steps, seed, frame_id, &mut self.latent)?;
         let t3 = Stamp::now();
         let model_refined = if direct {
             self.refined_labels.as_mut_slice()
@@ -321,11 +303,10 @@ impl Engine {
             &mut self.model_refined[..]
         };
         if self.logits.is_empty() {
-            self.decoder
-                .forward(self.isa, &self.latent, model_refined)?;
+            self.chain.decode(&self.latent, model_refined)?;
         } else {
-            self.decoder
-                .forward_logits(self.isa, &self.latent, model_refined, &mut self.logits)?;
+            self.chain
+                .decode_logits(&self.latent, model_refined, &mut self.logits)?;
         }
         if !direct {
             to_dataset_grid_into(&self.model_refined, grid, &mut self.refined_labels)?;
@@ -349,53 +330,4 @@ impl Engine {
             },
         })
     }
-}
-
-/// Maps a dataset-grid prediction onto the model grid (identity when they are equal).
-pub fn to_model_grid(labels: &LabelGrid, grid: [usize; 3], out: &mut [u8]) -> anyhow::Result<()> {
-    let d = labels.dims();
-    let dims = [d.nx, d.ny, d.nz];
-    if dims == grid {
-        out.copy_from_slice(labels.as_slice());
-        return Ok(());
-    }
-    grid_map::downsample(labels.as_slice(), dims, out, grid)?;
-    Ok(())
-}
-
-/// Maps model-grid labels to the dataset grid (nearest upsampling when the model is coarser).
-pub fn to_dataset_grid(labels: &[u8], grid: [usize; 3]) -> anyhow::Result<LabelGrid> {
-    let mut out = LabelGrid::empty_full();
-    to_dataset_grid_into(labels, grid, &mut out)?;
-    Ok(out)
-}
-
-/// [`to_dataset_grid`] into a caller-owned dataset grid (the hot path: no allocation).
-pub fn to_dataset_grid_into(
-    labels: &[u8],
-    grid: [usize; 3],
-    out: &mut LabelGrid,
-) -> anyhow::Result<()> {
-    let d = out.dims();
-    if [d.nx, d.ny, d.nz] != DATASET_GRID {
-        bail!(
-            "dataset label grid: expected {DATASET_GRID:?}, found [{}, {}, {}]",
-            d.nx,
-            d.ny,
-            d.nz
-        );
-    }
-    if grid == DATASET_GRID {
-        if labels.len() != out.as_slice().len() {
-            bail!(
-                "label grid size: expected {} labels, found {}",
-                out.as_slice().len(),
-                labels.len()
-            );
-        }
-        out.as_mut_slice().copy_from_slice(labels);
-        return Ok(());
-    }
-    grid_map::upsample_nearest(labels, grid, out.as_mut_slice(), DATASET_GRID)?;
-    Ok(())
 }

@@ -10,6 +10,7 @@
 use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 
+use flowssc_scene::SceneError;
 use flowssc_scene::kitti::list_frames;
 use flowssc_stage::{ComputeError, FrameSource, SetupError};
 use flowssc_wire::{FrameHeader, Stage, now_ns};
@@ -31,16 +32,12 @@ impl CameraSource {
     /// Lists `dir/*.png`; `repeat` loops over them; `limit` (0 = none) bounds the frames
     /// delivered; images of more than `max_len` values are refused frame by frame.
     pub fn new(dir: &Path, repeat: bool, limit: u64, max_len: usize) -> Result<Self, SetupError> {
-        let fail = |message: String| SetupError {
-            stage: Stage::Ingest,
-            message,
-        };
-        let images = list_frames(dir, "png").map_err(|e| fail(e.to_string()))?;
+        let images = list_frames(dir, "png").map_err(|e| SetupError::new(Stage::Ingest, e))?;
         if images.is_empty() {
-            return Err(fail(format!(
-                "{}: no camera images (*.png) found",
-                dir.display()
-            )));
+            return Err(SetupError::new(
+                Stage::Ingest,
+                SceneError::format(dir, "camera images", "at least one *.png", "none"),
+            ));
         }
         Ok(Self {
             dir: dir.to_owned(),
@@ -99,9 +96,7 @@ impl FrameSource for CameraSource {
             image,
             &mut self.staging,
         )
-        .map_err(|(reason, message)| {
-            ComputeError::new(index, reason, format!("camera frame {index}: {message}"))
-        })?;
+        .map_err(|(reason, cause)| ComputeError::new(index, reason, cause))?;
         header.set_shape(&[height, width, 3]);
         Ok(())
     }
@@ -150,7 +145,7 @@ mod tests {
             .fill(2, &mut FrameHeader::default(), &mut vec![0; len])
             .unwrap_err();
         assert_eq!(err.reason, DropReason::ImageShape);
-        assert!(err.message.contains("c.png"), "{}", err.message);
+        assert!(err.to_string().contains("c.png"), "{err}");
 
         std::fs::write(dir.join("a.png"), b"broken").unwrap();
         let len = cam.image_len(6);
@@ -158,7 +153,7 @@ mod tests {
             .fill(6, &mut FrameHeader::default(), &mut vec![0; len])
             .unwrap_err();
         assert_eq!(err.reason, DropReason::SourceRead);
-        assert!(err.message.contains("a.png"), "{}", err.message);
+        assert!(err.to_string().contains("a.png"), "{err}");
 
         let empty = dir.join("empty");
         std::fs::create_dir_all(&empty).unwrap();

@@ -18,8 +18,9 @@ pub use png_frame::PngFrame;
 use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 
+use flowssc_scene::SceneError;
 use flowssc_scene::kitti::{KittiRoot, frame_name, list_frames, sequence_name};
-use flowssc_stage::{ComputeError, FrameSource, SetupError};
+use flowssc_stage::{Cause, ComputeError, FrameSource, SetupError};
 use flowssc_wire::{DropReason, FrameHeader, Stage, now_ns};
 
 use flowssc_scene::image_size::{ExpectedSize, check_plausible};
@@ -39,28 +40,27 @@ pub struct FrameRef {
 }
 
 /// Lists every frame of a KITTI-layout root (at most `limit` when it is not 0).
-pub fn list_dataset(root: &Path, limit: u64) -> Result<Vec<FrameRef>, String> {
+pub fn list_dataset(root: &Path, limit: u64) -> Result<Vec<FrameRef>, SceneError> {
     let data = KittiRoot::new(root);
-    let sequences = data.list_sequences().map_err(|e| e.to_string())?;
+    let sequences = data.list_sequences()?;
     let mut frames = Vec::new();
     for sequence in sequences {
         let scene: u32 = sequence.parse().map_err(|_| {
-            format!(
-                "{}: sequence folder `{sequence}` is not a number",
-                root.display()
-            )
+            SceneError::format(root, "sequence folder", "a number", format!("`{sequence}`"))
         })?;
         let dir = data.sequence_dir(&sequence).join("image_2");
-        for frame in list_frames(&dir, "png").map_err(|e| e.to_string())? {
-            let frame_id: u64 = frame
-                .parse()
-                .map_err(|_| format!("{}: frame `{frame}` is not a number", dir.display()))?;
+        for frame in list_frames(&dir, "png")? {
+            let frame_id: u64 = frame.parse().map_err(|_| {
+                SceneError::format(&dir, "frame name", "a number", format!("`{frame}`"))
+            })?;
             if sequence_name(scene) != sequence
                 || u32::try_from(frame_id).map(frame_name).as_deref() != Ok(frame.as_str())
             {
-                return Err(format!(
-                    "{}: `{sequence}/{frame}` is not a two-digit sequence / six-digit frame name",
-                    dir.display()
+                return Err(SceneError::format(
+                    &dir,
+                    "frame name",
+                    "a two-digit sequence / six-digit frame name",
+                    format!("`{sequence}/{frame}`"),
                 ));
             }
             frames.push(FrameRef {
@@ -75,16 +75,18 @@ pub fn list_dataset(root: &Path, limit: u64) -> Result<Vec<FrameRef>, String> {
         frames.truncate(limit as usize);
     }
     if frames.is_empty() {
-        return Err(format!(
-            "{}: no frames (sequences/SS/image_2/*.png) found",
-            root.display()
+        return Err(SceneError::format(
+            root,
+            "frames",
+            "at least one sequences/SS/image_2/*.png",
+            "none",
         ));
     }
     Ok(frames)
 }
 
 /// A frame's PNG, opened when its size was asked for (`image_len`) and decoded by `fill`.
-type Pending = RefCell<Option<(u64, Result<PngFrame, String>)>>;
+type Pending = RefCell<Option<(u64, Result<PngFrame, SceneError>)>>;
 
 /// Opens frame `index`'s PNG into `pending` unless it is already there.
 fn open_pending(pending: &Pending, index: u64, path: impl FnOnce() -> PathBuf) {
@@ -117,30 +119,33 @@ fn decode_pending(
     plausible_only: bool,
     image: &mut [u8],
     staging: &mut Vec<u8>,
-) -> Result<(usize, usize), (DropReason, String)> {
-    let unreadable = |e: String| (DropReason::SourceRead, e);
+) -> Result<(usize, usize), (DropReason, Cause)> {
+    let unreadable = |e: SceneError| (DropReason::SourceRead, Cause::from(e));
     let frame = match pending.borrow_mut().take() {
         Some((i, frame)) if i == index => frame.map_err(unreadable)?,
-        _ => return Err(unreadable("image not opened".into())),
+        _ => return Err((DropReason::SourceRead, "image not opened".into())),
     };
-    if let Some(expected) = expected.filter(|e| !e.matches(&frame)) {
-        return Err((DropReason::ImageShape, expected.mismatch(&frame)));
+    let shape = |e: SceneError| (DropReason::ImageShape, Cause::from(e));
+    if let Some(expected) = expected {
+        expected
+            .check(frame.path(), frame.width(), frame.height())
+            .map_err(shape)?;
     }
     if plausible_only {
-        check_plausible(frame.path(), frame.width(), frame.height())
-            .map_err(|e| (DropReason::ImageShape, e))?;
+        check_plausible(frame.path(), frame.width(), frame.height()).map_err(shape)?;
     }
     if frame.rgb_len() != image.len() {
-        return Err((
-            DropReason::ImageShape,
+        return Err(shape(SceneError::format(
+            frame.path(),
+            "image size",
+            format!("at most {max_len} values (transport.image.max-len)"),
             format!(
-                "{}: image of {}x{} = {} values, expected at most {max_len} (transport.image.max-len)",
-                frame.path().display(),
+                "{}x{} = {} values",
                 frame.width(),
                 frame.height(),
-                frame.rgb_len(),
+                frame.rgb_len()
             ),
-        ));
+        )));
     }
     let dims = (frame.height() as usize, frame.width() as usize);
     frame.decode_into(image, staging).map_err(unreadable)?;
@@ -164,10 +169,7 @@ impl KittiSource {
     /// A source over `root` (at most `limit` frames when not 0), refusing images of more than
     /// `max_len` values and images of another size than their sequence's first readable frame.
     pub fn new(root: &Path, limit: u64, max_len: usize) -> Result<Self, SetupError> {
-        let frames = list_dataset(root, limit).map_err(|message| SetupError {
-            stage: Stage::Ingest,
-            message,
-        })?;
+        let frames = list_dataset(root, limit).map_err(|e| SetupError::new(Stage::Ingest, e))?;
         Ok(Self {
             data: KittiRoot::new(root),
             frames,
@@ -230,12 +232,9 @@ impl FrameSource for KittiSource {
             image,
             &mut self.staging,
         )
-        .map_err(|(reason, message)| {
-            ComputeError::new(
-                f.frame_id,
-                reason,
-                format!("{}/{}: {message}", f.sequence, f.frame),
-            )
+        .map_err(|(reason, cause)| ComputeError {
+            scene: Some(f.scene),
+            ..ComputeError::new(f.frame_id, reason, cause)
         })?;
         header.set_shape(&[height, width, 3]);
         Ok(())

@@ -12,6 +12,8 @@ use std::fs::File;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
+use flowssc_scene::SceneError;
+
 /// Largest decoded image accepted (bytes), as `flowssc_scene::image_io` does.
 const MAX_DECODED_BYTES: usize = 1 << 28;
 
@@ -35,17 +37,14 @@ impl core::fmt::Debug for PngFrame {
     }
 }
 
-fn bad(path: &Path, found: impl core::fmt::Display) -> String {
-    format!(
-        "{}: PNG: expected a complete PNG image, found {found}",
-        path.display()
-    )
+fn bad(path: &Path, found: impl core::fmt::Display) -> SceneError {
+    SceneError::format(path, "PNG", "a complete PNG image", found.to_string())
 }
 
 impl PngFrame {
     /// Opens `path` and reads the PNG header (size, colour type).
-    pub fn open(path: &Path) -> Result<Self, String> {
-        let file = File::open(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    pub fn open(path: &Path) -> Result<Self, SceneError> {
+        let file = File::open(path).map_err(|e| SceneError::io(path, "read", e))?;
         let mut decoder = png::Decoder::new_with_limits(
             BufReader::new(file),
             png::Limits {
@@ -107,21 +106,19 @@ impl PngFrame {
 
     /// Decodes the pixels into `rgb` (exactly [`PngFrame::rgb_len`] bytes). `staging` is only
     /// used (and grown once) for images with an alpha channel.
-    pub fn decode_into(mut self, rgb: &mut [u8], staging: &mut Vec<u8>) -> Result<(), String> {
+    pub fn decode_into(mut self, rgb: &mut [u8], staging: &mut Vec<u8>) -> Result<(), SceneError> {
         let n = self.width as usize * self.height as usize;
         if rgb.len() != n * 3 {
-            return Err(format!(
-                "{}: image of {}x{} = {} values, expected a buffer of {} values",
-                self.path.display(),
-                self.width,
-                self.height,
-                n * 3,
-                rgb.len()
+            return Err(SceneError::format(
+                &self.path,
+                "decoded image",
+                format!("a buffer of {} values", rgb.len()),
+                format!("{}x{} = {} values", self.width, self.height, n * 3),
             ));
         }
         let decoded = n * self.channels;
         let path = self.path.clone();
-        let mut frame = |buf: &mut [u8]| -> Result<(), String> {
+        let mut frame = |buf: &mut [u8]| -> Result<(), SceneError> {
             let info = self.reader.next_frame(buf).map_err(|e| bad(&path, e))?;
             if info.line_size != self.width as usize * self.channels {
                 return Err(bad(&path, format!("rows of {} bytes", info.line_size)));
@@ -228,14 +225,17 @@ mod tests {
         std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
         let err = PngFrame::open(&path)
             .and_then(|f| f.decode_into(&mut [0; 768], &mut Vec::new()))
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("cut.png") && err.contains("PNG"), "{err}");
 
         std::fs::write(&path, b"not a png").unwrap();
-        let err = PngFrame::open(&path).unwrap_err();
+        let err = PngFrame::open(&path).unwrap_err().to_string();
         assert!(err.contains("cut.png"), "{err}");
 
-        let err = PngFrame::open(&dir.join("absent.png")).unwrap_err();
+        let err = PngFrame::open(&dir.join("absent.png"))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("absent.png"), "{err}");
 
         let ok = dir.join("ok.png");
@@ -243,7 +243,8 @@ mod tests {
         let err = PngFrame::open(&ok)
             .unwrap()
             .decode_into(&mut [0; 23], &mut Vec::new())
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("ok.png") && err.contains("4x2"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);
     }

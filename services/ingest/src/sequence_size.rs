@@ -18,20 +18,12 @@ use crate::png_frame::PngFrame;
 pub(crate) trait FrameSize {
     /// Whether `frame` has this size.
     fn matches(&self, frame: &PngFrame) -> bool;
-    /// Why `frame` is refused: the file, the size found and the size expected.
-    fn mismatch(&self, frame: &PngFrame) -> String;
 }
 
 impl FrameSize for ExpectedSize {
     fn matches(&self, frame: &PngFrame) -> bool {
         self.check(frame.path(), frame.width(), frame.height())
             .is_ok()
-    }
-
-    fn mismatch(&self, frame: &PngFrame) -> String {
-        self.check(frame.path(), frame.width(), frame.height())
-            .err()
-            .unwrap_or_default()
     }
 }
 
@@ -122,7 +114,7 @@ mod tests {
         assert_eq!((header.frame_id, header.scene), (f.frame_id, f.scene));
         filled
             .map(|()| header.dims().to_vec())
-            .map_err(|e| (e.reason, e.message))
+            .map_err(|e| (e.reason, e.to_string()))
     }
 
     #[test]
@@ -148,8 +140,8 @@ mod tests {
         let (reason, message) = read(&mut source, 2).unwrap_err();
         assert_eq!(reason, DropReason::ImageShape);
         for part in [
-            "08/000002",
-            "000002.png",
+            "scene 8 frame 2",
+            "08/image_2/000002.png",
             "48x32",
             "expected 64x32",
             "first readable frame 000001",

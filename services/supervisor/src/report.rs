@@ -125,6 +125,9 @@ pub struct RunReport {
     /// One report per stage, in data-flow order: per-process counters summed, so a frame a
     /// stage processed again (a dataset-mode replay) counts again there.
     pub stages: Vec<StageReport>,
+    /// Failures of the supervisor's standby (a loan or send that failed while it published
+    /// for a silent decode), each logged; the run went on.
+    pub standby_failures: u64,
 }
 
 impl RunReport {
@@ -265,7 +268,15 @@ impl core::fmt::Display for RunReport {
         if late > 0 {
             write!(f, ", {late} late results discarded")?;
         }
-        writeln!(f, ", {} restarts", self.restarts())?;
+        write!(f, ", {} restarts", self.restarts())?;
+        if self.standby_failures > 0 {
+            write!(
+                f,
+                ", {} standby failures (logged; the run went on)",
+                self.standby_failures
+            )?;
+        }
+        writeln!(f)?;
         writeln!(
             f,
             "  {:<8} {:>8} {:>9} {:>8} {:>9}  dropped by reason",
@@ -439,6 +450,7 @@ mod tests {
             outcome: RunOutcome::Stopped,
             frames,
             stages: stages.to_vec(),
+            standby_failures: 0,
         };
         let text = report.to_string();
         assert!(
@@ -494,6 +506,7 @@ mod tests {
                 dropped: ingest.dropped,
             },
             stages: vec![ingest, decode],
+            standby_failures: 0,
         };
         let text = report.to_string();
         assert!(
@@ -506,6 +519,7 @@ mod tests {
         assert_eq!(json["frames"]["frames_in"], 4);
         assert_eq!(json["frames"]["dropped"]["source-read"], 1);
         assert_eq!(json["outcome"], "finished");
+        assert_eq!(json["standby_failures"], 0);
     }
 
     #[test]
@@ -541,6 +555,7 @@ mod tests {
             outcome: RunOutcome::Stopped,
             frames: late,
             stages: vec![],
+            standby_failures: 0,
         };
         assert!(
             report.to_string().starts_with(

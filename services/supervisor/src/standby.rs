@@ -33,8 +33,8 @@ use flowssc_wire::{
 };
 
 use flowssc_stage::{
-    Fallback, Gap, HealthReporter, Mode, OutputClaim, PipelineConfig, StageError, StandbySink,
-    UNKNOWN_FRAME_ID,
+    Admission, Fallback, Gap, HeaderFault, HealthReporter, Mode, OutputClaim, PipelineConfig,
+    StageError, StandbySink, UNKNOWN_FRAME_ID, bounded_gap,
 };
 
 /// The standby's iceoryx2 ports (the WaitSet borrows its listener while the standby runs).
@@ -84,6 +84,8 @@ pub(crate) struct Standby<'a> {
     /// Created on first use (a healthy pipeline never needs it).
     publisher: Option<TensorPublisher<LabelsHop>>,
     checksum: bool,
+    /// What the standby accepts from the coarse hop (the same checks as a stage's input).
+    admission: Admission,
     /// How long decode must be silent before the standby publishes.
     silence: Duration,
     /// Its counters as decode's, and their heartbeat sender: created with the publisher.
@@ -109,6 +111,16 @@ impl<'a> Standby<'a> {
             ),
             publisher: None,
             checksum: config.flow.checksum,
+            admission: Admission {
+                dtype: <CoarseHop as Hop>::DTYPE,
+                max_len: config
+                    .transport
+                    .coarse
+                    .max_len
+                    .min(config.transport.labels.max_len),
+                model_id: None,
+                checksum_required: config.flow.checksum,
+            },
             silence: config.flow.frame_deadline + config.flow.heartbeat_interval,
             health: None,
             sink,
@@ -151,15 +163,39 @@ impl<'a> Standby<'a> {
         silent: Duration,
     ) -> Result<(), WireError> {
         let input = *sample.user_header();
+        let refused = self
+            .admission
+            .check(&input, sample.payload(), sample.payload().len())
+            .err();
+        if let Some(fault @ HeaderFault::Sequence(_)) = &refused {
+            tracing::warn!(
+                seq = input.sequence,
+                "standby: coarse frame refused: {fault}"
+            );
+            return Ok(());
+        }
         if let Some(first_skipped) = self.ports.claim.claim(input.sequence) {
             let gap = Gap::split(first_skipped..input.sequence, input.ack_floor);
             for (range, reason) in [
                 (gap.overload, DropReason::Overload),
                 (gap.restart, DropReason::Restart),
             ] {
-                for sequence in range {
+                let (counted_only, published) = bounded_gap(range);
+                if counted_only > 0 {
+                    self.publisher(silent)?;
+                    self.health().count_dropped(reason, counted_only);
+                    tracing::warn!(%reason, "standby: {counted_only} skipped sequence numbers counted without tombstones");
+                }
+                for sequence in published {
                     self.publish_vanished(&input, sequence, reason, silent)?;
                 }
+            }
+            if let Some(fault) = refused {
+                tracing::warn!(seq = input.sequence, reason = %fault.reason(), "standby: coarse frame refused: {fault}");
+                let mut header = FrameHeader::derive_from(&input);
+                header.dtype = <LabelsHop as Hop>::DTYPE as u32;
+                header.mark_dropped(fault.reason());
+                return self.publish_tombstone(header, silent);
             }
             self.publish(sample, silent)?;
         }
@@ -280,14 +316,14 @@ impl<'a> Standby<'a> {
 }
 
 impl Standby<'_> {
-    /// The tombstone (reason `write`) of a frame whose DEGRADED output files failed.
-    fn publish_unwritten(
+    /// Publishes and counts `header`, already marked dropped with its reason, as the
+    /// tombstone of a claimed frame (its manifest row goes to the sink first).
+    fn publish_tombstone(
         &mut self,
-        mut header: FrameHeader,
+        header: FrameHeader,
         silent: Duration,
     ) -> Result<(), WireError> {
-        let sequence = header.sequence;
-        header.mark_dropped(DropReason::Write);
+        let (sequence, reason) = (header.sequence, header.reason());
         if let Some(sink) = &mut self.sink
             && let Err(e) = sink.publishing(&header, &[])
         {
@@ -298,10 +334,20 @@ impl Standby<'_> {
         *out.user_header_mut() = header;
         publisher.send(out)?;
         let health = self.health();
-        health.count_dropped(DropReason::Write, 1);
-        health.count_tombstone(DropReason::Write);
+        health.count_dropped(reason, 1);
+        health.count_tombstone(reason);
         health.mark_sequence(sequence);
         Ok(())
+    }
+
+    /// The tombstone (reason `write`) of a frame whose DEGRADED output files failed.
+    fn publish_unwritten(
+        &mut self,
+        mut header: FrameHeader,
+        silent: Duration,
+    ) -> Result<(), WireError> {
+        header.mark_dropped(DropReason::Write);
+        self.publish_tombstone(header, silent)
     }
 }
 

@@ -118,6 +118,8 @@ pub struct Supervisor {
     outcomes: Outcomes,
     /// Where the standby's frames are also written (see [`Supervisor::with_standby_sink`]).
     standby_sink: Option<Box<dyn StandbySink>>,
+    /// Failures of the standby's publishing (logged, counted in the report).
+    standby_failures: u64,
 }
 
 /// What the supervisor receives: the stages' heartbeats and decode's acknowledgements.
@@ -141,6 +143,7 @@ impl Supervisor {
             ledger: Ledger::default(),
             outcomes: Outcomes::default(),
             standby_sink: None,
+            standby_failures: 0,
         }
     }
 
@@ -389,6 +392,7 @@ impl Supervisor {
             outcome,
             frames,
             stages,
+            standby_failures: self.standby_failures,
         }
     }
 
@@ -431,8 +435,17 @@ impl Supervisor {
         let mut outcome = RunOutcome::Stopped;
         let result = waitset.wait_and_process(|id| {
             let step = (|| -> Result<Option<RunOutcome>, SuperviseError> {
-                if let Some(standby) = &mut standby {
-                    standby.poll(self.silent_for(Stage::Decode))?;
+                if let Some(standby) = &mut standby
+                    && let Err(e) = standby.poll(self.silent_for(Stage::Decode))
+                {
+                    // A side task: its failure is logged and counted, the run goes on.
+                    self.standby_failures += 1;
+                    if self.standby_failures.is_power_of_two() {
+                        tracing::error!(
+                            failures = self.standby_failures,
+                            "standby failed, the run goes on: {e}"
+                        );
+                    }
                 }
                 if id.has_event_from(&health_guard) {
                     self.read_heartbeats(inbox)?;

@@ -5,12 +5,11 @@
 //! the same run; defaults: 1 thread, all attention cases; e.g. `2 attention/bf16 self`).
 //!
 //! `... -- cpu [FILTER] [SHAPE]` instead times one thread by its own on-CPU time
-//! (`/proc/thread-self/schedstat`), for the kernel and for register-only FMA / `vdpbf16ps` peak
+//! (`CLOCK_THREAD_CPUTIME_ID`), for the kernel and for register-only FMA / `vdpbf16ps` peak
 //! loops alike (best of 3 each), so the ratio survives other processes taking the CPU away.
 
-use std::hint::black_box;
-
-use flowssc_kernels::bench::{PeakKind, attention, harness};
+use flowssc_kernels::bench::probe::{Rates, pool_peak};
+use flowssc_kernels::bench::{attention, harness};
 
 fn main() {
     let mut args = std::env::args().skip(1);
@@ -42,15 +41,6 @@ fn main() {
     .expect("harness runs");
 }
 
-/// On-CPU nanoseconds of the calling thread so far.
-fn cpu_ns() -> f64 {
-    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").expect("schedstat readable");
-    stat.split_whitespace()
-        .next()
-        .and_then(|x| x.parse().ok())
-        .expect("schedstat format")
-}
-
 fn cpu_time_run(cases: &mut [flowssc_kernels::bench::Case]) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
@@ -59,13 +49,13 @@ fn cpu_time_run(cases: &mut [flowssc_kernels::bench::Case]) {
     pool.install(|| {
         for case in cases {
             (case.run)(); // warm-up (builds the inputs)
-            let peak = |kind| best_of(3, || peak_rate(kind));
+            let peak = |kind| pool_peak(kind, 20_000_000, 3).cpu;
             let before = peak(case.peak);
-            let rate = best_of(3, || {
-                let t = cpu_ns();
-                (case.run)();
-                case.work / (cpu_ns() - t)
-            });
+            let mut rate = Rates::default();
+            for _ in 0..3 {
+                rate.time(case.work, || (case.run)());
+            }
+            let rate = rate.cpu;
             let after = peak(case.peak);
             let peak = before.max(after);
             println!(
@@ -77,50 +67,4 @@ fn cpu_time_run(cases: &mut [flowssc_kernels::bench::Case]) {
             );
         }
     });
-}
-
-fn best_of(n: usize, mut f: impl FnMut() -> f64) -> f64 {
-    (0..n).map(|_| f()).fold(0.0, f64::max)
-}
-
-/// GFLOP per on-CPU second of a register-only loop of 16 independent accumulators.
-fn peak_rate(kind: PeakKind) -> f64 {
-    use std::arch::x86_64::*;
-    #[target_feature(enable = "avx512f")]
-    fn fma(iters: u64) {
-        let mut acc = [_mm512_set1_ps(1.0); 16];
-        let (a, b) = (_mm512_set1_ps(0.999_999), _mm512_set1_ps(1e-7));
-        for _ in 0..iters {
-            for x in &mut acc {
-                *x = _mm512_fmadd_ps(*x, a, b);
-            }
-        }
-        black_box(acc);
-    }
-    #[target_feature(enable = "avx512f,avx512bf16")]
-    fn dot(iters: u64) {
-        let mut acc = [_mm512_setzero_ps(); 16];
-        let a = _mm512_cvtne2ps_pbh(_mm512_set1_ps(1e-3), _mm512_set1_ps(1e-3));
-        for _ in 0..iters {
-            for x in &mut acc {
-                *x = _mm512_dpbf16_ps(*x, a, a);
-            }
-        }
-        black_box(acc);
-    }
-    let iters = 20_000_000u64;
-    let t = cpu_ns();
-    // SAFETY: this example only runs on CPUs with AVX-512 BF16 (Zen 4).
-    unsafe {
-        match kind {
-            PeakKind::Bf16Dot => dot(iters),
-            _ => fma(iters),
-        }
-    }
-    let flops_per_instr = if kind == PeakKind::Bf16Dot {
-        64.0
-    } else {
-        32.0
-    };
-    iters as f64 * 16.0 * flops_per_instr / (cpu_ns() - t)
 }

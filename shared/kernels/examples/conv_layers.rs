@@ -13,6 +13,8 @@
 use std::hint::black_box;
 
 use flowssc_kernels::Isa;
+use flowssc_kernels::bench::PeakKind;
+use flowssc_kernels::bench::probe::{cpu_ns, pool_peak, values};
 use flowssc_kernels::conv::{
     Activation, ArgmaxHead, Conv, ConvSpec, ConvTranspose, ConvWorkspace, Residual, ResidualAt,
     TransposedArgmaxHead, WeightDtype,
@@ -70,7 +72,6 @@ fn main() {
     };
     let threads: usize = args.next().map_or(1, |t| t.parse().expect("THREADS"));
     let rounds: usize = args.next().map_or(3, |r| r.parse().expect("ROUNDS"));
-    THREADS.store(threads, std::sync::atomic::Ordering::Relaxed);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build();
     pool.expect("pool").install(|| {
         for dtype in dtypes {
@@ -88,7 +89,12 @@ fn probe(coarse: &Coarse, dtype: WeightDtype, threads: usize, rounds: usize) {
     let dot = dtype == WeightDtype::Bf16;
     let mut peak = 0.0_f64;
     for _ in 0..rounds {
-        peak = peak.max(peak_rate(threads, dot));
+        let kind = if dot {
+            PeakKind::Bf16Dot
+        } else {
+            PeakKind::F32Fma
+        };
+        peak = peak.max(pool_peak(kind, 4_000_000, 3).cpu);
         for layer in &mut layers {
             let t = cpu_ns();
             (layer.run)();
@@ -343,88 +349,4 @@ fn head_per_child_layer(channels: usize, f: usize, dims: [usize; 3], dtype: Weig
             black_box(&labels);
         }),
     }
-}
-
-/// Best of 3 register-only peak loops on every thread of the pool (on-CPU GFLOP/s per thread
-/// times threads): 16 independent FMA (`dot == false`) or `vdpbf16ps` accumulators.
-fn peak_rate(threads: usize, dot: bool) -> f64 {
-    let iters = 4_000_000u64;
-    let per_thread = iters as f64 * 16.0 * if dot { 64.0 } else { 32.0 };
-    let mut best = 0.0_f64;
-    for _ in 0..3 {
-        let c = cpu_ns();
-        rayon::broadcast(|_| {
-            // SAFETY: this probe only runs on CPUs with AVX-512 BF16 (Zen 4).
-            unsafe {
-                if dot {
-                    dot_loop(iters)
-                } else {
-                    fma_loop(iters)
-                }
-            }
-        });
-        best = best.max(per_thread * threads as f64 / (cpu_ns() - c));
-    }
-    best
-}
-
-#[target_feature(enable = "avx512f")]
-fn fma_loop(iters: u64) {
-    use std::arch::x86_64::*;
-    let mut acc = [_mm512_set1_ps(1.0); 16];
-    let (a, b) = (_mm512_set1_ps(0.999_999), _mm512_set1_ps(1e-7));
-    for _ in 0..iters {
-        for x in &mut acc {
-            *x = _mm512_fmadd_ps(*x, a, b);
-        }
-    }
-    black_box(acc);
-}
-
-#[target_feature(enable = "avx512f,avx512bf16")]
-fn dot_loop(iters: u64) {
-    use std::arch::x86_64::*;
-    let mut acc = [_mm512_setzero_ps(); 16];
-    let a = _mm512_cvtne2ps_pbh(_mm512_set1_ps(1e-3), _mm512_set1_ps(1e-3));
-    for _ in 0..iters {
-        for x in &mut acc {
-            *x = _mm512_dpbf16_ps(*x, a, a);
-        }
-    }
-    black_box(acc);
-}
-
-/// Threads of the pool being measured.
-static THREADS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(1);
-
-/// On-CPU nanoseconds so far: of the calling thread on 1 thread, else of the whole process
-/// divided by the pool's threads.
-fn cpu_ns() -> f64 {
-    let threads = THREADS.load(std::sync::atomic::Ordering::Relaxed);
-    let clock = if threads == 1 {
-        libc::CLOCK_THREAD_CPUTIME_ID
-    } else {
-        libc::CLOCK_PROCESS_CPUTIME_ID
-    };
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid timespec to write; the clock id is a constant Linux knows.
-    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime failed");
-    (ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64) / threads as f64
-}
-
-/// Deterministic pseudo-random values in [-1, 1).
-fn values(len: usize, seed: u32) -> Vec<f32> {
-    let mut state = seed.wrapping_mul(0x9E37_79B9) | 1;
-    (0..len)
-        .map(|_| {
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            (state >> 8) as f32 / (1u32 << 23) as f32 - 1.0
-        })
-        .collect()
 }

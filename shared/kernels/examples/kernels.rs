@@ -15,9 +15,10 @@
 //! ceiling of a microkernel before memory gets involved.
 
 use std::hint::black_box;
-use std::time::Instant;
 
 use flowssc_kernels::Isa;
+use flowssc_kernels::bench::PeakKind;
+use flowssc_kernels::bench::probe::{Rates, cpu_ns, pool_peak, values};
 use flowssc_kernels::gemm::{Epilogue, PackedWeights, WeightDtype, gemm};
 
 /// (M, K, N) of the model's linear layers: the shape, the paper DiT (5184 tokens,
@@ -58,7 +59,6 @@ fn main() {
     };
     println!("isa {}", Isa::active().name());
     for &t in &threads {
-        THREADS.store(t, std::sync::atomic::Ordering::Relaxed);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(t)
             .build()
@@ -76,7 +76,7 @@ fn tiles() {
     let a = values(64 * 12, 4);
     let b = values(64 * 6 * 16, 5);
     for _ in 0..3 {
-        let p = peak(1, false).cpu;
+        let p = peak(false).cpu;
         let mut line = format!("peak {p:.1}:");
         for (name, f) in [
             (
@@ -100,24 +100,6 @@ fn parse_shape(s: &str) -> (usize, usize, usize) {
     let v: Vec<usize> = s.split('x').map(|x| x.parse().expect("MxKxN")).collect();
     assert_eq!(v.len(), 3, "shape {s} is not MxKxN");
     (v[0], v[1], v[2])
-}
-
-/// Best wall and on-CPU rates (GFLOP/s) of one measured thing.
-#[derive(Default, Clone, Copy)]
-struct Best {
-    wall: f64,
-    cpu: f64,
-}
-
-impl Best {
-    fn time(&mut self, work: f64, f: impl FnOnce()) {
-        let (c, w) = (cpu_ns(), Instant::now());
-        f();
-        let wall = w.elapsed().as_secs_f64() * 1e9;
-        let cpu = cpu_ns() - c;
-        self.wall = self.wall.max(work / wall);
-        self.cpu = self.cpu.max(work / cpu);
-    }
 }
 
 fn probe(threads: usize, rounds: usize, m: usize, k: usize, n: usize) {
@@ -157,17 +139,17 @@ fn probe(threads: usize, rounds: usize, m: usize, k: usize, n: usize) {
         ours(w, &mut c);
     }
     faer(&mut c);
-    let [mut pf, mut pb, mut f32b, mut faerb, mut f16b, mut bf16b] = [Best::default(); 6];
+    let [mut pf, mut pb, mut f32b, mut faerb, mut f16b, mut bf16b] = [Rates::default(); 6];
     for _ in 0..rounds {
-        pf = pf.max_rate(peak(threads, false));
+        pf = pf.max(peak(false));
         f32b.time(flops, || ours(&wf, &mut c));
         faerb.time(flops, || faer(&mut c));
         f16b.time(flops, || ours(&wh, &mut c));
-        pb = pb.max_rate(peak(threads, true));
+        pb = pb.max(peak(true));
         bf16b.time(flops, || ours(&wb, &mut c));
     }
     black_box(&c);
-    let line = |name: &str, b: Best, p: Best| {
+    let line = |name: &str, b: Rates, p: Rates| {
         let cpu = format!("  cpu {:6.1} ({:.3})", b.cpu, b.cpu / p.cpu);
         println!(
             "t={threads} {m:>5}x{k:>4}x{n:>4} {name:<5} wall {:6.1} GFLOP/s ({:.3} of peak {:.1}){cpu}",
@@ -182,100 +164,15 @@ fn probe(threads: usize, rounds: usize, m: usize, k: usize, n: usize) {
     line("bf16", bf16b, pb);
 }
 
-impl Best {
-    fn max_rate(self, other: Best) -> Best {
-        Best {
-            wall: self.wall.max(other.wall),
-            cpu: self.cpu.max(other.cpu),
-        }
-    }
-}
-
-/// One short peak measurement on every thread of the current pool (best of 3): register-only
-/// loops of 16 independent accumulators, FMA (`dot == false`) or `vdpbf16ps`.
-fn peak(threads: usize, dot: bool) -> Best {
-    let iters = 4_000_000u64;
-    let per_thread = iters as f64 * 16.0 * if dot { 64.0 } else { 32.0 };
-    let mut best = Best::default();
-    for _ in 0..3 {
-        let (c, w) = (cpu_ns(), Instant::now());
-        rayon::broadcast(|_| {
-            // SAFETY: this probe only runs on CPUs with AVX-512 BF16 (Zen 4).
-            unsafe {
-                if dot {
-                    dot_loop(iters)
-                } else {
-                    fma_loop(iters)
-                }
-            }
-        });
-        let wall = w.elapsed().as_secs_f64() * 1e9;
-        let cpu = cpu_ns() - c;
-        best.wall = best.wall.max(per_thread * threads as f64 / wall);
-        best.cpu = best.cpu.max(per_thread * threads as f64 / cpu);
-    }
-    best
-}
-
-#[target_feature(enable = "avx512f")]
-fn fma_loop(iters: u64) {
-    use std::arch::x86_64::*;
-    let mut acc = [_mm512_set1_ps(1.0); 16];
-    let (a, b) = (_mm512_set1_ps(0.999_999), _mm512_set1_ps(1e-7));
-    for _ in 0..iters {
-        for x in &mut acc {
-            *x = _mm512_fmadd_ps(*x, a, b);
-        }
-    }
-    black_box(acc);
-}
-
-#[target_feature(enable = "avx512f,avx512bf16")]
-fn dot_loop(iters: u64) {
-    use std::arch::x86_64::*;
-    let mut acc = [_mm512_setzero_ps(); 16];
-    let a = _mm512_cvtne2ps_pbh(_mm512_set1_ps(1e-3), _mm512_set1_ps(1e-3));
-    for _ in 0..iters {
-        for x in &mut acc {
-            *x = _mm512_dpbf16_ps(*x, a, a);
-        }
-    }
-    black_box(acc);
-}
-
-/// Threads of the pool being measured (set before each pool runs).
-static THREADS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(1);
-
-/// On-CPU nanoseconds so far: of the calling thread on 1 thread, else of the whole process
-/// divided by the pool's threads (so rates stay per thread busy, idle spinning included).
-fn cpu_ns() -> f64 {
-    let threads = THREADS.load(std::sync::atomic::Ordering::Relaxed);
-    let clock = if threads == 1 {
-        libc::CLOCK_THREAD_CPUTIME_ID
+/// One short peak measurement on every thread of the current pool (best of 3): the
+/// register-only FMA (`dot == false`) or `vdpbf16ps` loop.
+fn peak(dot: bool) -> Rates {
+    let kind = if dot {
+        PeakKind::Bf16Dot
     } else {
-        libc::CLOCK_PROCESS_CPUTIME_ID
+        PeakKind::F32Fma
     };
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid timespec to write; the clock id is a constant Linux knows.
-    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime failed");
-    (ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64) / threads as f64
-}
-
-/// Deterministic pseudo-random values in [-1, 1).
-fn values(len: usize, seed: u32) -> Vec<f32> {
-    let mut state = seed.wrapping_mul(0x9E37_79B9) | 1;
-    (0..len)
-        .map(|_| {
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            (state >> 8) as f32 / (1u32 << 23) as f32 - 1.0
-        })
-        .collect()
+    pool_peak(kind, 4_000_000, 3)
 }
 
 /// Register-tile throughput probes (L1-resident operands): `R` broadcast rows x `V` vectors.

@@ -75,6 +75,11 @@ pub enum DtypeChoice {
     Bf16,
 }
 
+/// A dtype name that is not one of `auto`, `f32`, `bf16`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("expected auto, f32 or bf16, found `{0}`")]
+pub struct UnknownDtype(pub String);
+
 impl DtypeChoice {
     /// The dtype to run on a CPU whose kernels take dispatch path `isa`.
     ///
@@ -91,12 +96,12 @@ impl DtypeChoice {
     }
 
     /// Parses `auto`, `f32` or `bf16` (the `--dtype` values).
-    pub fn parse(name: &str) -> Result<Self, String> {
+    pub fn parse(name: &str) -> Result<Self, UnknownDtype> {
         match name {
             "auto" => Ok(DtypeChoice::Auto),
             "f32" => Ok(DtypeChoice::F32),
             "bf16" => Ok(DtypeChoice::Bf16),
-            other => Err(format!("expected auto, f32 or bf16, found `{other}`")),
+            other => Err(UnknownDtype(other.to_owned())),
         }
     }
 

@@ -15,6 +15,8 @@
 //!   [`vae`] (VecSet encoder and triplane decoder), [`dit`] (triplane DiT), [`sampler`]
 //!   (Shortcut sampler), [`refiner`] (encoder + DiT + sampler: the refinement stage),
 //!   [`canvas`] (roll-out canvas); [`nn`] holds the layer wrappers over the kernels.
+//! - [`FlowSsc`]: the chain of those networks, written once; `flowssc infer` runs all of it,
+//!   each pipeline stage its own [`Parts`].
 
 pub mod canvas;
 pub mod coarse;
@@ -27,6 +29,7 @@ pub mod init;
 mod loaded;
 pub mod nn;
 pub mod noise;
+mod pipeline;
 pub mod refiner;
 pub mod sampler;
 pub mod vae;
@@ -38,4 +41,5 @@ pub use error::{ConfigError, TensorProblem, WeightsError};
 pub use identity::{IdentityError, MODEL_ID_LEN, ModelId, model_id_hex, model_identity};
 pub use loaded::{LoadError, LoadedModel};
 pub use noise::NoiseStream;
+pub use pipeline::{BuildError, ChainError, FlowSsc, Parts};
 pub use weights::{StoredDtype, TensorRef, WeightFile};

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use crate::config::DtypeChoice;
+use crate::config::{DtypeChoice, UnknownDtype};
 use crate::error::{ConfigError, WeightsError};
 use crate::identity::{IdentityError, ModelId, model_identity};
 use crate::{ModelConfig, WeightFile};
@@ -32,7 +32,7 @@ pub enum LoadError {
     },
     /// `model.dtype` is not one of auto, f32, bf16.
     #[error("model.dtype: {0}")]
-    Dtype(String),
+    Dtype(#[from] UnknownDtype),
     /// No weights file was named.
     #[error("model.weights is not set (the supervisor resolves it before spawning the stages)")]
     NoWeights,
@@ -57,11 +57,15 @@ impl LoadedModel {
             source,
         })?;
         if let Some(dtype) = dtype {
-            cfg.runtime.dtype = DtypeChoice::parse(dtype).map_err(LoadError::Dtype)?;
+            cfg.runtime.dtype = DtypeChoice::parse(dtype)?;
         }
-        let path = weights.ok_or(LoadError::NoWeights)?;
-        let file = WeightFile::open_validated(path, &cfg)?;
-        let id = model_identity(&cfg, path)?;
+        Self::with_config(cfg, weights.ok_or(LoadError::NoWeights)?)
+    }
+
+    /// Opens and validates `weights` against an already loaded `cfg` and computes the identity.
+    pub fn with_config(cfg: ModelConfig, weights: &Path) -> Result<Self, LoadError> {
+        let file = WeightFile::open_validated(weights, &cfg)?;
+        let id = model_identity(&cfg, weights)?;
         Ok(Self { cfg, file, id })
     }
 }

@@ -118,7 +118,7 @@ fn auto_dtype_is_bf16_only_where_the_cpu_has_native_bf16() {
     for choice in [DtypeChoice::Auto, DtypeChoice::F32, DtypeChoice::Bf16] {
         assert_eq!(DtypeChoice::parse(choice.name()), Ok(choice));
     }
-    let err = DtypeChoice::parse("f16").unwrap_err();
+    let err = DtypeChoice::parse("f16").unwrap_err().to_string();
     assert!(
         err.contains("auto, f32 or bf16") && err.contains("f16"),
         "{err}"

@@ -129,6 +129,54 @@ pub fn upsample_nearest(
     Ok(())
 }
 
+/// The dataset grid every file format uses (SemanticKITTI: 256 x 256 x 32).
+pub const DATASET_GRID: [usize; 3] = [crate::grid::NX, crate::grid::NY, crate::grid::NZ];
+
+/// Maps a dataset-grid prediction onto the model grid `grid` (a copy when they are equal, the
+/// SSCNet rule when the model is coarser) into `out` (`grid`'s voxels).
+pub fn to_model_grid(
+    labels: &crate::LabelGrid,
+    grid: [usize; 3],
+    out: &mut [u8],
+) -> Result<(), GridMapError> {
+    let d = labels.dims();
+    let dims = [d.nx, d.ny, d.nz];
+    if dims == grid && out.len() == labels.as_slice().len() {
+        out.copy_from_slice(labels.as_slice());
+        return Ok(());
+    }
+    downsample(labels.as_slice(), dims, out, grid)
+}
+
+/// Maps model-grid labels (`grid`) into the dataset-grid `out` (a copy when the grids agree,
+/// nearest upsampling when the model is coarser); no allocation.
+pub fn to_dataset_grid_into(
+    labels: &[u8],
+    grid: [usize; 3],
+    out: &mut crate::LabelGrid,
+) -> Result<(), GridMapError> {
+    let d = out.dims();
+    let out_dims = [d.nx, d.ny, d.nz];
+    if grid == out_dims {
+        if labels.len() != out.as_slice().len() {
+            return Err(GridMapError {
+                from: grid,
+                to: out_dims,
+            });
+        }
+        out.as_mut_slice().copy_from_slice(labels);
+        return Ok(());
+    }
+    upsample_nearest(labels, grid, out.as_mut_slice(), out_dims)
+}
+
+/// Model-grid labels at the dataset grid (allocating; see [`to_dataset_grid_into`]).
+pub fn to_dataset_grid(labels: &[u8], grid: [usize; 3]) -> Result<crate::LabelGrid, GridMapError> {
+    let mut out = crate::LabelGrid::empty_full();
+    to_dataset_grid_into(labels, grid, &mut out)?;
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -158,5 +206,20 @@ mod tests {
         downsample(&big, [8, 6, 8], &mut back, [2, 3, 2]).unwrap();
         assert_eq!(back, src);
         assert!(downsample(&big, [8, 6, 8], &mut back, [3, 3, 2]).is_err());
+    }
+
+    #[test]
+    fn label_grids_map_both_ways_and_wrong_lengths_are_errors() {
+        let grid = [32, 32, 8];
+        let small: Vec<u8> = (0..32 * 32 * 8).map(|v| (v % 19 + 1) as u8).collect();
+        let full = to_dataset_grid(&small, grid).unwrap();
+        let mut back = vec![0u8; small.len()];
+        to_model_grid(&full, grid, &mut back).unwrap();
+        assert_eq!(back, small);
+        let same = to_dataset_grid(full.as_slice(), DATASET_GRID).unwrap();
+        assert_eq!(same, full);
+        assert!(to_dataset_grid(&small[1..], grid).is_err());
+        assert!(to_dataset_grid(&small, DATASET_GRID).is_err());
+        assert!(to_model_grid(&full, [32, 32, 7], &mut back).is_err());
     }
 }

@@ -12,6 +12,8 @@ use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
 
+use crate::SceneError;
+
 /// The smallest width and height a camera frame may have.
 pub const MIN_IMAGE_SIDE: u32 = 32;
 
@@ -57,28 +59,29 @@ impl ExpectedSize {
 
     /// `Ok` when an image of `width x height` has this size, else why `path` is refused: the
     /// file, the size found and the size expected.
-    pub fn check(&self, path: &Path, width: u32, height: u32) -> Result<(), String> {
+    pub fn check(&self, path: &Path, width: u32, height: u32) -> Result<(), SceneError> {
         if (width, height) == (self.width, self.height) {
             return Ok(());
         }
-        Err(format!(
-            "{}: image of {width}x{height}, expected {}x{} ({})",
-            path.display(),
-            self.width,
-            self.height,
-            self.origin
+        Err(SceneError::format(
+            path,
+            "image size",
+            format!("{}x{} ({})", self.width, self.height, self.origin),
+            format!("{width}x{height}"),
         ))
     }
 }
 
 /// `Ok` when `width x height` is a plausible camera frame, else why `path` is refused.
-pub fn check_plausible(path: &Path, width: u32, height: u32) -> Result<(), String> {
+pub fn check_plausible(path: &Path, width: u32, height: u32) -> Result<(), SceneError> {
     if plausible_image_size(width, height) {
         return Ok(());
     }
-    Err(format!(
-        "{}: image of {width}x{height}, expected at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} pixels (a camera frame)",
-        path.display()
+    Err(SceneError::format(
+        path,
+        "image size",
+        format!("at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} pixels (a camera frame)"),
+        format!("{width}x{height}"),
     ))
 }
 
@@ -106,8 +109,8 @@ mod tests {
             ExpectedSize::of_sequence("08", frames.iter().map(|(f, p)| (*f, p.clone()))).unwrap();
         assert_eq!((expected.width, expected.height), (64, 40));
         assert!(expected.origin.contains("sequence 08") && expected.origin.contains("000002"));
-        assert_eq!(expected.check(&tiny, 64, 40), Ok(()));
-        let err = expected.check(&tiny, 1, 1).unwrap_err();
+        assert!(expected.check(&tiny, 64, 40).is_ok());
+        let err = expected.check(&tiny, 1, 1).unwrap_err().to_string();
         assert!(
             err.contains("000001.png") && err.contains("1x1") && err.contains("64x40"),
             "{err}"
@@ -115,9 +118,10 @@ mod tests {
         assert!(
             check_plausible(&tiny, 1, 1)
                 .unwrap_err()
+                .to_string()
                 .contains("at least 32x32")
         );
-        assert_eq!(check_plausible(&tiny, 32, 32), Ok(()));
+        assert!(check_plausible(&tiny, 32, 32).is_ok());
         assert_eq!(ExpectedSize::of_sequence("08", [("000001", tiny)]), None);
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -13,6 +13,24 @@ use crate::runtime::{StageError, Transform};
 /// Frame id of a tombstone for a frame that never reached decode (its id is unknown there).
 pub const UNKNOWN_FRAME_ID: u64 = u64::MAX;
 
+/// Most tombstones published for one gap range: the numbers just before the frame that ended
+/// the gap. Older numbers of a longer range (a real pipeline never skips that many; a rogue
+/// header might) are counted in one addition and logged, so a gap costs O(1), never one
+/// sample per missing number.
+pub const MAX_GAP_TOMBSTONES: u64 = 256;
+
+/// Splits a gap `range` into the count of its numbers that are only counted and the numbers
+/// that get a tombstone each (the last [`MAX_GAP_TOMBSTONES`]).
+pub fn bounded_gap(range: std::ops::Range<u64>) -> (u64, std::ops::Range<u64>) {
+    let first_published = range
+        .start
+        .max(range.end.saturating_sub(MAX_GAP_TOMBSTONES));
+    (
+        first_published.saturating_sub(range.start),
+        first_published..range.end,
+    )
+}
+
 impl<C: StageCompute> Transform<'_, C> {
     /// A restarted coarse or refine (live mode): marks its first frame at or after its resume
     /// point with the start of the range the restart vanished, in `ack_floor` (which is the
@@ -43,7 +61,12 @@ impl<C: StageCompute> Transform<'_, C> {
             (gap.overload, DropReason::Overload),
             (gap.restart, DropReason::Restart),
         ] {
-            for sequence in range {
+            let (counted_only, published) = bounded_gap(range.clone());
+            if counted_only > 0 {
+                tracing::warn!(%reason, from = range.start, to = published.start, "{counted_only} skipped sequence numbers counted without tombstones");
+                self.health.count_dropped(reason, counted_only);
+            }
+            for sequence in published {
                 self.publish_vanished(header, sequence, reason)?;
             }
         }
@@ -83,5 +106,21 @@ impl<C: StageCompute> Transform<'_, C> {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_huge_gap_costs_a_bounded_number_of_tombstones_and_every_number_is_counted() {
+        let (counted, published) = bounded_gap(10..20);
+        assert_eq!((counted, published), (0, 10..20));
+        let (counted, published) = bounded_gap(0..1 << 62);
+        assert_eq!(published.end - published.start, MAX_GAP_TOMBSTONES);
+        assert_eq!(published.end, 1 << 62);
+        assert_eq!(counted + (published.end - published.start), 1 << 62);
+        assert_eq!(bounded_gap(5..5), (0, 5..5));
     }
 }

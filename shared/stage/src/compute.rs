@@ -2,30 +2,45 @@
 
 use flowssc_wire::{DropReason, FrameHeader, Hop};
 
+/// The cause of a [`ComputeError`] or [`SetupError`]: the typed error of the operation that
+/// failed (a network's `ChainError`, a file reader's `SceneError`, ...), kept as the error's
+/// `source()` so callers can downcast it and logs print the whole chain.
+pub type Cause = Box<dyn std::error::Error + Send + Sync + 'static>;
+
 /// A frame a stage could not process: the frame is dropped, counted under `reason` and travels
 /// on as a tombstone; the stage goes on.
-#[derive(Debug, thiserror::Error)]
-#[error("frame {frame_id} ({reason}): {message}")]
+#[derive(Debug)]
 pub struct ComputeError {
     /// Frame id of the input.
     pub frame_id: u64,
+    /// Scene (sequence) of the input, where the frame had a header.
+    pub scene: Option<u32>,
     /// Why the frame is dropped (the tombstone's and the counters' reason).
     pub reason: DropReason,
-    /// What went wrong (expected versus found).
-    pub message: String,
+    /// What went wrong (expected versus found), typed.
+    pub cause: Cause,
     /// The stage's output cannot be written at all (a full or read-only file system): in
     /// dataset mode the run stops instead of dropping every later frame the same way.
     pub stops_run: bool,
 }
 
 impl ComputeError {
-    /// A failure of frame `frame_id` for `reason`.
-    pub fn new(frame_id: u64, reason: DropReason, message: impl Into<String>) -> Self {
+    /// A failure of frame `frame_id` (before it has a header: a source read) for `reason`.
+    pub fn new(frame_id: u64, reason: DropReason, cause: impl Into<Cause>) -> Self {
         Self {
             frame_id,
+            scene: None,
             reason,
-            message: message.into(),
+            cause: cause.into(),
             stops_run: false,
+        }
+    }
+
+    /// A failure of the frame `header` describes, for `reason`.
+    pub fn of_frame(header: &FrameHeader, reason: DropReason, cause: impl Into<Cause>) -> Self {
+        Self {
+            scene: Some(header.scene),
+            ..Self::new(header.frame_id, reason, cause)
         }
     }
 
@@ -36,6 +51,25 @@ impl ComputeError {
     }
 }
 
+impl std::fmt::Display for ComputeError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if let Some(scene) = self.scene {
+            write!(f, "scene {scene} ")?;
+        }
+        write!(
+            f,
+            "frame {} ({}): {}",
+            self.frame_id, self.reason, self.cause
+        )
+    }
+}
+
+impl std::error::Error for ComputeError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        Some(self.cause.as_ref())
+    }
+}
+
 /// One transform stage: reads the input sample in place and writes its output straight into
 /// the loaned output sample (zero-copy: the output slice IS the shared-memory payload).
 pub trait StageCompute {
@@ -43,6 +77,13 @@ pub trait StageCompute {
     type In: Hop;
     /// Output hop.
     type Out: Hop;
+
+    /// The model id every input frame must carry; a frame of another model is refused as
+    /// `foreign-model` before [`StageCompute::compute`] sees it. `None` (the default): any,
+    /// as for camera images. Refine and decode return their own model's.
+    fn input_model_id(&self) -> Option<[u8; flowssc_wire::MODEL_ID_LEN]> {
+        None
+    }
 
     /// Output elements for this input (at most the output hop's `max-len`).
     fn output_len(&self, input: &FrameHeader) -> Result<usize, ComputeError>;
@@ -97,25 +138,26 @@ pub trait FrameSource {
 pub trait StandbySink: Send {
     /// A frame the standby publishes: `labels` is its DEGRADED grid as it goes out, empty for a
     /// DROPPED tombstone (`header` says which). An error is logged; the frame still goes out.
-    fn publishing(&mut self, header: &FrameHeader, labels: &[u8]) -> Result<(), String>;
+    fn publishing(&mut self, header: &FrameHeader, labels: &[u8]) -> Result<(), Cause>;
 }
 
 /// A stage compute that could not be built (bad model config, weights, data root).
 #[derive(Debug, thiserror::Error)]
-#[error("stage {stage}: {message}")]
+#[error("stage {stage}: {cause}")]
 pub struct SetupError {
     /// The stage.
     pub stage: flowssc_wire::Stage,
-    /// What went wrong (the file, field, expected and found value where known).
-    pub message: String,
+    /// What went wrong (the file, field, expected and found value where known), typed.
+    #[source]
+    pub cause: Cause,
 }
 
 impl SetupError {
-    /// The failure of `stage` to start, described by `error`.
-    pub fn new(stage: flowssc_wire::Stage, error: impl std::fmt::Display) -> Self {
+    /// The failure of `stage` to start, caused by `cause`.
+    pub fn new(stage: flowssc_wire::Stage, cause: impl Into<Cause>) -> Self {
         Self {
             stage,
-            message: error.to_string(),
+            cause: cause.into(),
         }
     }
 }

@@ -7,12 +7,14 @@
 //! * [`run_transform`] (`runtime.rs`) runs a [`StageCompute`] and [`run_ingest`] (`ingest.rs`) a
 //!   [`FrameSource`] as one process each, blocking on iceoryx2 events: credits, order, health
 //!   ([`HealthReporter`]), accounting, the output claim ([`OutputClaim`]) and the live-mode
-//!   DEGRADED fallback ([`Fallback`], `degrade.rs`).
+//!   DEGRADED fallback ([`Fallback`], `degrade.rs`). Every received header passes
+//!   [`Admission`] (`admit.rs`) before its payload is touched.
 //! * Process set-up: [`apply_stage_resources`], [`exit_with_parent`].
 //! * The TEST ONLY stand-ins (`compute = "test-transform"`, `source.kind = "test-pattern"`)
 //!   live in `flowssc-testkit`; without the `test-kit` feature a config naming them is refused.
 
 mod account;
+mod admit;
 mod claim;
 mod compute;
 mod config;
@@ -23,9 +25,10 @@ mod order;
 mod process;
 mod runtime;
 
-pub use account::UNKNOWN_FRAME_ID;
+pub use account::{MAX_GAP_TOMBSTONES, UNKNOWN_FRAME_ID, bounded_gap};
+pub use admit::{Admission, HeaderFault};
 pub use claim::{ClaimError, OutputClaim, claim_path};
-pub use compute::{ComputeError, FrameSource, SetupError, StageCompute, StandbySink};
+pub use compute::{Cause, ComputeError, FrameSource, SetupError, StageCompute, StandbySink};
 pub use config::{
     ComputeKind, ConfigError, FlowConfig, Mode, ModelSection, PipelineConfig, SourceConfig,
     SourceKind, StageConfig, StagesConfig, SupervisorConfig, default_config_text,

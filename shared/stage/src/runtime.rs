@@ -11,6 +11,7 @@ use flowssc_wire::{
     open_progress, open_tensor_service,
 };
 
+use crate::admit::{Admission, HeaderFault};
 use crate::claim::OutputClaim;
 use crate::compute::{ComputeError, StageCompute};
 use crate::config::{Mode, PipelineConfig};
@@ -54,12 +55,13 @@ pub enum StageError {
     /// Dataset mode: the output file system refuses writes (full, read-only), so every later
     /// frame would be dropped the same way; the stage exits with [`STAGE_EXIT_OUTPUT_REFUSED`]
     /// and the supervisor stops the run.
-    #[error("stage {stage}: the output file system refuses writes: {message}")]
+    #[error("stage {stage}: the output file system refuses writes: {cause}")]
     OutputRefused {
         /// The stage.
         stage: Stage,
         /// The failed write, naming the file and the cause.
-        message: String,
+        #[source]
+        cause: crate::Cause,
     },
 }
 
@@ -93,6 +95,8 @@ pub(crate) struct Transform<'a, C: StageCompute> {
     /// Live mode at the last stage: publish increasing sequence numbers only, count the gaps.
     pub(crate) live_out: bool,
     pub(crate) checksum: bool,
+    /// What the input hop accepts (checked before the payload is touched).
+    pub(crate) admission: Admission,
     pub(crate) gate: OrderGate,
     pub(crate) gaps: GapCounter,
     /// Last sequence number published (live mode at the last stage).
@@ -124,6 +128,21 @@ impl<C: StageCompute> Transform<'_, C> {
             return Ok(false);
         };
         let input = *sample.user_header();
+        let refused = self
+            .admission
+            .check(
+                &input,
+                bytemuck::cast_slice(sample.payload()),
+                sample.payload().len(),
+            )
+            .err();
+        if let Some(HeaderFault::Sequence(_)) = refused {
+            // No tombstone: its sequence number would poison every gap count downstream.
+            drop(sample);
+            tracing::warn!(stage = %self.stage, seq = input.sequence, "frame refused: {}", HeaderFault::Sequence(input.sequence));
+            self.health.dropped(DropReason::BadHeader)?;
+            return Ok(true);
+        }
         // Frames refine lost before this one go out DEGRADED first, keeping the order (this
         // one too, when its own deadline has passed). `degrade_due` also catches up with what
         // the supervisor's standby published.
@@ -175,6 +194,18 @@ impl<C: StageCompute> Transform<'_, C> {
         header.dtype = <C::Out as Hop>::DTYPE as u32;
         self.mark_restart(&mut header);
         self.account_gap(&header)?;
+        if let Some(fault) = refused {
+            drop(sample);
+            let reason = fault.reason();
+            tracing::warn!(stage = %self.stage, seq = input.sequence, %reason, "frame refused: {fault}");
+            header.mark_dropped(reason);
+            let sent = self.send_tombstone(&mut header)?;
+            self.health.dropped(reason)?;
+            if sent {
+                self.finish(&header)?;
+            }
+            return Ok(true);
+        }
         if input.is_dropped() {
             // Dropped upstream: forward the tombstone without computing.
             drop(sample);
@@ -186,9 +217,10 @@ impl<C: StageCompute> Transform<'_, C> {
             return Ok(true);
         }
         let computed = self.compute.output_len(&input).and_then(|len| {
-            let mut out = self.publisher.loan(len).map_err(|e| {
-                ComputeError::new(input.frame_id, DropReason::Transport, e.to_string())
-            })?;
+            let mut out = self
+                .publisher
+                .loan(len)
+                .map_err(|e| ComputeError::of_frame(&input, DropReason::Transport, e))?;
             self.compute
                 .compute(&input, sample.payload(), &mut header, out.payload_mut())?;
             Ok(out)
@@ -243,7 +275,7 @@ impl<C: StageCompute> Transform<'_, C> {
             DropReason::None => DropReason::Write,
             other => other,
         };
-        tracing::warn!(stage = %self.stage, seq = header.sequence, %reason, "frame dropped: {}", err.message);
+        tracing::warn!(stage = %self.stage, seq = header.sequence, %reason, "frame dropped: {}", err.cause);
         header.mark_dropped(reason);
         let sent = self.send_tombstone(&mut header)?;
         self.health.dropped(reason)?;
@@ -253,7 +285,7 @@ impl<C: StageCompute> Transform<'_, C> {
         if err.stops_run && self.ordered {
             return Err(StageError::OutputRefused {
                 stage: self.stage,
-                message: err.message,
+                cause: err.cause,
             });
         }
         Ok(true)
@@ -352,6 +384,12 @@ pub fn run_transform<C: StageCompute>(
     let live_resume = (config.mode == Mode::Live)
         .then(crate::ingest::resume_hint)
         .flatten();
+    let admission = Admission {
+        dtype: <C::In as Hop>::DTYPE,
+        max_len: <C::In as Hop>::qos(transport).max_len,
+        model_id: compute.input_model_id(),
+        checksum_required: config.flow.checksum,
+    };
     let mut transform = Transform {
         stage,
         compute,
@@ -362,6 +400,7 @@ pub fn run_transform<C: StageCompute>(
         ordered: last && config.mode == Mode::Dataset,
         live_out: last && config.mode == Mode::Live,
         checksum: config.flow.checksum,
+        admission,
         gate: OrderGate::default(),
         // A restarted stage in live mode continues after its predecessor's last frame.
         gaps: live_resume

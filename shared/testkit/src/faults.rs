@@ -258,6 +258,10 @@ impl<C: StageCompute> StageCompute for Faulty<C> {
     type In = C::In;
     type Out = C::Out;
 
+    fn input_model_id(&self) -> Option<[u8; flowssc_wire::MODEL_ID_LEN]> {
+        self.inner.input_model_id()
+    }
+
     fn output_len(&self, input: &FrameHeader) -> Result<usize, ComputeError> {
         self.faults.maybe_hold(input.sequence, HoldPoint::Received);
         self.inner.output_len(input)

@@ -13,7 +13,8 @@ pub mod transform;
 
 pub use faults::{FaultsError, TEST_FAULTS_ENV, TestFaults};
 pub use transform::{
-    HashTransform, TestPatternSource, expected_coarse, expected_output, transform_into,
+    HashTransform, TEST_MODEL_ID, TestPatternSource, expected_coarse, expected_output,
+    transform_into,
 };
 
 use flowssc_stage::{PipelineConfig, StageError, StageExit, run_ingest, run_transform};

@@ -5,7 +5,7 @@
 
 use core::marker::PhantomData;
 
-use flowssc_wire::{DropReason, FrameHeader, Hop, Stage, fnv1a64, now_ns};
+use flowssc_wire::{FrameHeader, Hop, Stage, fnv1a64, now_ns};
 
 use flowssc_stage::{ComputeError, FrameSource, StageCompute};
 
@@ -110,6 +110,10 @@ impl FrameSource for TestPatternSource {
     }
 }
 
+/// The model id the test transform stamps on its outputs and, after coarse, requires on its
+/// inputs (so the runtime's model-id check holds for test pipelines too).
+pub const TEST_MODEL_ID: [u8; flowssc_wire::MODEL_ID_LEN] = *b"flowssc-test-transform-model-id!";
+
 /// The test transform as a stage: output of the output hop's full `max-len`, rank 1.
 pub struct HashTransform<In: Hop, Out: Hop> {
     stage: Stage,
@@ -135,37 +139,26 @@ where
     type In = In;
     type Out = Out;
 
+    fn input_model_id(&self) -> Option<[u8; flowssc_wire::MODEL_ID_LEN]> {
+        (self.stage != Stage::Coarse).then_some(TEST_MODEL_ID)
+    }
+
     fn output_len(&self, _input: &FrameHeader) -> Result<usize, ComputeError> {
         Ok(self.out_len)
     }
 
     fn compute(
         &mut self,
-        in_header: &FrameHeader,
+        _in_header: &FrameHeader,
         input: &[In::Elem],
         out_header: &mut FrameHeader,
         output: &mut [Out::Elem],
     ) -> Result<(), ComputeError> {
-        if in_header.element_count() != input.len() as u64 {
-            return Err(ComputeError::new(
-                in_header.frame_id,
-                DropReason::Compute,
-                format!(
-                    "header shape {:?} does not match the {} payload elements",
-                    in_header.dims(),
-                    input.len()
-                ),
-            ));
-        }
-        if in_header.verify_checksum(bytemuck::cast_slice(input)) == Some(false) {
-            return Err(ComputeError::new(
-                in_header.frame_id,
-                DropReason::Compute,
-                "payload checksum mismatch",
-            ));
-        }
+        // The runtime's admission (`shared/stage/src/admit.rs`) checked the header's shape,
+        // payload length and checksum before this call.
         transform_into(self.stage, bytemuck::cast_slice(input), output);
         out_header.set_shape(&[output.len()]);
+        out_header.model_id = TEST_MODEL_ID;
         Ok(())
     }
 }

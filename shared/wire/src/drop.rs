@@ -4,7 +4,7 @@
 
 /// Number of [`DropReason`] codes, [`DropReason::None`] included: the length of the per-reason
 /// counter arrays.
-pub const DROP_REASONS: usize = 11;
+pub const DROP_REASONS: usize = 13;
 
 /// Why a frame did not produce a (possibly degraded) grid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
@@ -35,6 +35,12 @@ pub enum DropReason {
     /// The frame's output file (`.label`, manifest row) could not be written: a full or
     /// read-only disk. The frame is not counted as out.
     Write = 10,
+    /// The received header cannot be trusted: wrong version or dtype, a shape beyond the
+    /// hop's bounds, a payload of another length than the shape, a bad or missing checksum,
+    /// or a sequence number beyond [`MAX_SEQUENCE`](crate::MAX_SEQUENCE).
+    BadHeader = 11,
+    /// The frame was computed by another model (its `model_id` is not the stage's own).
+    ForeignModel = 12,
 }
 
 impl DropReason {
@@ -51,6 +57,8 @@ impl DropReason {
         Self::Transport,
         Self::Restart,
         Self::Write,
+        Self::BadHeader,
+        Self::ForeignModel,
     ];
 
     /// The wire code (index into per-reason counters).
@@ -77,6 +85,8 @@ impl DropReason {
             Self::Transport => "transport",
             Self::Restart => "restart",
             Self::Write => "write",
+            Self::BadHeader => "bad-header",
+            Self::ForeignModel => "foreign-model",
         }
     }
 

@@ -12,6 +12,9 @@ pub const HEADER_VERSION: u32 = 1;
 pub const MAX_RANK: usize = 6;
 /// Bytes of the model/weights identity (e.g. a truncated SHA-256 of the weights file).
 pub const MODEL_ID_LEN: usize = 32;
+/// Largest sequence number a stage accepts (2^53: at 1 kHz, 285,000 years of frames); a
+/// header beyond it is refused, so no gap arithmetic near `u64::MAX` can wrap.
+pub const MAX_SEQUENCE: u64 = 1 << 53;
 
 /// Element type of a payload, as a stable code on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -140,9 +143,21 @@ impl FrameHeader {
         &self.shape[..(self.rank as usize).min(MAX_RANK)]
     }
 
-    /// Number of elements the shape describes (1 for rank 0).
+    /// Number of elements the shape describes (1 for rank 0), saturating at `u64::MAX` for a
+    /// shape no payload can have (see [`FrameHeader::checked_element_count`]).
     pub fn element_count(&self) -> u64 {
-        self.dims().iter().map(|&d| u64::from(d)).product()
+        self.checked_element_count().unwrap_or(u64::MAX)
+    }
+
+    /// Number of elements the shape describes, `None` when the rank exceeds [`MAX_RANK`] or
+    /// the product overflows (a header no stage may trust).
+    pub fn checked_element_count(&self) -> Option<u64> {
+        if self.rank as usize > MAX_RANK {
+            return None;
+        }
+        self.dims()
+            .iter()
+            .try_fold(1u64, |n, &d| n.checked_mul(u64::from(d)))
     }
 
     /// Whether a flag bit from [`flags`] is set.
@@ -232,6 +247,19 @@ mod tests {
         assert!(!h.set_shape(&[usize::MAX]));
         assert!(h.set_shape(&[]));
         assert_eq!(h.element_count(), 1);
+    }
+
+    #[test]
+    fn element_counts_of_hostile_shapes_are_refused_not_wrapped() {
+        let mut h = FrameHeader::default();
+        assert!(h.set_shape(&[256, 256, 32]));
+        assert_eq!(h.checked_element_count(), Some(256 * 256 * 32));
+        h.rank = MAX_RANK as u32;
+        h.shape = [u32::MAX; MAX_RANK];
+        assert_eq!(h.checked_element_count(), None);
+        assert_eq!(h.element_count(), u64::MAX);
+        h.rank = 7;
+        assert_eq!(h.checked_element_count(), None);
     }
 
     #[test]

@@ -27,7 +27,7 @@ pub use checksum::fnv1a64;
 pub use control::{FrameDone, Heartbeat, StageState, control_event};
 pub use drop::{DROP_REASONS, DropReason, reason_counts_text};
 pub use error::WireError;
-pub use header::{DType, FrameHeader, HEADER_VERSION, MAX_RANK, MODEL_ID_LEN, flags};
+pub use header::{DType, FrameHeader, HEADER_VERSION, MAX_RANK, MAX_SEQUENCE, MODEL_ID_LEN, flags};
 pub use hop::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop, footprints, service_name};
 pub use message::{
     CONTROL, HEALTH, MessageReceiver, MessageSender, MessageService, PROGRESS, open_control,

@@ -95,8 +95,7 @@ impl FrameJob<'_> {
                 let path = self.data.image_path(seq, frame);
                 let image =
                     read_png(&path).map_err(|e| FrameFailure::new(DropReason::SourceRead, e))?;
-                let shape =
-                    |e: String| FrameFailure::new(DropReason::ImageShape, anyhow::anyhow!(e));
+                let shape = |e: SceneError| FrameFailure::new(DropReason::ImageShape, e);
                 if let Some(size) = size {
                     size.check(&path, image.width, image.height)
                         .map_err(shape)?;

@@ -121,7 +121,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     let mut model = flowssc_model::ModelConfig::load(&config.model.config)
         .with_context(|| format!("model.config: loading `{}`", config.model.config))?;
     if let Some(dtype) = &config.model.dtype {
-        model.runtime.dtype = DtypeChoice::parse(dtype).map_err(anyhow::Error::msg)?;
+        model.runtime.dtype = DtypeChoice::parse(dtype)?;
     }
     println!(
         "model {}: runtime dtype {}",

@@ -19,15 +19,9 @@ use crate::attention::{Attention, Element, KeyMask, Precision, Tokens, TokensMut
 
 /// Deterministic pseudo-random values in [-amplitude, amplitude).
 fn values(len: usize, seed: u32, amplitude: f32) -> Vec<f32> {
-    let mut state = seed.wrapping_mul(0x9E37_79B9) | 1;
-    (0..len)
-        .map(|_| {
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            ((state >> 8) as f32 / (1u32 << 23) as f32 - 1.0) * amplitude
-        })
-        .collect()
+    let mut v = super::probe::values(len, seed);
+    v.iter_mut().for_each(|x| *x *= amplitude);
+    v
 }
 
 /// Inputs and buffers of one case, made on the harness's warm-up call.

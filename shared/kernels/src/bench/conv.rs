@@ -3,6 +3,7 @@
 //! the image backbone, the fused argmax head over the 256 x 256 x 32 output grid, and the edge
 //! coarse predictor's transposed head (64 x 64 x 8 voxels, 32 channels, x4 to 20 classes).
 
+use super::probe::values;
 use super::{Case, PeakKind};
 use crate::Isa;
 use crate::conv::{
@@ -14,19 +15,6 @@ use crate::conv::{
 const GRID: [usize; 3] = [128, 128, 16];
 /// Voxels of the output grid (256 x 256 x 32) the head labels.
 const HEAD_VOXELS: usize = 256 * 256 * 32;
-
-/// Deterministic pseudo-random values in [-1, 1).
-fn values(len: usize, seed: u32) -> Vec<f32> {
-    let mut state = seed.wrapping_mul(0x9E37_79B9) | 1;
-    (0..len)
-        .map(|_| {
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            (state >> 8) as f32 / (1u32 << 23) as f32 - 1.0
-        })
-        .collect()
-}
 
 fn label(dtype: WeightDtype) -> &'static str {
     match dtype {

@@ -1,6 +1,7 @@
 //! Benchmark cases of the gemm kernels, with faer's f32 matmul at the same shapes
 //! (kernel `"gemm-faer"`) for a side-by-side comparison.
 
+use super::probe::values;
 use super::{Case, PeakKind};
 use crate::Isa;
 use crate::gemm::{Epilogue, PackedWeights, WeightDtype, gemm};
@@ -18,19 +19,6 @@ const MODEL_SHAPES: [(usize, usize, usize); 4] = [
     (1296, 1024, 256),
     (20480, 256, 256),
 ];
-
-/// Deterministic pseudo-random values in [-1, 1).
-fn values(len: usize, seed: u32) -> Vec<f32> {
-    let mut state = seed.wrapping_mul(0x9E37_79B9) | 1;
-    (0..len)
-        .map(|_| {
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            (state >> 8) as f32 / (1u32 << 23) as f32 - 1.0
-        })
-        .collect()
-}
 
 fn shape(m: usize, k: usize, n: usize) -> String {
     format!("M={m} K={k} N={n}")

@@ -11,6 +11,7 @@ pub mod gemm;
 pub mod harness;
 pub mod ops;
 pub mod peaks;
+pub mod probe;
 pub mod report;
 
 /// Which measured peak a case is compared against.

@@ -83,7 +83,17 @@ pub fn measure(pool: &ThreadPool, config: &PeakConfig) -> Peaks {
 }
 
 /// A register-only loop: runs `iters` iterations and returns the FLOPs it did.
-type ComputeLoop = fn(u64) -> f64;
+pub(crate) type ComputeLoop = fn(u64) -> f64;
+
+/// The register-only loop of `kind` on this CPU (`None` for bandwidth, or `vdpbf16ps` where
+/// the CPU lacks it).
+pub(crate) fn compute_loop(kind: PeakKind) -> Option<ComputeLoop> {
+    match kind {
+        PeakKind::F32Fma => Some(fma_loop),
+        PeakKind::Bf16Dot => bf16_supported().then_some(dpbf16_loop as ComputeLoop),
+        PeakKind::Bandwidth => None,
+    }
+}
 
 /// Best GFLOP/s of `body` over the repetitions, with iterations calibrated to `compute_time`.
 fn compute_peak(pool: &ThreadPool, config: &PeakConfig, body: ComputeLoop) -> f64 {

@@ -130,10 +130,11 @@ impl CoarsePredictor {
         tr: &[[f64; 4]; 3],
         labels: &mut [u8],
     ) -> Result<(), ForwardError> {
-        if rgb.len() != width * height * 3 {
+        let bytes = width.checked_mul(height).and_then(|n| n.checked_mul(3));
+        if bytes != Some(rgb.len()) {
             return Err(ForwardError::Input {
                 what: "image",
-                expected: format!("{width}x{height}x3 = {} bytes", width * height * 3),
+                expected: format!("{width}x{height}x3 bytes"),
                 found: format!("{} bytes", rgb.len()),
             });
         }
