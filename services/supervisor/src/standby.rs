@@ -145,7 +145,10 @@ impl<'a> Standby<'a> {
         if let Some(last) = claimed {
             self.held.release_through(last);
         }
-        while let Some(sample) = self.held.next_due(Some(u64::MAX), 0) {
+        while let Some(sample) = self
+            .held
+            .next_due(Some(u64::MAX), std::time::Instant::now())
+        {
             self.publish_claimed(&sample, decode_silent_for)?;
         }
         ports.coarse.clear_events()?;

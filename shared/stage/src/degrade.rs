@@ -7,7 +7,7 @@
 //! DEGRADED: a consumer always gets a grid.
 
 use std::collections::VecDeque;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use flowssc_wire::{
     CoarseHop, DropReason, FrameHeader, Hop, TensorSample, TensorSubscriber, WireError, flags,
@@ -36,10 +36,14 @@ impl DecodeClaim {
     }
 }
 
-/// The held coarse samples of the frames decode has not published yet.
+/// The held coarse samples of the frames decode has not published yet. Each frame's deadline
+/// is its capture time (wall clock, from the header) + `flow.frame-deadline`, turned once, at
+/// receipt, into an instant of this process's monotonic clock: a wall-clock step while a frame
+/// is held changes nothing about when it goes out DEGRADED.
 pub struct Fallback<'a> {
     subscriber: &'a TensorSubscriber<CoarseHop>,
-    held: VecDeque<TensorSample<CoarseHop>>,
+    /// Held samples with the monotonic instant each is due.
+    held: VecDeque<(TensorSample<CoarseHop>, Instant)>,
     capacity: usize,
     deadline_ns: u64,
     /// Sequence numbers recently published DEGRADED, oldest first.
@@ -70,14 +74,30 @@ impl<'a> Fallback<'a> {
     /// once; beyond the capacity the oldest is released (that frame loses its fallback, not its
     /// refined result).
     pub fn take_in(&mut self, published: Option<u64>) -> Result<(), WireError> {
+        self.take_in_at(published, now_ns(), Instant::now())
+    }
+
+    /// [`Fallback::take_in`] with the clocks read at receipt given: `wall_ns` (as the
+    /// header's capture time) and `mono` (what [`Fallback::next_due`] compares against).
+    pub fn take_in_at(
+        &mut self,
+        published: Option<u64>,
+        wall_ns: u64,
+        mono: Instant,
+    ) -> Result<(), WireError> {
         self.subscriber.clear_events()?;
         while let Some(sample) = self.subscriber.receive()? {
             if published.is_some_and(|p| sample.user_header().sequence <= p) {
                 continue;
             }
-            self.held.push_back(sample);
+            let due_wall = sample
+                .user_header()
+                .capture_ns
+                .saturating_add(self.deadline_ns);
+            let due = mono + Duration::from_nanos(due_wall.saturating_sub(wall_ns));
+            self.held.push_back((sample, due));
             if self.held.len() > self.capacity
-                && let Some(old) = self.held.pop_front()
+                && let Some((old, _)) = self.held.pop_front()
             {
                 tracing::debug!(
                     seq = old.user_header().sequence,
@@ -89,17 +109,16 @@ impl<'a> Fallback<'a> {
     }
 
     /// The oldest held sample if it must go out now: a newer frame `overtaken_by` was
-    /// published, or its deadline passed at `now_ns`.
+    /// published, or its deadline passed at the monotonic instant `now`.
     pub fn next_due(
         &mut self,
         overtaken_by: Option<u64>,
-        now_ns: u64,
+        now: Instant,
     ) -> Option<TensorSample<CoarseHop>> {
-        let header = self.held.front()?.user_header();
-        let overtaken = overtaken_by.is_some_and(|s| header.sequence < s);
-        let late = header.capture_ns.saturating_add(self.deadline_ns) <= now_ns;
-        if overtaken || late {
-            self.held.pop_front()
+        let (sample, due) = self.held.front()?;
+        let overtaken = overtaken_by.is_some_and(|s| sample.user_header().sequence < s);
+        if overtaken || *due <= now {
+            self.held.pop_front().map(|(sample, _)| sample)
         } else {
             None
         }
@@ -123,7 +142,7 @@ impl<'a> Fallback<'a> {
         while self
             .held
             .front()
-            .is_some_and(|s| s.user_header().sequence <= sequence)
+            .is_some_and(|(s, _)| s.user_header().sequence <= sequence)
         {
             self.held.pop_front();
         }
@@ -139,7 +158,7 @@ impl<C: StageCompute> Transform<'_, C> {
             return Ok(());
         };
         fallback.take_in(self.live_last)?;
-        let now = now_ns();
+        let now = Instant::now();
         while let Some(coarse) = self
             .fallback
             .as_mut()
@@ -348,21 +367,31 @@ mod tests {
             for seq in 0..6 {
                 send(&publisher, seq, 1000 + 10 * seq);
             }
-            fallback.take_in(Some(1)).unwrap();
-            assert_eq!(seq(fallback.next_due(None, 1135)), None, "4 is due at 1140");
-            assert_eq!(seq(fallback.next_due(Some(5), 0)), Some(4), "overtaken");
-            assert_eq!(seq(fallback.next_due(Some(5), 0)), None);
-            assert_eq!(seq(fallback.next_due(None, 1150)), Some(5));
+            // Received at wall time 1000, monotonic instant `base`: frame s is due at
+            // base + 100 + 10 s ns.
+            let base = Instant::now();
+            let at = |ns: u64| base + Duration::from_nanos(ns);
+            fallback.take_in_at(Some(1), 1000, base).unwrap();
+            assert_eq!(
+                seq(fallback.next_due(None, at(135))),
+                None,
+                "4 is due at 140"
+            );
+            assert_eq!(seq(fallback.next_due(Some(5), base)), Some(4), "overtaken");
+            assert_eq!(seq(fallback.next_due(Some(5), base)), None);
+            assert_eq!(seq(fallback.next_due(None, at(150))), Some(5));
             send(&publisher, 6, 1060);
             send(&publisher, 7, 1070);
-            fallback.take_in(None).unwrap();
+            fallback.take_in_at(None, 1000, base).unwrap();
             fallback.release_through(6);
-            assert_eq!(seq(fallback.next_due(None, u64::MAX)), Some(7));
-            assert_eq!(seq(fallback.next_due(None, u64::MAX)), None);
-            // The held sample is the coarse payload itself.
-            send(&publisher, 8, 0);
-            fallback.take_in(Some(7)).unwrap();
-            let eight = fallback.next_due(None, 100).unwrap();
+            assert_eq!(seq(fallback.next_due(None, at(1 << 40))), Some(7));
+            assert_eq!(seq(fallback.next_due(None, at(1 << 40))), None);
+            // The held sample is the coarse payload itself; once received, only the monotonic
+            // instant decides (no later wall-clock reading is consulted).
+            send(&publisher, 8, 1000);
+            fallback.take_in_at(Some(7), 1000, base).unwrap();
+            assert_eq!(seq(fallback.next_due(None, at(99))), None);
+            let eight = fallback.next_due(None, at(100)).unwrap();
             assert_eq!(eight.payload(), &[8; 4]);
         }
         release_namespace(&transport).unwrap();
