@@ -3,26 +3,15 @@
 //! reason), the three layouts deliver the same labels for the same frames, and nothing is left
 //! in /dev/shm. No timing is asserted.
 
-use std::collections::BTreeMap;
-use std::process::Command;
+mod cli_support;
 
+use std::collections::BTreeMap;
+
+use cli_support::{DEMO, ROOT, demo_sequence, flowssc_command, scratch, shm_files};
 use flowssc_scene::image_io::{RgbImage, write_png};
 use serde_json::Value;
 
-const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const FRAMES: u64 = 6;
-
-fn shm_files(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|dir| {
-            dir.filter_map(Result::ok)
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(prefix))
-                .collect()
-        })
-        .unwrap_or_default()
-}
 
 fn percentiles(v: &Value, what: &str) {
     for key in ["p50", "p90", "p99", "max"] {
@@ -66,12 +55,11 @@ fn bench(data: &str, tag: &str, warmup: u64) -> Value {
 fn bench_with(data: &str, tag: &str, warmup: u64, extra: &[&str]) -> Value {
     let prefix = format!("fbp{}{tag}_", std::process::id());
     let frames = FRAMES.to_string();
-    let out = Command::new(BIN)
+    let out = flowssc_command()
         .args(["bench", "pipeline", "--model", "tiny", "--json"])
         .args(["--frames", &frames, "--prefix", &prefix, "--data", data])
         .args(["--warmup", &warmup.to_string()])
         .args(extra)
-        .current_dir(ROOT)
         .env("FLOWSSC_LOG", "warn")
         .output()
         .expect("spawning flowssc");
@@ -213,21 +201,10 @@ fn bench_pipeline_json_is_complete_and_consistent() {
 #[test]
 fn an_unreadable_frame_is_dropped_with_its_reason_in_every_layout() {
     // The demo's three frames with the second one truncated: the loop of 6 holds it twice.
-    let root = std::env::temp_dir().join(format!("flowssc-bp-bad-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
-    let seq = root.join("sequences/08");
-    std::fs::create_dir_all(seq.join("image_2")).unwrap();
-    let demo = format!("{ROOT}/data/demo/sequences/08");
-    std::fs::copy(format!("{demo}/calib.txt"), seq.join("calib.txt")).unwrap();
-    for frame in ["000000", "000001", "000002"] {
-        let png = std::fs::read(format!("{demo}/image_2/{frame}.png")).unwrap();
-        let keep = if frame == "000001" {
-            png.len() / 3
-        } else {
-            png.len()
-        };
-        std::fs::write(seq.join(format!("image_2/{frame}.png")), &png[..keep]).unwrap();
-    }
+    let root = scratch("bp", "bad");
+    let images = demo_sequence(&root, "08", &[("000000", "000000"), ("000002", "000002")]);
+    let png = std::fs::read(format!("{ROOT}/{DEMO}/image_2/000001.png")).unwrap();
+    std::fs::write(images.join("000001.png"), &png[..png.len() / 3]).unwrap();
     let report = bench(root.to_str().unwrap(), "bad", 0);
     let outputs = check(&report);
     for (l, (name, sums)) in report["layouts"].as_array().unwrap().iter().zip(&outputs) {
@@ -254,17 +231,9 @@ fn every_layout_applies_the_exact_image_shape_rule() {
     // Frame 0 is a small image, frames 1 and 2 the demo's (1226 x 370). By the per-sequence rule
     // frame 0 would set the size and 1, 2 be refused; with `source.exact-image-shape` and the
     // demo size configured, every layout refuses frame 0 (twice in the loop of 6) instead.
-    let root = std::env::temp_dir().join(format!("flowssc-bp-exact-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
-    let seq = root.join("sequences/08");
-    std::fs::create_dir_all(seq.join("image_2")).unwrap();
-    let demo = format!("{ROOT}/data/demo/sequences/08");
-    std::fs::copy(format!("{demo}/calib.txt"), seq.join("calib.txt")).unwrap();
-    write_png(&seq.join("image_2/000000.png"), &RgbImage::new(320, 96)).unwrap();
-    for frame in ["000001", "000002"] {
-        let png = format!("{demo}/image_2/{frame}.png");
-        std::fs::copy(png, seq.join(format!("image_2/{frame}.png"))).unwrap();
-    }
+    let root = scratch("bp", "exact");
+    let images = demo_sequence(&root, "08", &[("000001", "000001"), ("000002", "000002")]);
+    write_png(&images.join("000000.png"), &RgbImage::new(320, 96)).unwrap();
     let config = root.join("pipeline.toml");
     let default = std::fs::read_to_string(format!("{ROOT}/config/pipeline.toml")).unwrap();
     let exact = default
@@ -305,11 +274,10 @@ fn bad_weights_fail_before_any_process_starts() {
     let weights =
         std::env::temp_dir().join(format!("flowssc-bp-{}.safetensors", std::process::id()));
     std::fs::write(&weights, b"not a safetensors file").unwrap();
-    let out = Command::new(BIN)
+    let out = flowssc_command()
         .args(["bench", "pipeline", "--frames", "2", "--prefix", &prefix])
         .arg("--weights")
         .arg(&weights)
-        .current_dir(ROOT)
         .output()
         .expect("spawning flowssc");
     let stderr = String::from_utf8_lossy(&out.stderr);

@@ -6,86 +6,20 @@
 //! ("finished with dropped frames") and leaves nothing in /dev/shm. A `.label` that cannot be
 //! written is a drop of its own (reason `write`) that leaves no partial file.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod cli_support;
 
+use std::path::Path;
+
+use cli_support::{
+    DEMO, DEMO_FRAMES, MODEL, ROOT, assert_same_files, demo_sequence, flowssc, flowssc_command,
+    flowssc_exits, infer_args, run_args, scratch, shm_files,
+};
 use flowssc_scene::image_io::{RgbImage, write_png};
 
-const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-const DEMO: &str = "data/demo/sequences/08";
-
-/// A fresh scratch folder of this test process.
-fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("flowssc-fbi-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-/// Runs `flowssc ARGS` to completion; panics with its output unless it exits with `code`.
-fn flowssc_exits(args: &[&str], code: i32) -> String {
-    let out = Command::new(BIN)
-        .args(args)
-        .current_dir(ROOT)
-        .env("FLOWSSC_LOG", "info")
-        .output()
-        .expect("spawning flowssc");
-    let text = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert_eq!(
-        out.status.code(),
-        Some(code),
-        "flowssc {args:?}: {}\n{text}",
-        out.status
-    );
-    text
-}
-
-/// Runs `flowssc ARGS` to completion; panics with its output unless it exits 0.
-fn flowssc(args: &[&str]) -> String {
-    flowssc_exits(args, 0)
-}
-
-fn shm_files(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|dir| {
-            dir.filter_map(Result::ok)
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(prefix))
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-/// `ROOT/sequences/SS/image_2` (created), with the demo's calibration unless `calib` is false.
-fn sequence(root: &Path, seq: &str, calib: bool) -> PathBuf {
-    let dir = root.join("sequences").join(seq);
-    std::fs::create_dir_all(dir.join("image_2")).unwrap();
-    if calib {
-        std::fs::copy(
-            Path::new(ROOT).join(DEMO).join("calib.txt"),
-            dir.join("calib.txt"),
-        )
-        .unwrap();
-    }
-    dir.join("image_2")
-}
-
-/// Copies demo frame `from` to `images/to.png`.
-fn demo_frame(images: &Path, from: &str, to: &str) {
-    let src = Path::new(ROOT)
-        .join(DEMO)
-        .join("image_2")
-        .join(format!("{from}.png"));
-    std::fs::copy(src, images.join(format!("{to}.png"))).unwrap();
-}
-
-/// The prediction files under `out`, as `(SS/NNNNNN.label, bytes)`, sorted.
-fn predictions(out: &Path) -> Vec<(String, Vec<u8>)> {
+/// The prediction files of every sequence under `out`, as `(SS/NNNNNN.label, bytes)`, sorted
+/// (not the shared `predictions`, which reads sequence 08 only: these tests also check that
+/// the dropped sequence 09 writes nothing).
+fn all_predictions(out: &Path) -> Vec<(String, Vec<u8>)> {
     let mut files = Vec::new();
     let Ok(seqs) = std::fs::read_dir(out.join("sequences")) else {
         return files;
@@ -111,14 +45,12 @@ fn predictions(out: &Path) -> Vec<(String, Vec<u8>)> {
     files
 }
 
-const MODEL: [&str; 6] = ["--model", "tiny", "--seed", "3", "--steps", "2"];
-
 fn infer(data: &Path, out: &Path, extra: &[&str]) {
-    let mut args = vec!["infer", "--data", data.to_str().unwrap()];
-    args.extend_from_slice(&MODEL);
-    args.extend_from_slice(&["--out", out.to_str().unwrap()]);
-    args.extend_from_slice(extra);
-    flowssc(&args);
+    flowssc(&infer_args(
+        data.to_str().unwrap(),
+        out.to_str().unwrap(),
+        extra,
+    ));
 }
 
 /// `flowssc run` over `data`, which drops frames (so it exits 3); returns its output (the run
@@ -126,10 +58,13 @@ fn infer(data: &Path, out: &Path, extra: &[&str]) {
 fn run(tag: &str, data: &Path, out: &Path, extra: &[&str]) -> String {
     let prefix = format!("fbi{}{tag}_", std::process::id());
     let config = format!("{ROOT}/config/pipeline.toml");
-    let mut args = vec!["run", "--config", &config, "--data", data.to_str().unwrap()];
-    args.extend_from_slice(&MODEL);
-    args.extend_from_slice(&["--prefix", &prefix, "--out", out.to_str().unwrap()]);
-    args.extend_from_slice(extra);
+    let args = run_args(
+        &config,
+        data.to_str().unwrap(),
+        &prefix,
+        out.to_str().unwrap(),
+        extra,
+    );
     let log = flowssc_exits(&args, 3);
     assert!(
         log.contains("finished with") && log.contains("frames dropped"),
@@ -143,41 +78,27 @@ fn run(tag: &str, data: &Path, out: &Path, extra: &[&str]) -> String {
     log
 }
 
-fn assert_same_files(got: &[(String, Vec<u8>)], expected: &[(String, Vec<u8>)], log: &str) {
-    let names = |v: &[(String, Vec<u8>)]| v.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
-    assert_eq!(names(got), names(expected), "{log}");
-    for ((name, a), (_, b)) in got.iter().zip(expected) {
-        assert!(
-            a == b,
-            "{name}: flowssc run differs from flowssc infer\n{log}"
-        );
-    }
-}
-
 #[test]
 fn bad_images_and_a_missing_calibration_drop_only_their_frames() {
-    let dir = scratch("img");
+    let dir = scratch("fbi", "img");
     // The run's data: good, truncated, good, too large (08); a sequence without calib (09).
     let bad = dir.join("bad");
-    let images = sequence(&bad, "08", true);
-    demo_frame(&images, "000000", "000000");
+    let images = demo_sequence(&bad, "08", &[("000000", "000000"), ("000002", "000002")]);
     let png = std::fs::read(Path::new(ROOT).join(DEMO).join("image_2/000001.png")).unwrap();
     std::fs::write(images.join("000001.png"), &png[..png.len() / 2]).unwrap();
-    demo_frame(&images, "000002", "000002");
     write_png(&images.join("000003.png"), &RgbImage::new(1300, 400)).unwrap();
-    demo_frame(&sequence(&bad, "09", false), "000000", "000000");
+    let images = demo_sequence(&bad, "09", &[("000000", "000000")]);
+    std::fs::remove_file(images.with_file_name("calib.txt")).unwrap();
     // What infer writes for the good frames alone.
     let good = dir.join("good");
-    let images = sequence(&good, "08", true);
-    demo_frame(&images, "000000", "000000");
-    demo_frame(&images, "000002", "000002");
+    demo_sequence(&good, "08", &[("000000", "000000"), ("000002", "000002")]);
     let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
     infer(&good, &infer_out, &[]);
 
     let log = run("img", &bad, &run_out, &[]);
-    let expected = predictions(&infer_out);
+    let expected = all_predictions(&infer_out);
     assert_eq!(expected.len(), 2);
-    assert_same_files(&predictions(&run_out), &expected, &log);
+    assert_same_files(&all_predictions(&run_out), &expected, &log);
     assert!(
         log.contains(
             "5 frames in, 2 out (0 degraded), 3 dropped (source-read 1, image-shape 1, calibration 1)"
@@ -193,12 +114,9 @@ fn bad_images_and_a_missing_calibration_drop_only_their_frames() {
 
 #[test]
 fn bad_external_coarse_files_drop_only_their_frames() {
-    let dir = scratch("ext");
+    let dir = scratch("fbi", "ext");
     let data = dir.join("data");
-    let images = sequence(&data, "08", true);
-    for f in ["000000", "000001", "000002"] {
-        demo_frame(&images, f, f);
-    }
+    demo_sequence(&data, "08", &DEMO_FRAMES);
     // Another method's predictions: good, of the wrong size, with an unknown label id.
     infer(&data, &dir.join("coarse"), &["--write-coarse"]);
     let coarse = dir.join("coarse/sequences/08/coarse");
@@ -214,14 +132,14 @@ fn bad_external_coarse_files_drop_only_their_frames() {
     let from = ["--coarse-from", external.to_str().unwrap()];
     // What infer writes for the good frame alone.
     let good = dir.join("good");
-    demo_frame(&sequence(&good, "08", true), "000000", "000000");
+    demo_sequence(&good, "08", &[("000000", "000000")]);
     let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
     infer(&good, &infer_out, &from);
 
     let log = run("ext", &data, &run_out, &from);
-    let expected = predictions(&infer_out);
+    let expected = all_predictions(&infer_out);
     assert_eq!(expected.len(), 1);
-    assert_same_files(&predictions(&run_out), &expected, &log);
+    assert_same_files(&all_predictions(&run_out), &expected, &log);
     assert!(
         log.contains("3 frames in, 1 out (0 degraded), 2 dropped (coarse-input 2)"),
         "run report:\n{log}"
@@ -231,12 +149,9 @@ fn bad_external_coarse_files_drop_only_their_frames() {
 
 #[test]
 fn an_unwritable_label_drops_its_frame_with_reason_write_and_leaves_no_partial_file() {
-    let dir = scratch("write");
+    let dir = scratch("fbi", "write");
     let data = dir.join("data");
-    let images = sequence(&data, "08", true);
-    for f in ["000000", "000001", "000002"] {
-        demo_frame(&images, f, f);
-    }
+    demo_sequence(&data, "08", &DEMO_FRAMES);
     let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
     infer(&data, &infer_out, &[]);
     // Something the file system will not let a `.label` replace (even for root): a folder
@@ -245,9 +160,9 @@ fn an_unwritable_label_drops_its_frame_with_reason_write_and_leaves_no_partial_f
     std::fs::create_dir_all(preds.join("000001.label/in-the-way")).unwrap();
 
     let log = run("write", &data, &run_out, &[]);
-    let mut expected = predictions(&infer_out);
+    let mut expected = all_predictions(&infer_out);
     expected.retain(|(name, _)| name != "08/000001.label");
-    assert_same_files(&predictions(&run_out), &expected, &log);
+    assert_same_files(&all_predictions(&run_out), &expected, &log);
     assert!(
         log.contains("3 frames in, 2 out (0 degraded), 1 dropped (write 1)"),
         "run report:\n{log}"
@@ -270,7 +185,7 @@ fn an_unwritable_label_drops_its_frame_with_reason_write_and_leaves_no_partial_f
 
 #[test]
 fn a_missing_data_folder_or_bad_isa_is_refused_before_any_stage_starts() {
-    let dir = scratch("nodata");
+    let dir = scratch("fbi", "nodata");
     let missing = dir.join("no-such-root");
     let prefix = format!("fbi{}nodata_", std::process::id());
     for cmd in ["run", "infer"] {
@@ -288,7 +203,7 @@ fn a_missing_data_folder_or_bad_isa_is_refused_before_any_stage_starts() {
         );
         assert!(!log.contains("restart"), "{cmd} started stages: {log}");
     }
-    let out = Command::new(BIN)
+    let out = flowssc_command()
         .args(["model-info", "--config", "tiny"])
         .env("FLOWSSC_ISA", "avx9000")
         .output()

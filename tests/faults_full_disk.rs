@@ -9,32 +9,16 @@
 //! namespace (root, or unprivileged user namespaces); where that is refused the test says so
 //! and checks nothing else.
 
-use std::path::{Path, PathBuf};
+mod cli_support;
+
+use std::path::Path;
 use std::process::{Command, Output};
 
-const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+use cli_support::{BIN, ROOT, flowssc, output_text, scratch, tiny_weights};
+
 const LABEL_BYTES: u64 = 2 * 256 * 256 * 32;
 /// What the namespace script exits with when the tmpfs cannot be mounted.
 const NO_MOUNT: i32 = 97;
-
-fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("flowssc-full-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn tiny_weights(dir: &Path) -> PathBuf {
-    let path = dir.join("tiny.safetensors");
-    let out = Command::new(BIN)
-        .args(["init-weights", "--config", "tiny", "--seed", "3", "--out"])
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{out:?}");
-    path
-}
 
 /// Runs `flowssc ARGS` with a 6 MiB tmpfs mounted at `full` (in a mount namespace of its
 /// own), then copies what it wrote under `full/o` to `keep/o`. `None` where no tmpfs can be
@@ -79,41 +63,28 @@ fn flowssc_on_full_disk(full: &Path, keep: &Path, args: &[&str]) -> Option<Outpu
     }
 }
 
-fn text(out: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
-
 /// Frame 0 of the demo with the tiny model, written by `infer` on a disk with room.
 fn reference_frame0(dir: &Path, weights: &Path) -> Vec<u8> {
     let out = dir.join("reference");
-    let status = Command::new(BIN)
-        .args([
-            "infer",
-            "--model",
-            "tiny",
-            "--data",
-            "data/demo",
-            "--max-frames",
-            "1",
-            "--weights",
-        ])
-        .arg(weights)
-        .arg("--out")
-        .arg(&out)
-        .current_dir(ROOT)
-        .output()
-        .unwrap();
-    assert!(status.status.success(), "{}", text(&status));
+    flowssc(&[
+        "infer",
+        "--model",
+        "tiny",
+        "--data",
+        "data/demo",
+        "--max-frames",
+        "1",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     std::fs::read(out.join("sequences/08/predictions/000000.label")).unwrap()
 }
 
 /// What the command left: exit 1, the error, a true manifest, frame 0 whole and nothing else.
 fn check_stopped_at_frame_1(out: &Output, kept: &Path, reference: &[u8], want_error: &str) {
-    let log = text(out);
+    let log = output_text(out);
     assert_eq!(out.status.code(), Some(1), "{log}");
     for want in [want_error, "000001.label", "No space left on device"] {
         assert!(log.contains(want), "`{want}` missing:\n{log}");
@@ -150,8 +121,8 @@ fn check_stopped_at_frame_1(out: &Output, kept: &Path, reference: &[u8], want_er
 /// Runs `flowssc COMMAND ... EXTRA` (tiny model, the demo, output on the full disk) and checks
 /// that it stopped at frame 1 with `want_error`; returns the log.
 fn stops_at_frame_1(tag: &str, command: &str, extra: &[&str], want_error: &str) -> Option<String> {
-    let dir = scratch(tag);
-    let weights = tiny_weights(&dir);
+    let dir = scratch("full", tag);
+    let weights = tiny_weights(&dir, 3);
     let reference = reference_frame0(&dir, &weights);
     let (full, keep) = (dir.join("full"), dir.join("keep"));
     std::fs::create_dir_all(&keep).unwrap();
@@ -162,7 +133,7 @@ fn stops_at_frame_1(tag: &str, command: &str, extra: &[&str], want_error: &str) 
     let out = flowssc_on_full_disk(&full, &keep, &args)?;
     check_stopped_at_frame_1(&out, &keep, &reference, want_error);
     let _ = std::fs::remove_dir_all(&dir);
-    Some(text(&out))
+    Some(output_text(&out))
 }
 
 #[test]

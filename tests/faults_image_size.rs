@@ -7,120 +7,70 @@
 // TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
 #![cfg(feature = "test-kit")]
 
+mod cli_support;
 mod pipeline_support;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
+use cli_support::{
+    ROOT, assert_same_files, demo_sequence, flowssc, flowssc_exits, infer_args, predictions,
+    run_args, scratch, shm_files,
+};
 use flowssc_scene::image_io::{RgbImage, write_png};
 use flowssc_stage::ComputeKind;
 use flowssc_wire::DropReason;
 use pipeline_support::{Consumer, Pipeline, assert_clean, test_config};
 
-const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-const DEMO: &str = "data/demo/sequences/08";
-const MODEL: [&str; 6] = ["--model", "tiny", "--seed", "3", "--steps", "2"];
-
-/// Runs `flowssc ARGS` in the repository root; panics with its output unless it exits with
-/// `code` (0: every frame written; 3: finished with dropped frames).
-fn flowssc(args: &[&str], code: i32) -> String {
-    let out = Command::new(BIN)
-        .args(args)
-        .current_dir(ROOT)
-        .env("FLOWSSC_LOG", "info")
-        .output()
-        .expect("spawning flowssc");
-    let text = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert_eq!(
-        out.status.code(),
-        Some(code),
-        "flowssc {args:?}: {}\n{text}",
-        out.status
-    );
-    text
-}
-
-/// `ROOT/sequences/08` with the demo calibration and demo frames `(from, to)`.
-fn sequence(root: &Path, frames: &[(&str, &str)]) -> PathBuf {
-    let dir = root.join("sequences/08");
-    std::fs::create_dir_all(dir.join("image_2")).unwrap();
-    let demo = Path::new(ROOT).join(DEMO);
-    std::fs::copy(demo.join("calib.txt"), dir.join("calib.txt")).unwrap();
-    for (from, to) in frames {
-        let src = demo.join(format!("image_2/{from}.png"));
-        std::fs::copy(src, dir.join(format!("image_2/{to}.png"))).unwrap();
-    }
-    dir.join("image_2")
-}
-
-/// `(NNNNNN.label, bytes)` of `out/sequences/08/predictions`, sorted.
-fn predictions(out: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut files: Vec<_> = std::fs::read_dir(out.join("sequences/08/predictions"))
-        .map(|dir| {
-            dir.filter_map(Result::ok)
-                .map(|e| {
-                    let name = e.file_name().to_string_lossy().into_owned();
-                    (name, std::fs::read(e.path()).unwrap())
-                })
-                .collect()
-        })
-        .unwrap_or_default();
-    files.sort();
-    files
-}
-
-fn shm_files(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
+/// Asserts that `out/sequences/08/predictions` holds nothing but `.label` files: the shared
+/// [`predictions`] reads those alone, and these tests compare the whole folder.
+fn assert_labels_only(out: &Path) {
+    let files: Vec<String> = std::fs::read_dir(out.join("sequences/08/predictions"))
         .map(|dir| {
             dir.filter_map(Result::ok)
                 .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(prefix))
                 .collect()
         })
-        .unwrap_or_default()
+        .unwrap_or_default();
+    assert!(
+        files.iter().all(|n| n.ends_with(".label")),
+        "{}: {files:?}",
+        out.display()
+    );
 }
 
 /// `dir/bad`: sequence 08 of the demo's 1226x370 frames 000000 and 000002 around a 640x200
 /// frame 000001 (fits `max-len`).
 fn bad_data(dir: &Path) -> PathBuf {
     let bad = dir.join("bad");
-    let images = sequence(&bad, &[("000000", "000000"), ("000002", "000002")]);
+    let images = demo_sequence(&bad, "08", &[("000000", "000000"), ("000002", "000002")]);
     write_png(&images.join("000001.png"), &RgbImage::new(640, 200)).unwrap();
     bad
 }
 
 #[test]
 fn a_small_image_of_another_size_mid_sequence_is_dropped_naming_its_sizes() {
-    let dir = std::env::temp_dir().join(format!("flowssc-fis-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = scratch("fis", "run");
     let bad = bad_data(&dir);
     let good = dir.join("good");
-    sequence(&good, &[("000000", "000000"), ("000002", "000002")]);
+    demo_sequence(&good, "08", &[("000000", "000000"), ("000002", "000002")]);
     let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
-    let mut args = vec!["infer", "--data", good.to_str().unwrap()];
-    args.extend_from_slice(&MODEL);
-    args.extend_from_slice(&["--out", infer_out.to_str().unwrap()]);
-    flowssc(&args, 0);
+    flowssc(&infer_args(
+        good.to_str().unwrap(),
+        infer_out.to_str().unwrap(),
+        &[],
+    ));
 
     let prefix = format!("fis{}_", std::process::id());
     let config = format!("{ROOT}/config/pipeline.toml");
-    let mut args = vec!["run", "--config", &config, "--data", bad.to_str().unwrap()];
-    args.extend_from_slice(&MODEL);
-    args.extend_from_slice(&["--prefix", &prefix, "--out", run_out.to_str().unwrap()]);
-    let log = flowssc(&args, 3);
+    let (bad, run_out_arg) = (bad.to_str().unwrap(), run_out.to_str().unwrap());
+    let log = flowssc_exits(&run_args(&config, bad, &prefix, run_out_arg, &[]), 3);
 
     assert!(shm_files(&prefix).is_empty(), "{:?}", shm_files(&prefix));
     let expected = predictions(&infer_out);
     assert_eq!(expected.len(), 2);
-    assert!(
-        predictions(&run_out) == expected,
-        "run differs from infer\n{log}"
-    );
+    assert_same_files(&predictions(&run_out), &expected, &log);
+    assert_labels_only(&infer_out);
+    assert_labels_only(&run_out);
     assert!(
         log.contains("3 frames in, 2 out (0 degraded), 1 dropped (image-shape 1)"),
         "run report:\n{log}"
@@ -141,8 +91,7 @@ fn a_small_image_of_another_size_mid_sequence_is_dropped_naming_its_sizes() {
 
 #[test]
 fn the_tombstone_reaches_the_output_with_its_scene_frame_and_shape() {
-    let dir = std::env::temp_dir().join(format!("flowssc-fis-out-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = scratch("fis", "out");
     let mut config = test_config("fisout", 0);
     config.compute = ComputeKind::Model;
     config.source = flowssc_stage::PipelineConfig::default().source;
@@ -195,7 +144,7 @@ fn the_tombstone_reaches_the_output_with_its_scene_frame_and_shape() {
 /// frames 000000 and 000002 as 000001 and 000002, and a 1300x400 frame 000003.
 fn odd_data(dir: &Path) -> PathBuf {
     let odd = dir.join("odd");
-    let images = sequence(&odd, &[("000000", "000001"), ("000002", "000002")]);
+    let images = demo_sequence(&odd, "08", &[("000000", "000001"), ("000002", "000002")]);
     write_png(&images.join("000000.png"), &RgbImage::new(1, 1)).unwrap();
     write_png(&images.join("000003.png"), &RgbImage::new(1300, 400)).unwrap();
     odd
@@ -203,21 +152,16 @@ fn odd_data(dir: &Path) -> PathBuf {
 
 #[test]
 fn infer_and_run_refuse_the_same_frames_and_an_implausible_first_frame_sets_no_size() {
-    let dir = std::env::temp_dir().join(format!("flowssc-fis-same-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = scratch("fis", "same");
     let odd = odd_data(&dir);
     let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
-    let mut args = vec!["infer", "--data", odd.to_str().unwrap()];
-    args.extend_from_slice(&MODEL);
-    args.extend_from_slice(&["--out", infer_out.to_str().unwrap()]);
-    let infer_log = flowssc(&args, 3);
+    let odd = odd.to_str().unwrap();
+    let infer_log = flowssc_exits(&infer_args(odd, infer_out.to_str().unwrap(), &[]), 3);
 
     let prefix = format!("fiss{}_", std::process::id());
     let config = format!("{ROOT}/config/pipeline.toml");
-    let mut args = vec!["run", "--config", &config, "--data", odd.to_str().unwrap()];
-    args.extend_from_slice(&MODEL);
-    args.extend_from_slice(&["--prefix", &prefix, "--out", run_out.to_str().unwrap()]);
-    let run_log = flowssc(&args, 3);
+    let args = run_args(&config, odd, &prefix, run_out.to_str().unwrap(), &[]);
+    let run_log = flowssc_exits(&args, 3);
 
     let manifest = "frame,status,reason\n000000,dropped,image-shape\n000001,ok,\n000002,ok,\n000003,dropped,image-shape\n";
     for (who, out, log) in [
@@ -251,10 +195,9 @@ fn infer_and_run_refuse_the_same_frames_and_an_implausible_first_frame_sets_no_s
             }
         }
     }
-    assert!(
-        predictions(&run_out) == predictions(&infer_out),
-        "run differs from infer"
-    );
+    assert_same_files(&predictions(&run_out), &predictions(&infer_out), "");
+    assert_labels_only(&infer_out);
+    assert_labels_only(&run_out);
     assert!(shm_files(&prefix).is_empty(), "{:?}", shm_files(&prefix));
     let _ = std::fs::remove_dir_all(&dir);
 }

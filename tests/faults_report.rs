@@ -6,48 +6,16 @@
 // TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
 #![cfg(feature = "test-kit")]
 
+mod cli_support;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-const DEMO: &str = "data/demo/sequences/08";
-const MODEL: [&str; 6] = ["--model", "tiny", "--seed", "3", "--steps", "2"];
-
-fn flowssc(args: &[&str]) -> String {
-    let out = Command::new(BIN)
-        .args(args)
-        .current_dir(ROOT)
-        .env("FLOWSSC_LOG", "warn")
-        .output()
-        .expect("spawning flowssc");
-    let text = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(
-        out.status.success(),
-        "flowssc {args:?}: {}\n{text}",
-        out.status
-    );
-    text
-}
-
-fn labels(out: &Path) -> Vec<(String, Vec<u8>)> {
-    let dir = out.join("sequences/08/predictions");
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .map(|d| {
-            d.filter_map(Result::ok)
-                .map(|e| e.path())
-                .filter(|p| p.extension().is_some_and(|x| x == "label"))
-                .map(|p| {
-                    let name = p.file_name().unwrap().to_string_lossy().into_owned();
-                    (name, std::fs::read(&p).unwrap())
-                })
-                .collect()
-        })
-        .unwrap_or_default();
-    files.sort();
-    files
-}
+use cli_support::{
+    DEMO_FRAMES, ROOT, assert_same_files, demo_sequence, flowssc, flowssc_command, infer_args,
+    predictions, run_args, scratch, shm_files,
+};
 
 fn wait_for(path: &Path, patience: Duration) -> bool {
     let give_up = Instant::now() + patience;
@@ -63,23 +31,10 @@ fn wait_for(path: &Path, patience: Duration) -> bool {
 /// Three demo frames and another method's coarse predictions, the one of frame 1 truncated.
 fn dataset(dir: &Path) -> (PathBuf, PathBuf) {
     let data = dir.join("data");
-    let images = data.join("sequences/08/image_2");
-    std::fs::create_dir_all(&images).unwrap();
-    let demo = Path::new(ROOT).join(DEMO);
-    std::fs::copy(demo.join("calib.txt"), data.join("sequences/08/calib.txt")).unwrap();
-    for f in ["000000", "000001", "000002"] {
-        let png = format!("{f}.png");
-        std::fs::copy(demo.join("image_2").join(&png), images.join(&png)).unwrap();
-    }
+    demo_sequence(&data, "08", &DEMO_FRAMES);
     let coarse_out = dir.join("coarse");
     let (d, c) = (data.to_str().unwrap(), coarse_out.to_str().unwrap());
-    flowssc(
-        &[
-            &["infer", "--data", d, "--out", c, "--write-coarse"],
-            &MODEL[..],
-        ]
-        .concat(),
-    );
+    flowssc(&infer_args(d, c, &["--write-coarse"]));
     let coarse = coarse_out.join("sequences/08/coarse");
     let external = dir.join("external");
     let preds = external.join("sequences/08/predictions");
@@ -95,36 +50,15 @@ fn dataset(dir: &Path) -> (PathBuf, PathBuf) {
 
 #[test]
 fn a_replayed_bad_frame_and_re_sent_frames_are_counted_once() {
-    let dir = std::env::temp_dir().join(format!("flowssc-frep-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch("frep", "replay");
     let (data, external) = dataset(&dir);
     let (d, e) = (data.to_str().unwrap(), external.to_str().unwrap());
     // What infer writes for the two good frames.
     let good = dir.join("good");
-    let images = good.join("sequences/08/image_2");
-    std::fs::create_dir_all(&images).unwrap();
-    std::fs::copy(
-        data.join("sequences/08/calib.txt"),
-        good.join("sequences/08/calib.txt"),
-    )
-    .unwrap();
-    for png in ["000000.png", "000002.png"] {
-        std::fs::copy(
-            data.join("sequences/08/image_2").join(png),
-            images.join(png),
-        )
-        .unwrap();
-    }
+    demo_sequence(&good, "08", &[("000000", "000000"), ("000002", "000002")]);
     let infer_out = dir.join("infer");
     let (g, i) = (good.to_str().unwrap(), infer_out.to_str().unwrap());
-    flowssc(
-        &[
-            &["infer", "--data", g, "--out", i, "--coarse-from", e],
-            &MODEL[..],
-        ]
-        .concat(),
-    );
+    flowssc(&infer_args(g, i, &["--coarse-from", e]));
 
     // Decode holds frame 0 (received) until killed; frames 1 and 2 queue behind it.
     let marker = dir.join("decode-holds-0");
@@ -140,12 +74,15 @@ fn a_replayed_bad_frame_and_re_sent_frames_are_counted_once() {
     .unwrap();
     let prefix = format!("frep{}_", std::process::id());
     let run_out = dir.join("run");
-    let mut run = Command::new(BIN)
-        .args(["run", "--config", config.to_str().unwrap(), "--data", d])
-        .args(MODEL)
-        .args(["--coarse-from", e, "--prefix", &prefix])
-        .args(["--out", run_out.to_str().unwrap()])
-        .current_dir(ROOT)
+    let args = run_args(
+        config.to_str().unwrap(),
+        d,
+        &prefix,
+        run_out.to_str().unwrap(),
+        &["--coarse-from", e],
+    );
+    let mut run = flowssc_command()
+        .args(args)
         .env("FLOWSSC_LOG", "info")
         .env("FLOWSSC_TEST_FAULTS", &faults)
         .stdout(Stdio::piped())
@@ -202,17 +139,10 @@ fn a_replayed_bad_frame_and_re_sent_frames_are_counted_once() {
         coarse_row.is_some_and(|row| row.ends_with("coarse-input 2")),
         "run report:\n{report}"
     );
-    let expected = labels(&infer_out);
+    let expected = predictions(&infer_out);
     assert_eq!(expected.len(), 2, "{log}");
-    assert!(
-        labels(&run_out) == expected,
-        "flowssc run differs from flowssc infer\n{log}"
-    );
-    let shm: Vec<_> = std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .filter_map(Result::ok)
-        .filter(|f| f.file_name().to_string_lossy().starts_with(&prefix))
-        .collect();
+    assert_same_files(&predictions(&run_out), &expected, &log);
+    let shm = shm_files(&prefix);
     assert!(shm.is_empty(), "left in /dev/shm: {shm:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }

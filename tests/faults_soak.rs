@@ -5,24 +5,14 @@
 // TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
 #![cfg(feature = "test-kit")]
 
-use std::process::Command;
+mod cli_support;
 
-const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
-
-fn shm_files(prefix: &str) -> usize {
-    std::fs::read_dir("/dev/shm")
-        .map(|dir| {
-            dir.filter_map(Result::ok)
-                .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
-                .count()
-        })
-        .unwrap_or(0)
-}
+use cli_support::{flowssc_command, shm_files};
 
 #[test]
 fn a_short_soak_reports_its_invariants_as_one_json_object() {
     let prefix = format!("ffsoak{}_", std::process::id());
-    let out = Command::new(BIN)
+    let out = flowssc_command()
         .args([
             "soak",
             "--duration",
@@ -92,5 +82,5 @@ fn a_short_soak_reports_its_invariants_as_one_json_object() {
     assert!(report["frames_out"].as_u64().unwrap() > 0, "{report}");
     let faults = report["kills"].as_u64().unwrap() + report["stalls"].as_u64().unwrap();
     assert!(faults > 0, "no fault injected: {report}");
-    assert_eq!(shm_files(&prefix), 0);
+    assert_eq!(shm_files(&prefix).len(), 0);
 }

@@ -2,59 +2,26 @@
 //! stage process starts serving: `flowssc run` exits non-zero with a message naming the file,
 //! the field and the expected versus found value, spawns no stage, and leaves no shared memory.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod cli_support;
 
+use std::path::Path;
+
+use cli_support::{ROOT, flowssc_exits, scratch, shm_files};
 use flowssc_model::init::{file_metadata, init_weights};
 use flowssc_model::weights::store::write_safetensors;
 use flowssc_model::{ModelConfig, StoredDtype};
-
-const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-
-/// A fresh scratch folder of this test process.
-fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("flowssc-fs-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn shm_files(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|dir| {
-            dir.filter_map(Result::ok)
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(prefix))
-                .collect()
-        })
-        .unwrap_or_default()
-}
 
 /// Runs `flowssc run ARGS` on the demo; asserts it fails before any stage starts and that its
 /// error names every one of `needles`.
 fn refused(tag: &str, args: &[&str], needles: &[&str]) {
     let prefix = format!("ffs{}{tag}_", std::process::id());
     let data = format!("{ROOT}/data/demo");
-    let out = Command::new(BIN)
-        .args([
-            "run", "--data", &data, "--model", "tiny", "--prefix", &prefix,
-        ])
-        .args(args)
-        .current_dir(ROOT)
-        .env("FLOWSSC_LOG", "info")
-        .output()
-        .expect("spawning flowssc");
-    let text = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(
-        !out.status.success(),
-        "{tag}: flowssc run succeeded:\n{text}"
-    );
-    assert_eq!(out.status.code(), Some(1), "{tag}: {text}");
+    let mut all = vec![
+        "run", "--data", &data, "--model", "tiny", "--prefix", &prefix,
+    ];
+    all.extend_from_slice(args);
+    // Exit 1: refused (not a success, not a crash).
+    let text = flowssc_exits(&all, 1);
     for needle in needles {
         assert!(text.contains(needle), "{tag}: no {needle:?} in:\n{text}");
     }
@@ -87,7 +54,7 @@ fn weights(path: &Path, edit: impl FnOnce(&mut Vec<flowssc_model::weights::store
 
 #[test]
 fn an_unknown_config_key_is_refused() {
-    let dir = scratch("key");
+    let dir = scratch("fs", "key");
     let config = dir.join("bad.toml");
     let text = std::fs::read_to_string(format!("{ROOT}/config/pipeline.toml")).unwrap();
     let text = text.replace("[flow]\n", "[flow]\nwindoww = 3\n");
@@ -102,7 +69,7 @@ fn an_unknown_config_key_is_refused() {
 
 #[test]
 fn a_missing_weights_file_is_refused() {
-    let dir = scratch("missing");
+    let dir = scratch("fs", "missing");
     let path = dir.join("nowhere.safetensors");
     let p = path.to_str().unwrap();
     refused("missing", &["--weights", p], &["model.weights", p]);
@@ -111,7 +78,7 @@ fn a_missing_weights_file_is_refused() {
 
 #[test]
 fn weights_with_a_wrong_shape_or_nan_are_refused() {
-    let dir = scratch("shape");
+    let dir = scratch("fs", "shape");
     let shape = dir.join("shape.safetensors");
     weights(&shape, |t| {
         let x = t.iter_mut().find(|t| t.name == "dit.x_embed.bias").unwrap();
@@ -146,7 +113,7 @@ fn weights_with_a_wrong_shape_or_nan_are_refused() {
 
 #[test]
 fn weights_with_a_wrong_dtype_or_truncated_are_refused() {
-    let dir = scratch("dtype");
+    let dir = scratch("fs", "dtype");
     let good = dir.join("good.safetensors");
     weights(&good, |_| {});
     let bytes = std::fs::read(&good).unwrap();

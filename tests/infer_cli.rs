@@ -2,35 +2,14 @@
 //! written as a valid SemanticKITTI `.label`, results do not depend on the thread count, and the
 //! universal mode (`--coarse-from`) refines another method's predictions.
 
+mod cli_support;
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-fn flowssc() -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_flowssc"));
-    cmd.current_dir(env!("CARGO_MANIFEST_DIR"));
-    cmd
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("flowssc-test-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn weights(dir: &Path) -> PathBuf {
-    let path = dir.join("tiny.safetensors");
-    let status = flowssc()
-        .args(["init-weights", "--config", "tiny", "--seed", "3", "--out"])
-        .arg(&path)
-        .status()
-        .unwrap();
-    assert!(status.success());
-    path
-}
+use cli_support::{ROOT, flowssc_command, predictions, scratch, tiny_weights};
 
 fn infer(weights: &Path, out: &Path, extra: &[&str]) {
-    let output = flowssc()
+    let output = flowssc_command()
         .args([
             "infer",
             "--model",
@@ -54,25 +33,6 @@ fn infer(weights: &Path, out: &Path, extra: &[&str]) {
     );
 }
 
-fn predictions(out: &Path) -> Vec<(String, Vec<u8>)> {
-    let dir = out.join("sequences/08/predictions");
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "label"))
-        .collect();
-    files.sort();
-    files
-        .into_iter()
-        .map(|p| {
-            (
-                p.file_name().unwrap().to_string_lossy().into_owned(),
-                std::fs::read(&p).unwrap(),
-            )
-        })
-        .collect()
-}
-
 /// Original SemanticKITTI ids a prediction may hold (learning_map_inv).
 const ORIGINAL_IDS: [u16; 20] = [
     0, 10, 11, 15, 18, 20, 30, 31, 32, 40, 44, 48, 49, 50, 51, 70, 71, 72, 80, 81,
@@ -80,8 +40,8 @@ const ORIGINAL_IDS: [u16; 20] = [
 
 #[test]
 fn infer_writes_every_frame_and_is_thread_count_independent() {
-    let dir = temp_dir("infer");
-    let w = weights(&dir);
+    let dir = scratch("ic", "infer");
+    let w = tiny_weights(&dir, 3);
     let (one, two) = (dir.join("one"), dir.join("two"));
     infer(&w, &one, &["--threads", "1", "--write-coarse"]);
     infer(&w, &two, &["--threads", "2"]);
@@ -127,11 +87,11 @@ fn infer_writes_every_frame_and_is_thread_count_independent() {
 
 #[test]
 fn infer_rejects_a_missing_coarse_prediction_naming_the_file() {
-    let dir = temp_dir("infer-missing");
-    let w = weights(&dir);
+    let dir = scratch("ic", "infer-missing");
+    let w = tiny_weights(&dir, 3);
     let empty = dir.join("empty");
     std::fs::create_dir_all(empty.join("sequences/08/predictions")).unwrap();
-    let output = flowssc()
+    let output = flowssc_command()
         .args([
             "infer",
             "--model",
@@ -163,8 +123,8 @@ fn npy_labels(path: &Path) -> Vec<u8> {
 
 #[test]
 fn infer_writes_logits_whose_argmax_is_the_prediction() {
-    let dir = temp_dir("logits");
-    let w = weights(&dir);
+    let dir = scratch("ic", "logits");
+    let w = tiny_weights(&dir, 3);
     let (with, without) = (dir.join("with"), dir.join("without"));
     let frame = ["--max-frames", "1", "--npy"];
     infer(&w, &with, &[&frame[..], &["--logits"]].concat());
@@ -205,7 +165,7 @@ fn infer_writes_logits_whose_argmax_is_the_prediction() {
 
 /// `data/demo` copied to `dir/data` (images, calib, voxels), so a test can spoil one file.
 fn demo_copy(dir: &Path) -> PathBuf {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/demo/sequences/08");
+    let src = Path::new(ROOT).join("data/demo/sequences/08");
     let dst = dir.join("data/sequences/08");
     for sub in ["image_2", "voxels"] {
         std::fs::create_dir_all(dst.join(sub)).unwrap();
@@ -219,7 +179,7 @@ fn demo_copy(dir: &Path) -> PathBuf {
 }
 
 fn infer_exit(weights: &Path, data: &Path, out: &Path, extra: &[&str]) -> (Option<i32>, String) {
-    let output = flowssc()
+    let output = flowssc_command()
         .args(["infer", "--model", "tiny", "--seed", "5", "--weights"])
         .arg(weights)
         .arg("--data")
@@ -239,8 +199,8 @@ fn infer_exit(weights: &Path, data: &Path, out: &Path, extra: &[&str]) -> (Optio
 
 #[test]
 fn a_bad_frame_is_dropped_recorded_and_the_good_ones_still_written() {
-    let dir = temp_dir("infer-bad-frame");
-    let w = weights(&dir);
+    let dir = scratch("ic", "infer-bad-frame");
+    let w = tiny_weights(&dir, 3);
     let all = dir.join("all");
     infer(&w, &all, &[]);
     let data = demo_copy(&dir);
@@ -279,8 +239,8 @@ fn a_bad_frame_is_dropped_recorded_and_the_good_ones_still_written() {
 
 #[test]
 fn bad_steps_and_threads_are_refused_before_anything_runs() {
-    let dir = temp_dir("infer-args");
-    let w = weights(&dir);
+    let dir = scratch("ic", "infer-args");
+    let w = tiny_weights(&dir, 3);
     let data = Path::new("data/demo");
     for steps in ["0", "3", "1000"] {
         let (code, text) = infer_exit(&w, data, &dir.join("o"), &["--steps", steps]);
@@ -299,10 +259,10 @@ fn bad_steps_and_threads_are_refused_before_anything_runs() {
 
 #[test]
 fn init_weights_is_byte_identical_for_a_seed_and_the_model_id_follows_the_tensors() {
-    let dir = temp_dir("init-weights");
+    let dir = scratch("ic", "init-weights");
     let (a, b) = (dir.join("a.safetensors"), dir.join("b.safetensors"));
     for path in [&a, &b] {
-        let status = flowssc()
+        let status = flowssc_command()
             .args(["init-weights", "--config", "tiny", "--seed", "4", "--out"])
             .arg(path)
             .status()
@@ -311,7 +271,7 @@ fn init_weights_is_byte_identical_for_a_seed_and_the_model_id_follows_the_tensor
     }
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
     let id = |path: &Path| {
-        let out = flowssc()
+        let out = flowssc_command()
             .args(["model-info", "--config", "tiny", "--json", "--weights"])
             .arg(path)
             .output()
@@ -321,6 +281,10 @@ fn init_weights_is_byte_identical_for_a_seed_and_the_model_id_follows_the_tensor
         info["model_id"].as_str().unwrap().to_owned()
     };
     assert_eq!(id(&a), id(&b));
-    assert_ne!(id(&a), id(&weights(&dir)), "another seed, another id");
+    assert_ne!(
+        id(&a),
+        id(&tiny_weights(&dir, 3)),
+        "another seed, another id"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,9 +1,12 @@
 //! `flowssc infer --timings-json FILE` writes valid JSON with every frame and every stage
 //! (the numbers `reference/flowssc_ref/bench_peers.py` reads), in both coarse modes.
 
-use std::path::{Path, PathBuf};
+mod cli_support;
+
+use std::path::Path;
 use std::process::Command;
 
+use cli_support::{flowssc_command, scratch, tiny_weights};
 use serde_json::Value;
 
 const STAGES: [&str; 6] = [
@@ -14,19 +17,6 @@ const STAGES: [&str; 6] = [
     "vae_decoder",
     "total",
 ];
-
-fn flowssc() -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_flowssc"));
-    cmd.current_dir(env!("CARGO_MANIFEST_DIR"));
-    cmd
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("flowssc-test-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn run_ok(cmd: &mut Command) {
     let output = cmd.output().unwrap();
@@ -39,7 +29,7 @@ fn run_ok(cmd: &mut Command) {
 
 fn infer_json(weights: &Path, out: &Path, json: &Path, extra: &[&str]) -> Value {
     run_ok(
-        flowssc()
+        flowssc_command()
             .args(["infer", "--model", "tiny", "--data", "data/demo"])
             .args(["--steps", "2", "--threads", "2", "--weights"])
             .arg(weights)
@@ -112,13 +102,8 @@ fn check_report(report: &Value, coarse_source: &str) -> Vec<String> {
 
 #[test]
 fn timings_json_has_every_frame_and_stage() {
-    let dir = temp_dir("timings-json");
-    let weights = dir.join("tiny.safetensors");
-    run_ok(
-        flowssc()
-            .args(["init-weights", "--config", "tiny", "--seed", "1", "--out"])
-            .arg(&weights),
-    );
+    let dir = scratch("itj", "timings-json");
+    let weights = tiny_weights(&dir, 1);
     let out = dir.join("out");
     let report = infer_json(
         &weights,

@@ -8,36 +8,12 @@
 
 mod pipeline_support;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
-use flowssc_scene::Calib;
-use flowssc_scene::camera::{Camera, Projection};
-use flowssc_scene::image_io::{RgbImage, write_png};
 use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::{DropReason, MODEL_ID_LEN, TransportConfig, flags};
 use pipeline_support::*;
-
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-
-/// A camera folder: the three demo frames and one image of the wrong size (sorted last), and
-/// the demo calibration as a camera TOML.
-fn camera_folder(dir: &Path) -> PathBuf {
-    let images = dir.join("images");
-    std::fs::create_dir_all(&images).unwrap();
-    let demo = PathBuf::from(ROOT).join("data/demo/sequences/08");
-    for i in 0..3 {
-        let name = format!("{i:06}.png");
-        std::fs::copy(demo.join("image_2").join(&name), images.join(&name)).unwrap();
-    }
-    write_png(&images.join("zz-small.png"), &RgbImage::new(64, 32)).unwrap();
-    let calib = Calib::read(&demo.join("calib.txt")).unwrap();
-    let toml = dir.join("camera.toml");
-    Camera::from_calib(&calib, 1226, 370, Projection::Exact)
-        .write_toml(&toml)
-        .unwrap();
-    images
-}
 
 fn camera_config(tag: &str, dir: &Path) -> PipelineConfig {
     let images = camera_folder(dir);

@@ -13,14 +13,11 @@
 mod pipeline_support;
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use flowssc_decode::{MANIFEST_NAME, read_manifest};
-use flowssc_scene::Calib;
-use flowssc_scene::camera::{Camera, Projection};
 use flowssc_scene::grid_map::to_dataset_grid;
-use flowssc_scene::image_io::{RgbImage, write_png};
 use flowssc_scene::voxel_io::encode_label;
 use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind, UNKNOWN_FRAME_ID};
 use flowssc_wire::iceoryx2::prelude::*;
@@ -29,7 +26,6 @@ use flowssc_wire::{
 };
 use pipeline_support::*;
 
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 /// The tiny model's grid (the DEGRADED coarse grid and the refined grid alike).
 const GRID: [usize; 3] = [32, 32, 8];
 /// The refine frame held past the deadline.
@@ -39,24 +35,6 @@ const HELD: u64 = 5;
 struct Got {
     header: FrameHeader,
     payload: Vec<u8>,
-}
-
-/// A camera folder: the three demo frames and one image of the wrong size (sorted last), and
-/// the demo calibration as a camera TOML.
-fn camera_folder(dir: &Path) -> PathBuf {
-    let images = dir.join("images");
-    std::fs::create_dir_all(&images).unwrap();
-    let demo = PathBuf::from(ROOT).join("data/demo/sequences/08");
-    for i in 0..3 {
-        let name = format!("{i:06}.png");
-        std::fs::copy(demo.join("image_2").join(&name), images.join(&name)).unwrap();
-    }
-    write_png(&images.join("zz-small.png"), &RgbImage::new(64, 32)).unwrap();
-    let calib = Calib::read(&demo.join("calib.txt")).unwrap();
-    Camera::from_calib(&calib, 1226, 370, Projection::Exact)
-        .write_toml(&dir.join("camera.toml"))
-        .unwrap();
-    images
 }
 
 fn live_config(dir: &Path, tag: &str) -> PipelineConfig {

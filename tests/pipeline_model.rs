@@ -5,100 +5,30 @@
 // TEST ONLY stand-ins and fault hooks: the suite runs with `--features test-kit` (README).
 #![cfg(feature = "test-kit")]
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod cli_support;
+mod pipeline_support;
 
-const BIN: &str = env!("CARGO_BIN_EXE_flowssc");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+use std::path::Path;
 
-/// A fresh scratch folder of this test process.
-fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("flowssc-pm-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-/// Runs `flowssc ARGS` to completion; panics with its output unless it exits 0.
-fn flowssc(args: &[&str]) -> String {
-    let out = Command::new(BIN)
-        .args(args)
-        .current_dir(ROOT)
-        .env("FLOWSSC_LOG", "info")
-        .output()
-        .expect("spawning flowssc");
-    let text = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(
-        out.status.success(),
-        "flowssc {args:?} failed: {}\n{text}",
-        out.status
-    );
-    text
-}
-
-fn shm_files(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|dir| {
-            dir.filter_map(Result::ok)
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(prefix))
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-/// The demo's prediction files under `out`, sorted, with their bytes.
-fn predictions(out: &Path) -> Vec<(String, Vec<u8>)> {
-    let dir = out.join("sequences/08/predictions");
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "label"))
-        .map(|p| {
-            let name = p.file_name().unwrap().to_string_lossy().into_owned();
-            (name, std::fs::read(&p).unwrap())
-        })
-        .collect();
-    files.sort();
-    files
-}
+use cli_support::{
+    ROOT, assert_same_files, flowssc, flowssc_command, infer_args, predictions, run_args, scratch,
+    shm_files, tiny_weights,
+};
 
 /// `flowssc run` with `extra` flags must write the same bytes as `flowssc infer` with them.
 fn run_matches_infer(tag: &str, extra: &[&str]) {
-    let dir = scratch(tag);
+    let dir = scratch("pm", tag);
     let (run_out, infer_out) = (dir.join("run"), dir.join("infer"));
     let prefix = format!("fpm{}{tag}_", std::process::id());
     let data = format!("{ROOT}/data/demo");
     let config = format!("{ROOT}/config/pipeline.toml");
-    let mut infer = vec![
-        "infer", "--data", &data, "--model", "tiny", "--seed", "3", "--steps", "2",
-    ];
-    infer.extend_from_slice(&["--out", infer_out.to_str().unwrap()]);
-    infer.extend_from_slice(extra);
-    flowssc(&infer);
-    let mut run = vec![
-        "run", "--config", &config, "--data", &data, "--model", "tiny",
-    ];
-    run.extend_from_slice(&["--seed", "3", "--steps", "2", "--prefix", &prefix]);
-    run.extend_from_slice(&["--out", run_out.to_str().unwrap()]);
-    run.extend_from_slice(extra);
-    let log = flowssc(&run);
+    flowssc(&infer_args(&data, infer_out.to_str().unwrap(), extra));
+    let run_out_arg = run_out.to_str().unwrap();
+    let log = flowssc(&run_args(&config, &data, &prefix, run_out_arg, extra));
 
     let expected = predictions(&infer_out);
     assert_eq!(expected.len(), 3, "the demo has 3 frames");
-    let got = predictions(&run_out);
-    let names = |v: &[(String, Vec<u8>)]| v.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
-    assert_eq!(names(&got), names(&expected), "{log}");
-    for ((name, a), (_, b)) in got.iter().zip(&expected) {
-        assert!(
-            a == b,
-            "{name}: flowssc run differs from flowssc infer\n{log}"
-        );
-    }
+    assert_same_files(&predictions(&run_out), &expected, &log);
     assert!(
         log.contains("3 frames in, 3 out (0 degraded), 0 dropped (none)"),
         "no run report:\n{log}"
@@ -119,7 +49,7 @@ fn run_with_the_coarse_predictor_equals_infer() {
 #[test]
 fn run_with_external_coarse_predictions_equals_infer() {
     // External predictions: the coarse labels infer writes, laid out as another method's output.
-    let dir = scratch("src");
+    let dir = scratch("pm", "src");
     let data = format!("{ROOT}/data/demo");
     flowssc(&[
         "infer",
@@ -142,25 +72,14 @@ fn run_with_external_coarse_predictions_equals_infer() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-mod pipeline_support;
-
 /// Every output header of `flowssc run` carries the model identity `flowssc model-info
 /// --weights` computes for the same config and weights, and `--png` writes one picture per
 /// frame beside the `.label` files.
 #[test]
 fn run_headers_carry_the_model_identity_and_png_renders_are_written() {
-    let dir = scratch("id");
-    let weights = dir.join("w.safetensors");
+    let dir = scratch("pm", "id");
+    let weights = tiny_weights(&dir, 5);
     let w = weights.to_str().unwrap();
-    flowssc(&[
-        "init-weights",
-        "--config",
-        "tiny",
-        "--seed",
-        "5",
-        "--out",
-        w,
-    ]);
     let info = flowssc(&["model-info", "--config", "tiny", "--json", "--weights", w]);
     let json_start = info.find('{').expect("a JSON object");
     let report: serde_json::Value = serde_json::Deserializer::from_str(&info[json_start..])
@@ -178,7 +97,7 @@ fn run_headers_carry_the_model_identity_and_png_renders_are_written() {
     let mut consumer = pipeline_support::Consumer::new(&config);
     let out = dir.join("out");
     let data = format!("{ROOT}/data/demo");
-    let mut run = Command::new(BIN)
+    let mut run = flowssc_command()
         .args([
             "run",
             "--config",
@@ -199,7 +118,6 @@ fn run_headers_carry_the_model_identity_and_png_renders_are_written() {
             "--out",
         ])
         .arg(&out)
-        .current_dir(ROOT)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()

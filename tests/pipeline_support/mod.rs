@@ -4,11 +4,13 @@
 
 #![allow(dead_code)]
 
-use std::collections::BTreeSet;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+use flowssc_scene::Calib;
+use flowssc_scene::camera::{Camera, Projection};
+use flowssc_scene::image_io::{RgbImage, write_png};
 use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_testkit::faults::release_path;
 pub use flowssc_testkit::faults::{Hold, HoldPoint};
@@ -20,19 +22,34 @@ use flowssc_wire::{
     open_tensor_service,
 };
 
+// The one definition of the /dev/shm bookkeeping, shared with the tests that need no test-kit.
+// A test file may also load `cli_support` itself (`mod cli_support;`): the two copies are the
+// same file, so the duplicate is harmless.
+#[allow(clippy::duplicate_mod)]
+#[path = "../cli_support/mod.rs"]
+mod cli_support;
+/// The shared-memory files of a prefix.
+pub use cli_support::shm_files;
+
 /// Generous bound on every wait (loaded 2-core machines).
 pub const PATIENCE: Duration = Duration::from_secs(120);
 
-/// The shared-memory files of a prefix.
-pub fn shm_files(prefix: &str) -> BTreeSet<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|dir| {
-            dir.filter_map(Result::ok)
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(prefix))
-                .collect()
-        })
-        .unwrap_or_default()
+/// A camera folder `dir/images` (returned): the three demo frames and one image of the wrong
+/// size (sorted last), and the demo calibration as a camera TOML, `dir/camera.toml`.
+pub fn camera_folder(dir: &Path) -> PathBuf {
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    let demo = Path::new(cli_support::ROOT).join(cli_support::DEMO);
+    for i in 0..3 {
+        let name = format!("{i:06}.png");
+        std::fs::copy(demo.join("image_2").join(&name), images.join(&name)).unwrap();
+    }
+    write_png(&images.join("zz-small.png"), &RgbImage::new(64, 32)).unwrap();
+    let calib = Calib::read(&demo.join("calib.txt")).unwrap();
+    Camera::from_calib(&calib, 1226, 370, Projection::Exact)
+        .write_toml(&dir.join("camera.toml"))
+        .unwrap();
+    images
 }
 
 /// A small, fast test pipeline config with its own prefix.

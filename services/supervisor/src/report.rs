@@ -167,8 +167,30 @@ impl RunReport {
 /// counts once.
 #[derive(Debug, Default)]
 pub(crate) struct Outcomes {
-    seen: BTreeSet<u64>,
+    seen: SeenSequences,
     totals: FrameTotals,
+}
+
+/// The sequence numbers with an outcome, in memory bounded by how far out of order they come:
+/// every number below `below`, and the ones above it in `above`. Decode publishes in order, so
+/// `above` stays small however long the run.
+#[derive(Debug, Default)]
+struct SeenSequences {
+    below: u64,
+    above: BTreeSet<u64>,
+}
+
+impl SeenSequences {
+    /// Adds `sequence`; `false` when it was there already.
+    fn insert(&mut self, sequence: u64) -> bool {
+        if sequence < self.below || !self.above.insert(sequence) {
+            return false;
+        }
+        while self.above.remove(&self.below) {
+            self.below += 1;
+        }
+        true
+    }
 }
 
 impl Outcomes {
@@ -368,6 +390,21 @@ impl Ledger {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn seen_sequences_count_each_number_once_in_bounded_memory() {
+        let mut seen = SeenSequences::default();
+        for n in 0..100_000 {
+            assert!(seen.insert(n));
+        }
+        assert!(seen.above.is_empty() && seen.below == 100_000);
+        assert!(!seen.insert(5), "a repeat");
+        assert!(seen.insert(100_002));
+        assert!(!seen.insert(100_002));
+        assert!(seen.insert(100_001));
+        assert!(seen.insert(100_000));
+        assert_eq!((seen.below, seen.above.len()), (100_003, 0));
+    }
 
     fn beat(stage: Stage, pid: u32, n: u64, out: u64, dropped_late: u64) -> Heartbeat {
         let mut b = Heartbeat {

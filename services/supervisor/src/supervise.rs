@@ -14,7 +14,9 @@ use flowssc_wire::{
     create_node, footprints, open_control, open_health, open_progress, release_namespace,
 };
 
-use flowssc_stage::{Mode, PipelineConfig, StageError, StandbySink, waitset_error};
+use flowssc_stage::{
+    Mode, PipelineConfig, StageError, StandbySink, SupervisorConfig, waitset_error,
+};
 
 use crate::launch::{Launcher, signal};
 use crate::report::{Ledger, Outcomes, RunReport, StageReport, frame_totals};
@@ -55,8 +57,10 @@ pub enum SuperviseError {
         /// The stage.
         stage: Stage,
     },
-    /// A stage failed more often than `supervisor.max-restarts`.
-    #[error("stage {stage} failed {restarts} times (supervisor.max-restarts); giving up")]
+    /// A stage failed more often in a row than `supervisor.max-restarts`.
+    #[error(
+        "stage {stage} failed {restarts} times in a row (supervisor.max-restarts; none ready for supervisor.healthy-after between them); giving up"
+    )]
     TooManyRestarts {
         /// The stage.
         stage: Stage,
@@ -71,6 +75,29 @@ impl From<flowssc_wire::WireError> for SuperviseError {
     }
 }
 
+/// The delay before restarting a stage after its `consecutive`-th failure in a row: none for
+/// the first, then `restart-backoff` doubling per further failure, at most
+/// `restart-backoff-max`.
+fn restart_delay(cfg: &SupervisorConfig, consecutive: u32) -> Duration {
+    match consecutive {
+        0 | 1 => Duration::ZERO,
+        n => cfg
+            .restart_backoff
+            .saturating_mul(1 << (n - 2).min(16))
+            .min(cfg.restart_backoff_max),
+    }
+}
+
+/// The count of failures in a row after one more: `before + 1`, or 1 when the failed process
+/// had been ready for at least `healthy_after` (`ready_for`: how long it was ready, `None` if
+/// it never was).
+fn failures_in_a_row(before: u32, ready_for: Option<Duration>, healthy_after: Duration) -> u32 {
+    match ready_for {
+        Some(ready) if ready >= healthy_after => 1,
+        _ => before.saturating_add(1),
+    }
+}
+
 /// One supervised stage.
 struct Slot {
     stage: Stage,
@@ -78,8 +105,14 @@ struct Slot {
     spawned_at: Instant,
     last_beat: Instant,
     ready: bool,
+    /// When the running process first reported ready.
+    ready_since: Option<Instant>,
     finished: bool,
+    /// Failures over the whole run (the report's restarts).
     failures: u32,
+    /// Failures since the stage was last healthy (`supervisor.healthy-after`): they set the
+    /// backoff and count against `supervisor.max-restarts`.
+    consecutive: u32,
     restart_at: Option<Instant>,
     restarted: bool,
     /// Every process id that ran the stage, in start order.
@@ -95,8 +128,10 @@ impl Slot {
             spawned_at: now,
             last_beat: now,
             ready: false,
+            ready_since: None,
             finished: false,
             failures: 0,
+            consecutive: 0,
             restart_at: None,
             restarted: false,
             pids: Vec::new(),
@@ -218,6 +253,7 @@ impl Supervisor {
         match StageState::from_code(beat.state) {
             Some(StageState::Ready) if !slot.ready => {
                 slot.ready = true;
+                slot.ready_since = Some(Instant::now());
                 tracing::debug!(stage = %slot.stage, pid = beat.pid, "supervisor: first ready heartbeat");
             }
             Some(StageState::Finished) => slot.finished = true,
@@ -230,30 +266,36 @@ impl Supervisor {
         inbox.health.drain(|b| beats.push(b))?;
         beats.into_iter().for_each(|b| self.on_heartbeat(b));
         // Receiving often also connects it early to a restarted decode's publisher.
-        let outcomes = &mut self.outcomes;
-        inbox.progress.drain(|done| outcomes.record(&done))?;
+        // Live mode counts from decode's heartbeats (`frame_totals`): the acknowledgements are
+        // drained but not kept, so memory stays flat however long the pipeline runs.
+        let (outcomes, keep) = (&mut self.outcomes, self.config.mode == Mode::Dataset);
+        inbox.progress.drain(|done| {
+            if keep {
+                outcomes.record(&done);
+            }
+        })?;
         Ok(())
     }
 
     fn fail(&mut self, index: usize, why: &str) -> Result<(), SuperviseError> {
         let cfg = &self.config.supervisor;
         let slot = &mut self.slots[index];
+        let now = Instant::now();
+        let ready_for = slot.ready_since.map(|since| now.duration_since(since));
+        slot.consecutive = failures_in_a_row(slot.consecutive, ready_for, cfg.healthy_after);
         slot.child = None;
         slot.ready = false;
+        slot.ready_since = None;
         slot.failures += 1;
-        if slot.failures > cfg.max_restarts {
+        if slot.consecutive > cfg.max_restarts {
             return Err(SuperviseError::TooManyRestarts {
                 stage: slot.stage,
-                restarts: slot.failures - 1,
+                restarts: slot.consecutive - 1,
             });
         }
-        let exp = (slot.failures - 1).min(16);
-        let backoff = cfg
-            .restart_backoff
-            .saturating_mul(1 << exp)
-            .min(cfg.restart_backoff_max);
-        tracing::warn!(stage = %slot.stage, failures = slot.failures, ?backoff, "stage failed: {why}; restarting");
-        slot.restart_at = Some(Instant::now() + backoff);
+        let backoff = restart_delay(cfg, slot.consecutive);
+        tracing::warn!(stage = %slot.stage, failures = slot.failures, consecutive = slot.consecutive, ?backoff, "stage failed: {why}; restarting");
+        slot.restart_at = Some(now + backoff);
         slot.restarted = true;
         Ok(())
     }
@@ -522,5 +564,38 @@ impl Supervisor {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_first_restart_is_immediate_and_later_ones_double_up_to_the_cap() {
+        let cfg = SupervisorConfig {
+            restart_backoff: Duration::from_millis(200),
+            restart_backoff_max: Duration::from_secs(1),
+            ..PipelineConfig::default().supervisor
+        };
+        let delays: Vec<u128> = (1..=6)
+            .map(|n| restart_delay(&cfg, n).as_millis())
+            .collect();
+        assert_eq!(delays, [0, 200, 400, 800, 1000, 1000]);
+        assert_eq!(restart_delay(&cfg, u32::MAX), cfg.restart_backoff_max);
+    }
+
+    #[test]
+    fn a_healthy_period_resets_the_count_and_crash_loops_accumulate() {
+        let healthy = Duration::from_secs(10);
+        let mut n = 0;
+        for _ in 0..5 {
+            n = failures_in_a_row(n, None, healthy);
+        }
+        assert_eq!(n, 5, "never ready: every failure counts");
+        n = failures_in_a_row(n, Some(Duration::from_secs(3)), healthy);
+        assert_eq!(n, 6, "ready, but not for long enough");
+        assert_eq!(failures_in_a_row(n, Some(healthy), healthy), 1);
+        assert_eq!(failures_in_a_row(u32::MAX, None, healthy), u32::MAX);
     }
 }

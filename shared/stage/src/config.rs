@@ -184,14 +184,20 @@ pub struct SupervisorConfig {
     /// How long a (re)started stage may take to report ready.
     #[serde(with = "humantime_serde")]
     pub ready_timeout: Duration,
-    /// First restart delay; doubles per consecutive failure of the same stage.
+    /// Delay before the second consecutive restart of a stage (the first is immediate);
+    /// doubles per further consecutive failure.
     #[serde(with = "humantime_serde")]
     pub restart_backoff: Duration,
     /// Upper bound of the restart delay.
     #[serde(with = "humantime_serde")]
     pub restart_backoff_max: Duration,
-    /// Restarts of one stage before the supervisor gives up (the run fails).
+    /// Consecutive failures of one stage (without a healthy period between them) before the
+    /// supervisor gives up (the run fails).
     pub max_restarts: u32,
+    /// A stage ready for this long is healthy again: its next failure counts as the first
+    /// consecutive one (immediate restart, the backoff and `max-restarts` start afresh).
+    #[serde(with = "humantime_serde")]
+    pub healthy_after: Duration,
     /// How long stopping stages get after SIGTERM before SIGKILL.
     #[serde(with = "humantime_serde")]
     pub shutdown_grace: Duration,
@@ -273,6 +279,7 @@ impl Default for PipelineConfig {
                 restart_backoff: Duration::from_millis(200),
                 restart_backoff_max: Duration::from_secs(5),
                 max_restarts: 10,
+                healthy_after: Duration::from_secs(10),
                 shutdown_grace: Duration::from_secs(10),
                 tick: Duration::from_millis(100),
             },

@@ -9,7 +9,8 @@
 //!   ([`HealthReporter`]), accounting, the output claim ([`OutputClaim`]) and the live-mode
 //!   DEGRADED fallback ([`Fallback`], `degrade.rs`). Every received header passes
 //!   [`Admission`] (`admit.rs`) before its payload is touched.
-//! * Process set-up: [`apply_stage_resources`], [`exit_with_parent`].
+//! * Process set-up: [`apply_stage_resources`], [`exit_with_parent`]; private run state on
+//!   disk: [`RunDir`], [`user_cache_dir`].
 //! * The TEST ONLY stand-ins (`compute = "test-transform"`, `source.kind = "test-pattern"`)
 //!   live in `flowssc-testkit`; without the `test-kit` feature a config naming them is refused.
 
@@ -22,6 +23,7 @@ mod degrade;
 mod health;
 mod ingest;
 mod order;
+mod private_dir;
 mod process;
 mod runtime;
 
@@ -37,6 +39,7 @@ pub use degrade::Fallback;
 pub use health::HealthReporter;
 pub use ingest::{RESUME_AT_ENV, run_ingest};
 pub use order::{Gap, GapCounter, OrderGate};
+pub use private_dir::{RunDir, is_private, user_cache_dir};
 pub use process::{
     ProcessError, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,
 };

@@ -35,7 +35,7 @@ pub use message::{
 };
 pub use node::{
     IpcNode, NodeInfo, cleanup_dead_nodes, create_node, iceoryx_config, list_nodes,
-    release_namespace,
+    release_namespace, shm_files,
 };
 pub use qos::{
     CHUNK_HEADER_ALIGN, CHUNK_HEADER_BYTES, HopQos, Overflow, PUBLISHER_MAX_LOANED,

@@ -107,3 +107,16 @@ pub fn release_namespace(transport: &TransportConfig) -> Result<bool, WireError>
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }
         .map_err(|e| WireError::ipc("remove the management segment", &transport.prefix, e))
 }
+
+/// The files in /dev/shm whose names start with `prefix` (a pipeline's iceoryx2 prefix): what
+/// a run leaves behind. Empty where /dev/shm is unreadable.
+pub fn shm_files(prefix: &str) -> std::collections::BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|dir| {
+            dir.filter_map(Result::ok)
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}

@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use crate::exit::DroppedFrames;
 use clap::Args;
 use flowssc_model::config::DtypeChoice;
-use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
+use flowssc_stage::{ComputeKind, Mode, PipelineConfig, RunDir, SourceKind};
 use flowssc_supervisor::RunOutcome;
 
 use super::stage::supervise;
@@ -132,13 +132,16 @@ pub fn run(args: RunArgs) -> Result<()> {
         crate::args::check_input_root(&config.source.root, "--data (source.root)")
             .map_err(anyhow::Error::msg)?;
     }
-    // The stages read the effective config from a file of this run's own.
-    let path = std::env::temp_dir().join(format!("flowssc-run-{}.toml", std::process::id()));
-    std::fs::write(&path, config.to_toml())?;
+    // The stages read the effective config from a file of this run's own, in a directory only
+    // this user can enter (removed when the run ends).
+    let run_dir = RunDir::create("run").context("creating the run's private directory")?;
+    let path = run_dir.path().join("pipeline.toml");
+    std::fs::write(&path, config.to_toml())
+        .with_context(|| format!("writing the run's config {}", path.display()))?;
     // A live pipeline (e.g. a looping camera) runs until SIGINT/SIGTERM: that is its normal end.
     let live = config.mode == Mode::Live;
-    let report = supervise(config, path.clone());
-    let _ = std::fs::remove_file(&path);
+    let report = supervise(config, path);
+    drop(run_dir);
     let report = report?;
     // The run's summary: frames in / out / degraded / dropped per reason, restarts per stage.
     print!("{report}");

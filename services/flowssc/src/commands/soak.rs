@@ -24,7 +24,7 @@ use flowssc_model::ModelConfig;
 use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::iceoryx2::waitset::WaitSetRunResult;
-use flowssc_wire::{DropReason, Stage, cleanup_dead_nodes, release_namespace};
+use flowssc_wire::{DropReason, Stage, cleanup_dead_nodes, release_namespace, shm_files};
 
 use chaos::{Chaos, Fault};
 use model::{ModelChain, MutedStdout};
@@ -187,17 +187,6 @@ fn soak_defaults(model: bool) -> PipelineConfig {
     c.supervisor.ready_timeout = Duration::from_secs(30);
     c.supervisor.shutdown_grace = Duration::from_secs(5);
     c
-}
-
-fn shm_files(prefix: &str) -> BTreeSet<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|dir| {
-            dir.filter_map(Result::ok)
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(prefix))
-                .collect()
-        })
-        .unwrap_or_default()
 }
 
 /// SIGTERM, then (after `grace`) SIGKILL; true when it exited 0 within the grace period.

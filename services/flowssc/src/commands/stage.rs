@@ -12,9 +12,9 @@ use flowssc_ingest::{CameraSource, KittiSource};
 use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_refine::ModelRefine;
 use flowssc_stage::{
-    ComputeKind, FrameSource, PipelineConfig, STAGE_EXIT_OUTPUT_REFUSED, SourceKind, StageCompute,
-    StageError, StageExit, apply_stage_resources, exit_with_parent, run_ingest, run_transform,
-    supervisor_pid,
+    ComputeKind, FrameSource, PipelineConfig, RunDir, STAGE_EXIT_OUTPUT_REFUSED, SourceKind,
+    StageCompute, StageError, StageExit, apply_stage_resources, exit_with_parent, run_ingest,
+    run_transform, supervisor_pid,
 };
 use flowssc_supervisor::{Launcher, RunOutcome, RunReport, Supervisor};
 
@@ -179,18 +179,16 @@ pub fn supervise(mut config: PipelineConfig, mut config_path: PathBuf) -> Result
                 .with_context(|| format!("model.weights: {} is unusable", weights.display()))?;
         } else {
             config.model.weights = Some(resolve_weights(&cfg, None)?);
-            let path =
-                std::env::temp_dir().join(format!("flowssc-pipeline-{}.toml", std::process::id()));
+            let dir = RunDir::create("pipeline").context("creating the run's private directory")?;
+            let path = dir.path().join("pipeline.toml");
             std::fs::write(&path, config.to_toml())
                 .with_context(|| format!("writing the resolved config {}", path.display()))?;
-            config_path = path.clone();
-            resolved = Some(path);
+            config_path = path;
+            resolved = Some(dir);
         }
     }
     let outcome = supervise_file(config, config_path);
-    if let Some(path) = resolved {
-        let _ = std::fs::remove_file(path);
-    }
+    drop(resolved);
     outcome
 }
 
