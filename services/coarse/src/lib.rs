@@ -13,8 +13,38 @@ use flowssc_scene::Calib;
 use flowssc_scene::camera::Camera;
 use flowssc_scene::coarse::read_method_prediction;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
-use flowssc_stage::{ComputeError, PipelineConfig, SetupError, SourceKind, StageCompute};
+use flowssc_stage::{
+    ComputeError, FieldError, PipelineConfig, SetupError, SourceKind, StageCompute,
+};
 use flowssc_wire::{CoarseHop, DropReason, FrameHeader, ImageHop, Stage};
+
+/// Why the coarse stage refuses a frame's image or id.
+#[derive(Debug, thiserror::Error)]
+pub enum CoarseFrameError {
+    /// The image header is not `[height, width, 3]`.
+    #[error("image shape {found:?}, expected [height, width, 3]")]
+    ImageShape {
+        /// The header's shape.
+        found: Vec<u32>,
+    },
+    /// The image is not the size of the configured camera.
+    #[error("image of {width}x{height}, expected {expected_width}x{expected_height} (the camera of {camera})", camera = .camera.display())]
+    CameraSize {
+        /// The image's width.
+        width: usize,
+        /// The image's height.
+        height: usize,
+        /// The camera's width.
+        expected_width: usize,
+        /// The camera's height.
+        expected_height: usize,
+        /// The camera TOML.
+        camera: PathBuf,
+    },
+    /// The frame id has no KITTI file name (more than `u32`).
+    #[error("frame id {0} exceeds u32, no KITTI file name")]
+    FrameId(u64),
+}
 
 /// Where the built-in predictor's camera calibration comes from.
 enum Calibration {
@@ -47,7 +77,7 @@ impl Calibration {
             });
         };
         let camera = Camera::read_toml(path)
-            .map_err(|e| SetupError::new(Stage::Coarse, format!("source.camera: {e}")))?;
+            .map_err(|e| SetupError::new(Stage::Coarse, FieldError::new("source.camera", e)))?;
         let c = camera.config();
         let k = &c.intrinsics;
         Ok(Self::Camera {
@@ -90,10 +120,13 @@ impl Calibration {
                     return Err(ComputeError::of_frame(
                         header,
                         DropReason::ImageShape,
-                        format!(
-                            "image of {width}x{height}, expected {w}x{h} (the camera of {})",
-                            origin.display()
-                        ),
+                        CoarseFrameError::CameraSize {
+                            width,
+                            height,
+                            expected_width: *w,
+                            expected_height: *h,
+                            camera: origin.clone(),
+                        },
                     ));
                 }
                 Ok(calib)
@@ -161,7 +194,11 @@ impl StageCompute for ModelCoarse {
     ) -> Result<(), ComputeError> {
         let seq = sequence_name(in_header.scene);
         let frame_id = u32::try_from(in_header.frame_id).map_err(|_| {
-            ComputeError::of_frame(in_header, DropReason::Compute, "frame id exceeds u32")
+            ComputeError::of_frame(
+                in_header,
+                DropReason::Compute,
+                CoarseFrameError::FrameId(in_header.frame_id),
+            )
         })?;
         match &mut self.source {
             Source::External { dir, class_indices } => {
@@ -179,10 +216,9 @@ impl StageCompute for ModelCoarse {
                     return Err(ComputeError::of_frame(
                         in_header,
                         DropReason::ImageShape,
-                        format!(
-                            "image shape {:?}, expected [height, width, 3]",
-                            in_header.dims()
-                        ),
+                        CoarseFrameError::ImageShape {
+                            found: in_header.dims().to_vec(),
+                        },
                     ));
                 };
                 let (width, height) = (width as usize, height as usize);

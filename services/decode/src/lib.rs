@@ -26,7 +26,7 @@ use flowssc_model::{FlowSsc, Parts};
 use flowssc_scene::SceneError;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
 use flowssc_stage::{
-    ComputeError, PipelineConfig, RESUME_AT_ENV, SetupError, SourceKind, StageCompute,
+    ComputeError, FieldError, PipelineConfig, RESUME_AT_ENV, SetupError, SourceKind, StageCompute,
 };
 use flowssc_wire::{
     DropReason, FrameHeader, LabelsHop, LatentHop, MODEL_ID_LEN, Stage, flags, now_ns,
@@ -69,7 +69,7 @@ impl ModelDecode {
             && std::env::var_os(RESUME_AT_ENV).is_none()
         {
             let seqs = source_sequences(config)
-                .map_err(|e| SetupError::new(Stage::Decode, format!("source.root: {e}")))?;
+                .map_err(|e| SetupError::new(Stage::Decode, FieldError::new("source.root", e)))?;
             manifest
                 .start_afresh(seqs.iter().map(String::as_str))
                 .map_err(|e| SetupError::new(Stage::Decode, e))?;

@@ -4,7 +4,9 @@
 
 use flowssc_model::ModelConfig;
 use flowssc_scene::kitti::{KittiRoot, frame_name, sequence_name};
-use flowssc_stage::{Cause, ComputeKind, Mode, PipelineConfig, SetupError, StandbySink};
+use flowssc_stage::{
+    Cause, ComputeKind, FieldError, Mode, PipelineConfig, SetupError, StandbySink,
+};
 use flowssc_wire::{FrameHeader, Stage};
 
 use crate::files::{LabelWriter, WriteError};
@@ -30,7 +32,7 @@ impl StandbyFiles {
             return Ok(None);
         }
         let cfg = ModelConfig::load(&config.model.config)
-            .map_err(|e| SetupError::new(Stage::Decode, format!("model.config: {e}")))?;
+            .map_err(|e| SetupError::new(Stage::Decode, FieldError::new("model.config", e)))?;
         Ok(Some(Self {
             out: KittiRoot::new(out),
             grid: cfg.grid.size,

@@ -161,3 +161,25 @@ impl SetupError {
         }
     }
 }
+
+/// A failure tied to one config field (`source.camera`, `model.config`, ...): the field, then
+/// the typed cause.
+#[derive(Debug, thiserror::Error)]
+#[error("{field}: {cause}")]
+pub struct FieldError {
+    /// The config field, as the TOML spells it.
+    pub field: &'static str,
+    /// What went wrong with it.
+    #[source]
+    pub cause: Cause,
+}
+
+impl FieldError {
+    /// The failure `cause` of `field`.
+    pub fn new(field: &'static str, cause: impl Into<Cause>) -> Self {
+        Self {
+            field,
+            cause: cause.into(),
+        }
+    }
+}

@@ -30,7 +30,9 @@ mod runtime;
 pub use account::{MAX_GAP_TOMBSTONES, UNKNOWN_FRAME_ID, bounded_gap};
 pub use admit::{Admission, HeaderFault};
 pub use claim::{ClaimError, OutputClaim, claim_path};
-pub use compute::{Cause, ComputeError, FrameSource, SetupError, StageCompute, StandbySink};
+pub use compute::{
+    Cause, ComputeError, FieldError, FrameSource, SetupError, StageCompute, StandbySink,
+};
 pub use config::{
     ComputeKind, ConfigError, FlowConfig, Mode, ModelSection, PipelineConfig, SourceConfig,
     SourceKind, StageConfig, StagesConfig, SupervisorConfig, default_config_text,
