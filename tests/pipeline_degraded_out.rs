@@ -56,9 +56,14 @@ fn live_config(dir: &Path, tag: &str) -> PipelineConfig {
     let t = &mut c.transport;
     t.image.max_len = d.image.max_len;
     t.coarse.max_len = d.coarse.max_len;
-    t.latent.max_len = d.latent.max_len;
     t.labels.max_len = d.labels.max_len;
     t.coarse.max_borrowed = 8;
+    // Room for every refined result refine publishes in a burst once its hold ends: the held
+    // frame's result must reach decode (to be counted `late`) even when decode runs behind on
+    // a loaded machine, instead of being overwritten by a newer one (latest-wins).
+    let tiny = flowssc_model::ModelConfig::load("tiny").unwrap();
+    t.latent.max_len = tiny.num_queries() * tiny.triplane.channels;
+    t.latent.buffer_size = 32;
     c
 }
 

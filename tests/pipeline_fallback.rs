@@ -13,7 +13,7 @@ mod pipeline_support;
 
 use std::time::Duration;
 
-use flowssc_stage::{Mode, PipelineConfig, claim_path};
+use flowssc_stage::{Mode, PipelineConfig};
 use flowssc_wire::flags;
 use pipeline_support::*;
 
@@ -210,8 +210,8 @@ fn stop_decode_then(tag: &str, decode_deadline: Duration, resume: bool) {
     assert_sound(&consumer, &log);
     assert_report_counts(&consumer, &log);
     assert!(
-        !claim_path(&config.transport).exists(),
-        "the output claim file was left behind"
+        supervisor_run_dirs(pipeline.child.id()).is_empty(),
+        "the supervisor's run directory (with the output claim file) was left behind"
     );
     drop(pipeline);
     assert_clean(&config, consumer);
@@ -226,4 +226,22 @@ fn a_stopped_decode_is_covered_by_the_standby_until_it_resumes() {
 #[test]
 fn a_stopped_decode_is_covered_by_the_standby_until_its_restart() {
     stop_decode_then("fbrest", Duration::from_secs(2), false);
+}
+
+/// The private run directories (`flowssc-supervisor-PID-*`) the supervisor `pid` left in the
+/// temp dir or `$XDG_RUNTIME_DIR`.
+fn supervisor_run_dirs(pid: u32) -> Vec<std::path::PathBuf> {
+    let stem = format!("flowssc-supervisor-{pid}-");
+    let bases = [
+        Some(std::env::temp_dir()),
+        std::env::var_os("XDG_RUNTIME_DIR").map(Into::into),
+    ];
+    bases
+        .into_iter()
+        .flatten()
+        .filter_map(|base| std::fs::read_dir(base).ok())
+        .flat_map(|dir| dir.filter_map(Result::ok))
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&stem))
+        .map(|e| e.path())
+        .collect()
 }

@@ -1,11 +1,11 @@
 //! How the supervisor starts a stage process, and signals it.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 
 use flowssc_wire::Stage;
 
-use flowssc_stage::{RESUME_AT_ENV, SUPERVISOR_PID_ENV};
+use flowssc_stage::{RESUME_AT_ENV, RUN_DIR_ENV, SUPERVISOR_PID_ENV};
 
 use crate::supervise::SuperviseError;
 
@@ -21,11 +21,13 @@ pub struct Launcher {
 }
 
 impl Launcher {
-    /// Starts `stage`; a restarted ingest gets the sequence number to resume at.
+    /// Starts `stage` with the supervisor's private `run_dir` named in its environment; a
+    /// restarted ingest gets the sequence number to resume at.
     pub(crate) fn spawn(
         &self,
         stage: Stage,
         resume_at: Option<u64>,
+        run_dir: &Path,
     ) -> Result<Child, SuperviseError> {
         let mut command = Command::new(&self.exe);
         command
@@ -33,7 +35,8 @@ impl Launcher {
             .arg(stage.name())
             .arg("--config")
             .arg(&self.config_path)
-            .env(SUPERVISOR_PID_ENV, std::process::id().to_string());
+            .env(SUPERVISOR_PID_ENV, std::process::id().to_string())
+            .env(RUN_DIR_ENV, run_dir);
         if let Some(seq) = resume_at {
             command.env(RESUME_AT_ENV, seq.to_string());
         }

@@ -48,16 +48,17 @@ pub(crate) struct StandbyPorts {
 
 impl StandbyPorts {
     /// The ports of a live pipeline with a frame deadline (`None` otherwise). Creates the
-    /// output claim file, so call it before any stage starts.
+    /// output claim file in `run_dir`, so call it before any stage starts.
     pub(crate) fn open(
         node: &IpcNode,
         config: &PipelineConfig,
+        run_dir: &std::path::Path,
     ) -> Result<Option<Self>, StageError> {
         if config.mode != Mode::Live || config.flow.frame_deadline.is_zero() {
             return Ok(None);
         }
         let transport = &config.transport;
-        let claim = OutputClaim::create(transport)?;
+        let claim = OutputClaim::create(run_dir)?;
         let coarse_service = open_tensor_service::<CoarseHop>(node, transport)?;
         Ok(Some(Self {
             coarse: coarse_service.subscriber()?,

@@ -15,7 +15,7 @@ use flowssc_wire::{
 };
 
 use flowssc_stage::{
-    Mode, PipelineConfig, StageError, StandbySink, SupervisorConfig, waitset_error,
+    Mode, PipelineConfig, RunDir, StageError, StandbySink, SupervisorConfig, waitset_error,
 };
 
 use crate::launch::{Launcher, signal};
@@ -35,6 +35,9 @@ pub enum RunOutcome {
 /// Failures of the supervisor itself.
 #[derive(Debug, thiserror::Error)]
 pub enum SuperviseError {
+    /// The run's private directory could not be created.
+    #[error("cannot create the run's private directory: {0}")]
+    RunDir(std::io::Error),
     /// Transport or WaitSet failure.
     #[error(transparent)]
     Stage(#[from] StageError),
@@ -155,6 +158,9 @@ pub struct Supervisor {
     standby_sink: Option<Box<dyn StandbySink>>,
     /// Failures of the standby's publishing (logged, counted in the report).
     standby_failures: u64,
+    /// This run's private directory (0700, removed at the end): the output claim file; its
+    /// path goes to every stage in `RUN_DIR_ENV`.
+    run_dir: Option<RunDir>,
 }
 
 /// What the supervisor receives: the stages' heartbeats and decode's acknowledgements.
@@ -179,7 +185,20 @@ impl Supervisor {
             outcomes: Outcomes::default(),
             standby_sink: None,
             standby_failures: 0,
+            run_dir: None,
         }
+    }
+
+    /// The run's private directory, created on first use.
+    fn run_dir(&mut self) -> Result<PathBuf, SuperviseError> {
+        if self.run_dir.is_none() {
+            self.run_dir = Some(RunDir::create("supervisor").map_err(SuperviseError::RunDir)?);
+        }
+        Ok(self
+            .run_dir
+            .as_ref()
+            .map(|d| d.path().to_path_buf())
+            .unwrap_or_default())
     }
 
     /// Also hands every frame the standby publishes (live mode with `flow.frame-deadline`,
@@ -193,7 +212,8 @@ impl Supervisor {
         let stage = self.slots[index].stage;
         let restarted = !self.slots[index].pids.is_empty();
         let resume_at = restarted.then(|| self.resume_point(stage));
-        let child = self.launcher.spawn(stage, resume_at)?;
+        let run_dir = self.run_dir()?;
+        let child = self.launcher.spawn(stage, resume_at, &run_dir)?;
         let slot = &mut self.slots[index];
         tracing::info!(stage = %slot.stage, pid = child.id(), "stage spawned");
         let now = Instant::now();
@@ -460,7 +480,8 @@ impl Supervisor {
             .attach_interval(self.config.supervisor.tick)
             .map_err(|e| waitset_error(Stage::Ingest, e))?;
         // Live mode with a frame deadline: the standby publishes while decode is silent.
-        let ports = StandbyPorts::open(node, &self.config)?;
+        let run_dir = self.run_dir()?;
+        let ports = StandbyPorts::open(node, &self.config, &run_dir)?;
         let _standby_guard = match &ports {
             Some(p) => Some(
                 waitset

@@ -5,15 +5,14 @@
 //! atomic compare-and-swap on a `u64` in a small shared file mapping), so exactly one process
 //! wins each frame and the output's sequence numbers keep increasing whoever publishes.
 //!
-//! The supervisor creates the file (`<temp>/<prefix>output.claim`) before any stage starts and
-//! removes it at the end; a stage that finds none (e.g. run without a supervisor) publishes
+//! The supervisor creates the file (`output.claim` in its private run directory, a 0700
+//! [`RunDir`](crate::RunDir) it names to its stages in [`RUN_DIR_ENV`]) before any stage starts
+//! and removes it at the end; a stage that finds none (e.g. run without a supervisor) publishes
 //! without claiming.
 
 use std::fs::OpenOptions;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-
-use flowssc_wire::TransportConfig;
 
 /// Bytes of the claim file (one `u64`: the first sequence number not yet claimed).
 const CLAIM_BYTES: usize = core::mem::size_of::<u64>();
@@ -28,9 +27,17 @@ pub struct ClaimError {
     pub detail: String,
 }
 
-/// The claim file of the pipeline with `transport.prefix`.
-pub fn claim_path(transport: &TransportConfig) -> PathBuf {
-    std::env::temp_dir().join(format!("{}output.claim", transport.prefix))
+/// The environment variable naming the supervisor's private run directory to its stages.
+pub const RUN_DIR_ENV: &str = "FLOWSSC_RUN_DIR";
+
+/// The supervisor's run directory as its stages see it (`None` without a supervisor).
+pub fn run_dir_from_env() -> Option<PathBuf> {
+    std::env::var_os(RUN_DIR_ENV).map(PathBuf::from)
+}
+
+/// The claim file in the run directory `run_dir`.
+pub fn claim_path(run_dir: &Path) -> PathBuf {
+    run_dir.join("output.claim")
 }
 
 /// A mapping of the claim file: the next sequence number that may be claimed.
@@ -47,8 +54,8 @@ unsafe impl Send for OutputClaim {}
 
 impl OutputClaim {
     /// Creates (or empties) the claim file: nothing claimed yet. Removed on drop.
-    pub fn create(transport: &TransportConfig) -> Result<Self, ClaimError> {
-        let path = claim_path(transport);
+    pub fn create(run_dir: &Path) -> Result<Self, ClaimError> {
+        let path = claim_path(run_dir);
         std::fs::write(&path, [0u8; CLAIM_BYTES]).map_err(|e| ClaimError {
             path: path.clone(),
             detail: format!("cannot create: {e}"),
@@ -57,8 +64,8 @@ impl OutputClaim {
     }
 
     /// Opens the claim file the supervisor created; `Ok(None)` when there is none.
-    pub fn open(transport: &TransportConfig) -> Result<Option<Self>, ClaimError> {
-        let path = claim_path(transport);
+    pub fn open(run_dir: &Path) -> Result<Option<Self>, ClaimError> {
+        let path = claim_path(run_dir);
         if !path.exists() {
             return Ok(None);
         }
@@ -157,19 +164,17 @@ impl Drop for OutputClaim {
 mod tests {
     use super::*;
 
-    fn transport(tag: &str) -> TransportConfig {
-        TransportConfig {
-            prefix: format!("fcl{}{tag}_", std::process::id()),
-            ..TransportConfig::default()
-        }
+    fn run_dir(tag: &str) -> crate::RunDir {
+        crate::RunDir::create(tag).unwrap()
     }
 
     #[test]
     fn each_sequence_number_is_won_once_across_mappings_and_only_upwards() {
-        let t = transport("once");
-        assert!(OutputClaim::open(&t).unwrap().is_none(), "no file yet");
-        let supervisor = OutputClaim::create(&t).unwrap();
-        let decode = OutputClaim::open(&t).unwrap().expect("the file exists");
+        let dir = run_dir("claim-once");
+        let t = dir.path();
+        assert!(OutputClaim::open(t).unwrap().is_none(), "no file yet");
+        let supervisor = OutputClaim::create(t).unwrap();
+        let decode = OutputClaim::open(t).unwrap().expect("the file exists");
         assert_eq!(decode.next(), 0);
         assert_eq!(decode.claim(0), Some(0));
         assert_eq!(supervisor.claim(0), None, "0 was won by the other mapping");
@@ -180,7 +185,7 @@ mod tests {
         assert_eq!(supervisor.next(), 5);
         assert_eq!(decode.claim(u64::MAX), None);
         drop(decode);
-        let path = claim_path(&t);
+        let path = claim_path(t);
         assert!(path.exists(), "an opener leaves the file");
         drop(supervisor);
         assert!(!path.exists(), "the creator removes it");
@@ -188,13 +193,14 @@ mod tests {
 
     #[test]
     fn racing_threads_never_win_the_same_number() {
-        let t = transport("race");
-        let claim = OutputClaim::create(&t).unwrap();
+        let dir = run_dir("claim-race");
+        let t = dir.path();
+        let claim = OutputClaim::create(t).unwrap();
         let won: Vec<Vec<u64>> = std::thread::scope(|s| {
             let handles: Vec<_> = (0..4)
                 .map(|_| {
                     s.spawn(|| {
-                        let mine = OutputClaim::open(&t).unwrap().unwrap();
+                        let mine = OutputClaim::open(t).unwrap().unwrap();
                         (0..2000)
                             .filter(|&seq| mine.claim(seq).is_some())
                             .collect::<Vec<_>>()
@@ -216,10 +222,11 @@ mod tests {
 
     #[test]
     fn a_file_of_the_wrong_size_is_refused_naming_it() {
-        let t = transport("size");
-        let path = claim_path(&t);
+        let dir = run_dir("claim-size");
+        let t = dir.path();
+        let path = claim_path(t);
         std::fs::write(&path, [0u8; 3]).unwrap();
-        let err = OutputClaim::open(&t).err().expect("refused");
+        let err = OutputClaim::open(t).err().expect("refused");
         assert!(
             err.to_string().contains("expected 8 bytes, found 3"),
             "{err}"

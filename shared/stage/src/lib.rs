@@ -29,7 +29,7 @@ mod runtime;
 
 pub use account::{MAX_GAP_TOMBSTONES, UNKNOWN_FRAME_ID, bounded_gap};
 pub use admit::{Admission, HeaderFault};
-pub use claim::{ClaimError, OutputClaim, claim_path};
+pub use claim::{ClaimError, OutputClaim, RUN_DIR_ENV, claim_path, run_dir_from_env};
 pub use compute::{
     Cause, ComputeError, FieldError, FrameSource, SetupError, StageCompute, StandbySink,
 };

@@ -411,7 +411,10 @@ pub fn run_transform<C: StageCompute>(
             .and_then(|next| next.checked_sub(1)),
         restart_from: live_resume.filter(|_| !last),
         claim: match &fallback {
-            Some(_) => OutputClaim::open(transport)?.map(DecodeClaim::new),
+            Some(_) => match crate::claim::run_dir_from_env() {
+                Some(dir) => OutputClaim::open(&dir)?.map(DecodeClaim::new),
+                None => None,
+            },
             None => None,
         },
         fallback,
