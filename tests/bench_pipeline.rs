@@ -98,6 +98,16 @@ fn bench_with(data: &str, tag: &str, warmup: u64, extra: &[&str]) -> Value {
 /// Checks the structure and the counts of every layout; returns each layout's checksums.
 fn check(report: &Value) -> Vec<(String, BTreeMap<u64, String>)> {
     assert_eq!(report["frames_requested"].as_u64(), Some(FRAMES));
+    // Every report says which machine and kernel path its figures came from.
+    assert!(
+        !report["cpu"].as_str().unwrap_or_default().is_empty(),
+        "cpu"
+    );
+    assert!(
+        ["scalar", "avx2", "avx512", "avx512bf16"].contains(&report["isa"].as_str().unwrap_or("?")),
+        "isa {}",
+        report["isa"]
+    );
     let layouts = report["layouts"].as_array().expect("layouts");
     let names: Vec<&str> = layouts
         .iter()

@@ -139,6 +139,21 @@ impl std::fmt::Display for Isa {
     }
 }
 
+/// The CPU's model name as `/proc/cpuinfo` gives it (e.g. "AMD EPYC"), or "unknown": printed
+/// with every benchmark so each figure says which machine it came from.
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|text| {
+            text.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, name)| name.trim().to_owned())
+        })
+        .filter(|name| !name.is_empty())
+        .unwrap_or_else(|| "unknown".to_owned())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -12,4 +12,4 @@ pub mod dispatch;
 pub mod gemm;
 pub mod ops;
 
-pub use dispatch::Isa;
+pub use dispatch::{Isa, cpu_model};

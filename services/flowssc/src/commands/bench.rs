@@ -108,6 +108,11 @@ fn kernels(args: KernelsArgs) -> anyhow::Result<()> {
         return Err(err).context("writing JSON lines to stdout");
     }
     if !args.json {
+        println!(
+            "cpu: {}, kernel path: {}",
+            flowssc_kernels::cpu_model(),
+            Isa::active().name()
+        );
         print!("{}", report::table(&records));
     }
     Ok(())

@@ -10,7 +10,7 @@ impl Record {
     pub fn to_json(&self) -> String {
         format!(
             "{{\"kernel\":{},\"dtype\":{},\"shape\":{},\"threads\":{},\"value\":{},\"unit\":{},\
-             \"peak\":{},\"ratio\":{},\"seconds\":{},\"calls\":{},\"isa\":{}}}",
+             \"peak\":{},\"ratio\":{},\"seconds\":{},\"calls\":{},\"isa\":{},\"cpu\":{}}}",
             json_str(&self.kernel),
             json_str(&self.dtype),
             json_str(&self.shape),
@@ -22,6 +22,7 @@ impl Record {
             json_num(Some(self.seconds)),
             self.calls,
             json_str(self.isa),
+            json_str(&crate::cpu_model()),
         )
     }
 }
@@ -124,12 +125,16 @@ mod tests {
     #[test]
     fn json_line_has_the_fields_and_escapes_strings() {
         let json = record().to_json();
+        let cpu = json_str(&crate::cpu_model());
         assert_eq!(
             json,
-            "{\"kernel\":\"layernorm\",\"dtype\":\"f32\",\"shape\":\"rows=2 \\\"q\\\"\",\
-             \"threads\":2,\"value\":12.5,\"unit\":\"GB/s\",\"peak\":25,\"ratio\":0.5,\
-             \"seconds\":0.25,\"calls\":4,\"isa\":\"avx512\"}"
+            format!(
+                "{{\"kernel\":\"layernorm\",\"dtype\":\"f32\",\"shape\":\"rows=2 \\\"q\\\"\",\
+                 \"threads\":2,\"value\":12.5,\"unit\":\"GB/s\",\"peak\":25,\"ratio\":0.5,\
+                 \"seconds\":0.25,\"calls\":4,\"isa\":\"avx512\",\"cpu\":{cpu}}}"
+            )
         );
+        assert!(!crate::cpu_model().is_empty());
         let missing = Record {
             peak: None,
             ratio: None,

@@ -168,6 +168,10 @@ pub struct Targets {
 /// The whole report (`--json` prints it as one document).
 #[derive(Debug, Serialize)]
 pub struct BenchReport {
+    /// The CPU's model name (`/proc/cpuinfo`).
+    pub cpu: String,
+    /// The kernel path the stages ran (`FLOWSSC_ISA` or the best this CPU has).
+    pub isa: &'static str,
     /// Model config name.
     pub model: String,
     /// Measured frames each layout ran (after the warm-up).
@@ -336,6 +340,8 @@ impl BenchReport {
             e2e_p99_over_p50: p99_p50,
         };
         Self {
+            cpu: flowssc_kernels::cpu_model(),
+            isa: flowssc_kernels::Isa::active().name(),
             model: setup.model.clone(),
             frames_requested: setup.frames - setup.warmup,
             warmup: setup.warmup,

@@ -18,7 +18,9 @@ impl BenchReport {
     fn write_table(&self, s: &mut String) -> std::fmt::Result {
         writeln!(
             s,
-            "flowssc bench pipeline: model {}, {} frames per layout (after {} warm-up), input {}",
+            "flowssc bench pipeline: cpu {}, kernel path {}, model {}, {} frames per layout (after {} warm-up), input {}",
+            self.cpu,
+            self.isa,
             self.model,
             self.frames_requested,
             self.warmup,
