@@ -110,6 +110,7 @@ fn degraded_frames_are_the_coarse_labels_and_the_others_the_refined_ones() {
     let faults = TestFaults {
         holds: vec![hold("refine", HELD, HoldPoint::Received, marker.clone())],
         slow: vec![],
+        crashes: vec![],
     };
     config.validate(Path::new("degraded-model test")).unwrap();
 

@@ -100,6 +100,7 @@ fn degraded_frames_are_written_as_labels_and_listed_in_the_manifest() {
     let faults = TestFaults {
         holds: vec![hold("refine", HELD, HoldPoint::Received, marker.clone())],
         slow: vec![],
+        crashes: vec![],
     };
     config.validate(Path::new("degraded-out test")).unwrap();
     let out = dir.join("out/sequences/00");

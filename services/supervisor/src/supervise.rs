@@ -3,6 +3,7 @@
 //! backoff after cleaning the dead node's iceoryx2 resources, and shuts everything down on
 //! SIGTERM/SIGINT, leaving no shared-memory files of its prefix behind.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::os::unix::process::ExitStatusExt;
 use std::path::PathBuf;
 use std::process::Child;
@@ -16,6 +17,7 @@ use flowssc_wire::{
 
 use flowssc_stage::{
     Mode, PipelineConfig, RunDir, StageError, StandbySink, SupervisorConfig, waitset_error,
+    write_poison,
 };
 
 use crate::launch::{Launcher, signal};
@@ -35,8 +37,8 @@ pub enum RunOutcome {
 /// Failures of the supervisor itself.
 #[derive(Debug, thiserror::Error)]
 pub enum SuperviseError {
-    /// The run's private directory could not be created.
-    #[error("cannot create the run's private directory: {0}")]
+    /// The run's private directory (or a file in it) could not be created or written.
+    #[error("the run's private directory: {0}")]
     RunDir(std::io::Error),
     /// Transport or WaitSet failure.
     #[error(transparent)]
@@ -158,9 +160,12 @@ pub struct Supervisor {
     standby_sink: Option<Box<dyn StandbySink>>,
     /// Failures of the standby's publishing (logged, counted in the report).
     standby_failures: u64,
-    /// This run's private directory (0700, removed at the end): the output claim file; its
-    /// path goes to every stage in `RUN_DIR_ENV`.
+    /// This run's private directory (0700, removed at the end): the output claim file and the
+    /// quarantine list; its path goes to every stage in `RUN_DIR_ENV`.
     run_dir: Option<RunDir>,
+    /// Dataset mode: crashes per in-flight sequence number, and the quarantined ones.
+    crashes: BTreeMap<u64, u32>,
+    poisoned: BTreeSet<u64>,
 }
 
 /// What the supervisor receives: the stages' heartbeats and decode's acknowledgements.
@@ -186,6 +191,8 @@ impl Supervisor {
             standby_sink: None,
             standby_failures: 0,
             run_dir: None,
+            crashes: BTreeMap::new(),
+            poisoned: BTreeSet::new(),
         }
     }
 
@@ -297,7 +304,28 @@ impl Supervisor {
         Ok(())
     }
 
+    /// Dataset mode: counts a crash of the transform stage at `index` against the frame it
+    /// had in flight (the one after its last published) and quarantines that frame once it has
+    /// crashed `supervisor.poison-after` times.
+    fn count_crash(&mut self, index: usize) -> Result<(), SuperviseError> {
+        let stage = self.slots[index].stage;
+        let limit = self.config.supervisor.poison_after;
+        if self.config.mode != Mode::Dataset || stage == Stage::Ingest || limit == 0 {
+            return Ok(());
+        }
+        let suspect = self.resume_point(stage);
+        let crashes = self.crashes.entry(suspect).or_insert(0);
+        *crashes += 1;
+        if *crashes >= limit && self.poisoned.insert(suspect) {
+            tracing::warn!(%stage, sequence = suspect, crashes = *crashes, "frame quarantined: it crashed its stage supervisor.poison-after times; it goes on as a `poison` tombstone");
+            let dir = self.run_dir()?;
+            write_poison(&dir, &self.poisoned).map_err(SuperviseError::RunDir)?;
+        }
+        Ok(())
+    }
+
     fn fail(&mut self, index: usize, why: &str) -> Result<(), SuperviseError> {
+        self.count_crash(index)?;
         let cfg = &self.config.supervisor;
         let slot = &mut self.slots[index];
         let now = Instant::now();

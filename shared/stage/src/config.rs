@@ -198,6 +198,9 @@ pub struct SupervisorConfig {
     /// consecutive one (immediate restart, the backoff and `max-restarts` start afresh).
     #[serde(with = "humantime_serde")]
     pub healthy_after: Duration,
+    /// Dataset mode: a frame in flight at this many crashes of its stage is quarantined (sent
+    /// on as a `poison` tombstone) and the run goes on; 0 never quarantines.
+    pub poison_after: u32,
     /// How long stopping stages get after SIGTERM before SIGKILL.
     #[serde(with = "humantime_serde")]
     pub shutdown_grace: Duration,
@@ -280,6 +283,7 @@ impl Default for PipelineConfig {
                 restart_backoff_max: Duration::from_secs(5),
                 max_restarts: 10,
                 healthy_after: Duration::from_secs(10),
+                poison_after: 3,
                 shutdown_grace: Duration::from_secs(10),
                 tick: Duration::from_millis(100),
             },

@@ -52,6 +52,8 @@ struct Ingest<'a, S: FrameSource> {
     next: u64,
     /// Highest sequence number sent so far plus one (frames below it re-sent are replays).
     sent_high: u64,
+    /// Dataset mode under a supervisor: its run directory, holding the quarantine list.
+    run_dir: Option<std::path::PathBuf>,
     last_progress: Instant,
 }
 
@@ -78,6 +80,16 @@ impl<S: FrameSource> Ingest<'_, S> {
             self.next = self.acked;
             self.last_progress = Instant::now();
         }
+    }
+
+    /// Whether the supervisor quarantined sequence `seq` (dataset mode; the list is read per
+    /// frame: a missing file costs one failed open).
+    fn is_quarantined(&self, seq: u64) -> bool {
+        self.dataset
+            && self
+                .run_dir
+                .as_deref()
+                .is_some_and(|dir| crate::poison::read_poison(dir).contains(&seq))
     }
 
     fn may_send(&self) -> bool {
@@ -120,6 +132,23 @@ impl<S: FrameSource> Ingest<'_, S> {
             dtype: flowssc_wire::DType::F32 as u32,
             ..FrameHeader::default()
         };
+        if self.is_quarantined(seq) {
+            let err = ComputeError::new(
+                index,
+                DropReason::Poison,
+                format!(
+                    "sequence {seq}: quarantined, it crashed a stage supervisor.poison-after times"
+                ),
+            );
+            header.frame_id = index;
+            if seq < self.sent_high {
+                header.flags |= flags::REPLAYED;
+            }
+            self.send_tombstone(header, &err)?;
+            self.next += 1;
+            self.sent_high = self.sent_high.max(self.next);
+            return Ok(());
+        }
         let loaned = self.publisher.loan(self.source.image_len(index));
         let filled = loaned
             .map_err(|e| ComputeError::new(index, DropReason::Transport, e.to_string()))
@@ -217,6 +246,7 @@ pub fn run_ingest<S: FrameSource>(
         window: config.flow.window as u64,
         frames,
         checksum: config.flow.checksum,
+        run_dir: crate::claim::run_dir_from_env(),
         acked: 0,
         next: 0,
         sent_high: 0,

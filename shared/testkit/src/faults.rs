@@ -103,12 +103,26 @@ pub struct TestFaults {
     /// Slowed stages.
     #[serde(default)]
     pub slow: Vec<Slow>,
+    /// Stages that crash on one frame, every time it arrives (a poison frame).
+    #[serde(default)]
+    pub crashes: Vec<Crash>,
+}
+
+/// A stage that aborts (as a segfault would end it) whenever the frame with sequence number
+/// `sequence` reaches its compute: a frame no restart gets past.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Crash {
+    /// Stage name (coarse, refine, decode).
+    pub stage: String,
+    /// Input sequence number that crashes it.
+    pub sequence: u64,
 }
 
 impl TestFaults {
     /// No fault configured.
     pub fn is_empty(&self) -> bool {
-        self.holds.is_empty() && self.slow.is_empty()
+        self.holds.is_empty() && self.slow.is_empty() && self.crashes.is_empty()
     }
 
     /// The faults of the file [`TEST_FAULTS_ENV`] names; none when it is unset.
@@ -151,7 +165,8 @@ impl TestFaults {
             .holds
             .iter()
             .map(|h| ("holds.stage", &h.stage))
-            .chain(self.slow.iter().map(|s| ("slow.stage", &s.stage)));
+            .chain(self.slow.iter().map(|s| ("slow.stage", &s.stage)))
+            .chain(self.crashes.iter().map(|c| ("crashes.stage", &c.stage)));
         for (field, name) in names {
             if Stage::from_name(name).is_none() {
                 return Err((
@@ -177,6 +192,12 @@ impl TestFaults {
                 .filter(|s| s.stage == stage.name())
                 .map(|s| s.per_frame)
                 .sum(),
+            crashes: self
+                .crashes
+                .iter()
+                .filter(|c| c.stage == stage.name())
+                .map(|c| c.sequence)
+                .collect(),
         }
     }
 }
@@ -193,6 +214,8 @@ pub fn release_path(marker: &Path) -> PathBuf {
 struct StageFaults {
     holds: Vec<Hold>,
     slow: Duration,
+    /// Sequence numbers that abort the process.
+    crashes: Vec<u64>,
 }
 
 impl StageFaults {
@@ -274,6 +297,13 @@ impl<C: StageCompute> StageCompute for Faulty<C> {
         out_header: &mut FrameHeader,
         output: &mut [<Self::Out as Hop>::Elem],
     ) -> Result<(), ComputeError> {
+        if self.faults.crashes.contains(&in_header.sequence) {
+            tracing::warn!(
+                sequence = in_header.sequence,
+                "test fault: crashing on this frame"
+            );
+            std::process::abort();
+        }
         if self
             .faults
             .holds
@@ -367,6 +397,7 @@ mod tests {
                 hold: Duration::from_secs(600),
             }],
             slow: vec![],
+            crashes: vec![],
         };
         let f = faults.for_stage(Stage::Refine);
         assert!(faults.for_stage(Stage::Coarse).holds.is_empty());
@@ -389,6 +420,7 @@ mod tests {
                 stage: "refiner".into(),
                 per_frame: Duration::ZERO,
             }],
+            crashes: vec![],
         };
         let (field, msg) = faults.validate().unwrap_err();
         assert_eq!(field, "slow.stage");
@@ -408,6 +440,10 @@ mod tests {
             slow: vec![Slow {
                 stage: "refine".into(),
                 per_frame: Duration::from_millis(7),
+            }],
+            crashes: vec![Crash {
+                stage: "decode".into(),
+                sequence: 9,
             }],
         };
         good.write(&path).unwrap();

@@ -11,7 +11,7 @@
 pub mod faults;
 pub mod transform;
 
-pub use faults::{FaultsError, TEST_FAULTS_ENV, TestFaults};
+pub use faults::{Crash, FaultsError, TEST_FAULTS_ENV, TestFaults};
 pub use transform::{
     HashTransform, TEST_MODEL_ID, TestPatternSource, expected_coarse, expected_output,
     transform_into,

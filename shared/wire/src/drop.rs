@@ -4,7 +4,7 @@
 
 /// Number of [`DropReason`] codes, [`DropReason::None`] included: the length of the per-reason
 /// counter arrays.
-pub const DROP_REASONS: usize = 13;
+pub const DROP_REASONS: usize = 14;
 
 /// Why a frame did not produce a (possibly degraded) grid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
@@ -41,6 +41,9 @@ pub enum DropReason {
     BadHeader = 11,
     /// The frame was computed by another model (its `model_id` is not the stage's own).
     ForeignModel = 12,
+    /// Dataset mode: the frame crashed its stage `supervisor.poison-after` times and is
+    /// quarantined (sent on as a tombstone) so the run goes on.
+    Poison = 13,
 }
 
 impl DropReason {
@@ -59,6 +62,7 @@ impl DropReason {
         Self::Write,
         Self::BadHeader,
         Self::ForeignModel,
+        Self::Poison,
     ];
 
     /// The wire code (index into per-reason counters).
@@ -87,6 +91,7 @@ impl DropReason {
             Self::Write => "write",
             Self::BadHeader => "bad-header",
             Self::ForeignModel => "foreign-model",
+            Self::Poison => "poison",
         }
     }
 
