@@ -113,15 +113,7 @@ fn stages_killed_idle_holding_input_and_mid_write_lose_no_frame() {
         killed += 1;
     }
 
-    let all =
-        consumer.wait_until(|got| got.last().is_some_and(|f| f.header.sequence + 1 == frames));
-    let status = pipeline.wait();
-    let log = pipeline.log();
-    assert!(all, "got {:?}\n{log}", consumer.sequences());
-    assert!(
-        status.is_some_and(|s| s.success()),
-        "supervisor: {status:?}\n{log}"
-    );
+    let log = pipeline.finish(&mut consumer, frames);
     assert_eq!(log.matches("stage failed").count(), killed, "{log}");
     // Every frame exactly once, in order: the consumer connected to every decode process
     // before it was killed, and each restarted ingest resumes after the last frame decode
@@ -196,11 +188,7 @@ fn ingest_restarted_after_decode_resumes_after_the_last_acknowledged_frame() {
         pipeline.log()
     );
     send_signal(ingest, libc::SIGKILL);
-    let all =
-        consumer.wait_until(|got| got.last().is_some_and(|f| f.header.sequence + 1 == frames));
-    let status = pipeline.wait();
-    let log = pipeline.log();
-    assert!(all && status.is_some_and(|s| s.success()), "{log}");
+    let log = pipeline.finish(&mut consumer, frames);
     assert_eq!(
         consumer.sequences(),
         (0..frames).collect::<Vec<_>>(),

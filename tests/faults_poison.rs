@@ -28,15 +28,7 @@ fn a_frame_that_crashes_its_stage_every_time_is_quarantined_and_the_run_goes_on(
     let mut consumer = Consumer::new(&config);
     let mut pipeline = Pipeline::start_with_faults(&config, &faults);
 
-    let all =
-        consumer.wait_until(|got| got.last().is_some_and(|f| f.header.sequence + 1 == frames));
-    let status = pipeline.wait();
-    let log = pipeline.log();
-    assert!(all, "got {:?}\n{log}", consumer.sequences());
-    assert!(
-        status.is_some_and(|s| s.success()),
-        "supervisor: {status:?}\n{log}"
-    );
+    let log = pipeline.finish(&mut consumer, frames);
     let (sequences, _) = consumer.deduplicated();
     assert_eq!(sequences, (0..frames).collect::<Vec<_>>(), "{log}");
     for f in &consumer.frames {

@@ -16,14 +16,7 @@ fn dataset_mode_delivers_every_frame_in_order() {
     let mut consumer = Consumer::new(&config);
     let mut pipeline = Pipeline::start(&config);
 
-    let all = consumer.wait_until(|got| got.len() as u64 >= frames);
-    let status = pipeline.wait();
-    assert!(all, "got {:?}\n{}", consumer.sequences(), pipeline.log());
-    assert!(
-        status.is_some_and(|s| s.success()),
-        "supervisor: {status:?}\n{}",
-        pipeline.log()
-    );
+    pipeline.finish(&mut consumer, frames);
     assert_eq!(consumer.sequences(), (0..frames).collect::<Vec<_>>());
     for f in &consumer.frames {
         assert!(f.correct, "frame {} payload differs", f.header.frame_id);
@@ -63,15 +56,7 @@ fn a_killed_stage_is_restarted_and_no_frame_is_lost() {
         send_signal(pid, libc::SIGKILL);
         kills += 1;
     }
-    let all =
-        consumer.wait_until(|got| got.last().is_some_and(|f| f.header.sequence + 1 == frames));
-    let status = pipeline.wait();
-    let log = pipeline.log();
-    assert!(all, "got {:?}\n{log}", consumer.sequences());
-    assert!(
-        status.is_some_and(|s| s.success()),
-        "supervisor: {status:?}\n{log}"
-    );
+    let log = pipeline.finish(&mut consumer, frames);
     assert_eq!(log.matches("stage failed").count(), kills, "{log}");
 
     let (sequences, duplicates) = consumer.deduplicated();

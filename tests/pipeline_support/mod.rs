@@ -258,6 +258,21 @@ impl Pipeline {
         }
     }
 
+    /// Waits (bounded) until `consumer` has received the last of `frames` sequence numbers and
+    /// the supervisor has exited successfully; returns the log. Panics, with the log, otherwise.
+    pub fn finish(&mut self, consumer: &mut Consumer, frames: u64) -> String {
+        let all =
+            consumer.wait_until(|got| got.last().is_some_and(|f| f.header.sequence + 1 == frames));
+        let status = self.wait();
+        let log = self.log();
+        assert!(all, "got {:?}\n{log}", consumer.sequences());
+        assert!(
+            status.is_some_and(|s| s.success()),
+            "supervisor: {status:?}\n{log}"
+        );
+        log
+    }
+
     /// The supervisor's (and its stages') log so far.
     pub fn log(&self) -> String {
         std::fs::read_to_string(&self.log).unwrap_or_default()
