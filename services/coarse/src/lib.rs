@@ -226,9 +226,10 @@ impl StageCompute for ModelCoarse {
                 self.chain
                     .coarse_from_image(input, width, height, &calib.p2, &calib.tr, output)
                     .map_err(|e| {
-                        let reason = match e.is_image_size() {
-                            true => DropReason::ImageShape,
-                            false => DropReason::Compute,
+                        let reason = if e.is_image_size() {
+                            DropReason::ImageShape
+                        } else {
+                            DropReason::Compute
                         };
                         ComputeError::of_frame(in_header, reason, e)
                     })?;

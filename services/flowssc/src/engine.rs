@@ -7,13 +7,13 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use flowssc_model::init::write_init_weights;
 use flowssc_model::{FlowSsc, LoadedModel, ModelConfig, Parts, StoredDtype, WeightFile};
 use flowssc_scene::grid_map::{DATASET_GRID, to_dataset_grid_into};
 use flowssc_scene::image_io::RgbImage;
 use flowssc_scene::{Calib, LabelGrid};
-use flowssc_stage::{is_private, user_cache_dir};
+use flowssc_stage::user_cache_dir;
 
 /// Where the coarse labels of a frame come from.
 pub enum CoarseInput<'a> {
@@ -190,32 +190,6 @@ pub fn shipped_weights(cfg: &ModelConfig) -> Option<PathBuf> {
     }
 }
 
-/// Where the random-weights cache lives: this user's cache directory, else
-/// `TMP/flowssc-cache-UID` (created 0700); either must be this user's own and closed to
-/// others, so no one else can plant a weights file there.
-fn random_weights_dir() -> anyhow::Result<PathBuf> {
-    if let Some(dir) = user_cache_dir() {
-        return Ok(dir);
-    }
-    // SAFETY: geteuid has no preconditions and cannot fail.
-    let uid = unsafe { libc::geteuid() };
-    let dir = std::env::temp_dir().join(format!("flowssc-cache-{uid}"));
-    if !dir.exists() {
-        use std::os::unix::fs::DirBuilderExt;
-        std::fs::DirBuilder::new()
-            .mode(0o700)
-            .create(&dir)
-            .with_context(|| format!("creating the weights cache {}", dir.display()))?;
-    }
-    if !is_private(&dir) {
-        bail!(
-            "{}: expected a directory of this user's, closed to others (for the random-weights cache); found one that is not: remove it or set XDG_CACHE_HOME",
-            dir.display()
-        );
-    }
-    Ok(dir)
-}
-
 /// The weights file to use: the given one; else the trained weights shipped for the config
 /// (`weights/NAME/`); else deterministic random weights (seed 0) written once to a cache file
 /// in this user's private cache directory, so a fresh clone runs with no set-up.
@@ -227,7 +201,8 @@ pub fn resolve_weights(cfg: &ModelConfig, weights: Option<&Path>) -> anyhow::Res
         tracing::info!(config = %cfg.name, path = %path.display(), "no --weights given: using the shipped trained weights");
         return Ok(path);
     }
-    let path = random_weights_dir()?.join(format!("random-{}-seed0.safetensors", cfg.name));
+    let dir = user_cache_dir().context("the random-weights cache")?;
+    let path = dir.join(format!("random-{}-seed0.safetensors", cfg.name));
     if WeightFile::open_validated(&path, cfg).is_err() {
         tracing::warn!(
             config = %cfg.name,

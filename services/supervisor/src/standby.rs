@@ -253,16 +253,7 @@ impl<'a> Standby<'a> {
         };
         header.mark_dropped(reason);
         header.stage_end_ns[Stage::Decode.index()] = now_ns();
-        let publisher = self.publisher(silent)?;
-        let mut out = publisher.loan(0)?;
-        *out.user_header_mut() = header;
-        publisher.send(out)?;
-        // The heartbeat that ends the next frame carries these counts.
-        let health = self.health();
-        health.count_dropped(reason, 1);
-        health.count_tombstone(reason);
-        health.mark_sequence(sequence);
-        Ok(())
+        self.send_tombstone(header, silent)
     }
 
     /// Publishes a claimed coarse frame as the output: its labels flagged DEGRADED, or its
@@ -327,12 +318,18 @@ impl Standby<'_> {
         header: FrameHeader,
         silent: Duration,
     ) -> Result<(), WireError> {
-        let (sequence, reason) = (header.sequence, header.reason());
         if let Some(sink) = &mut self.sink
             && let Err(e) = sink.publishing(&header, &[])
         {
-            tracing::warn!(seq = sequence, "standby manifest row: {e}");
+            tracing::warn!(seq = header.sequence, "standby manifest row: {e}");
         }
+        self.send_tombstone(header, silent)
+    }
+
+    /// Sends `header` (marked dropped) as a tombstone and counts it; the heartbeat that ends
+    /// the next frame carries the counts.
+    fn send_tombstone(&mut self, header: FrameHeader, silent: Duration) -> Result<(), WireError> {
+        let (sequence, reason) = (header.sequence, header.reason());
         let publisher = self.publisher(silent)?;
         let mut out = publisher.loan(0)?;
         *out.user_header_mut() = header;

@@ -198,14 +198,13 @@ impl Supervisor {
 
     /// The run's private directory, created on first use.
     fn run_dir(&mut self) -> Result<PathBuf, SuperviseError> {
-        if self.run_dir.is_none() {
-            self.run_dir = Some(RunDir::create("supervisor").map_err(SuperviseError::RunDir)?);
+        if let Some(dir) = &self.run_dir {
+            return Ok(dir.path().to_path_buf());
         }
-        Ok(self
-            .run_dir
-            .as_ref()
-            .map(|d| d.path().to_path_buf())
-            .unwrap_or_default())
+        let dir = RunDir::create("supervisor").map_err(SuperviseError::RunDir)?;
+        let path = dir.path().to_path_buf();
+        self.run_dir = Some(dir);
+        Ok(path)
     }
 
     /// Also hands every frame the standby publishes (live mode with `flow.frame-deadline`,

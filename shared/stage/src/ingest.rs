@@ -54,6 +54,10 @@ struct Ingest<'a, S: FrameSource> {
     sent_high: u64,
     /// Dataset mode under a supervisor: its run directory, holding the quarantine list.
     run_dir: Option<std::path::PathBuf>,
+    /// The quarantined sequence numbers, as of the start or the last replay. A frame is only
+    /// quarantined after crashing a stage, and the restarted stage's replay is the only way it
+    /// is sent again, so the list is read then, never per frame.
+    quarantined: std::collections::BTreeSet<u64>,
     last_progress: Instant,
 }
 
@@ -71,6 +75,7 @@ impl<S: FrameSource> Ingest<'_, S> {
     }
 
     fn replay(&mut self, why: &str) {
+        self.read_quarantine();
         if self.dataset && self.next > self.acked {
             tracing::info!(
                 from = self.acked,
@@ -82,14 +87,11 @@ impl<S: FrameSource> Ingest<'_, S> {
         }
     }
 
-    /// Whether the supervisor quarantined sequence `seq` (dataset mode; the list is read per
-    /// frame: a missing file costs one failed open).
-    fn is_quarantined(&self, seq: u64) -> bool {
-        self.dataset
-            && self
-                .run_dir
-                .as_deref()
-                .is_some_and(|dir| crate::poison::read_poison(dir).contains(&seq))
+    /// Re-reads the supervisor's quarantine list (dataset mode under a supervisor).
+    fn read_quarantine(&mut self) {
+        if let Some(dir) = self.run_dir.as_deref().filter(|_| self.dataset) {
+            self.quarantined = crate::poison::read_poison(dir);
+        }
     }
 
     fn may_send(&self) -> bool {
@@ -132,7 +134,7 @@ impl<S: FrameSource> Ingest<'_, S> {
             dtype: flowssc_wire::DType::F32 as u32,
             ..FrameHeader::default()
         };
-        if self.is_quarantined(seq) {
+        if self.quarantined.contains(&seq) {
             let err = ComputeError::new(
                 index,
                 DropReason::Poison,
@@ -247,6 +249,7 @@ pub fn run_ingest<S: FrameSource>(
         frames,
         checksum: config.flow.checksum,
         run_dir: crate::claim::run_dir_from_env(),
+        quarantined: Default::default(),
         acked: 0,
         next: 0,
         sent_high: 0,
@@ -259,6 +262,8 @@ pub fn run_ingest<S: FrameSource>(
         ingest.next = ingest.next.max(seq);
     }
     ingest.sent_high = ingest.next;
+    // A restarted ingest honours the frames quarantined before it started.
+    ingest.read_quarantine();
 
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()

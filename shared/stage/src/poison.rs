@@ -1,7 +1,8 @@
 //! Dataset mode's quarantine list: the sequence numbers of frames that crashed a stage
 //! `supervisor.poison-after` times. The supervisor writes the list (`poison`, one number per
-//! line) into its private run directory ([`RUN_DIR_ENV`](crate::RUN_DIR_ENV)); ingest reads it
-//! before each frame it sends and sends a listed frame as a `poison` tombstone instead, so the
+//! line) into its private run directory ([`RUN_DIR_ENV`](crate::RUN_DIR_ENV)) before it restarts the
+//! crashed stage; ingest reads it at its start and at every replay (the only way a crashed frame
+//! is sent again) and sends a listed frame as a `poison` tombstone instead, so the
 //! run goes on without it and the frame is still accounted for.
 
 use std::collections::BTreeSet;

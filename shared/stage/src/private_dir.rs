@@ -52,24 +52,31 @@ impl Drop for RunDir {
     }
 }
 
-/// This user's cache directory for flowssc (`$XDG_CACHE_HOME/flowssc`, else
-/// `$HOME/.cache/flowssc`), created 0700 if missing; `None` when neither variable is set, or
-/// when the directory is not this user's own or others may write to it (then nothing is
-/// cached there).
-pub fn user_cache_dir() -> Option<PathBuf> {
-    let base = std::env::var_os("XDG_CACHE_HOME")
+/// This user's cache directory for flowssc: `$XDG_CACHE_HOME/flowssc`, else
+/// `$HOME/.cache/flowssc`, else `TMP/flowssc-cache-UID`; created 0700 if missing. An error,
+/// naming it, when the directory is not this user's own or others may write to it (nothing
+/// is cached where someone else could plant a file).
+pub fn user_cache_dir() -> io::Result<PathBuf> {
+    let dir = std::env::var_os("XDG_CACHE_HOME")
         .map(PathBuf::from)
         .filter(|p| p.is_absolute())
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))?;
-    let dir = base.join("flowssc");
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+        .map(|base| base.join("flowssc"))
+        .unwrap_or_else(|| {
+            // SAFETY: geteuid has no preconditions and cannot fail.
+            let uid = unsafe { libc::geteuid() };
+            std::env::temp_dir().join(format!("flowssc-cache-{uid}"))
+        });
     if !dir.exists() {
-        DirBuilder::new()
-            .recursive(true)
-            .mode(0o700)
-            .create(&dir)
-            .ok()?;
+        DirBuilder::new().recursive(true).mode(0o700).create(&dir)?;
     }
-    is_private(&dir).then_some(dir)
+    if !is_private(&dir) {
+        return Err(io::Error::other(format!(
+            "{}: expected a directory of this user's, closed to others; found one that is not (remove it, or set XDG_CACHE_HOME)",
+            dir.display()
+        )));
+    }
+    Ok(dir)
 }
 
 /// Whether `path` (not followed if a link) belongs to this user and no one else may write it.
