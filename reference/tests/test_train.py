@@ -487,6 +487,37 @@ def test_init_starts_from_exported_weights(trained_run, tmp_path):
         assert torch.allclose(v, b[f"coarse.{k}"], atol=1e-6), k
 
 
+def test_dit_continues_from_exported_weights_in_a_new_run(trained_run, tmp_path):
+    """latents + dit in a run that trained neither coarse nor VAE: both come from `init`, and the
+    export carries them (and their training record) over unchanged."""
+    w = tmp_path / "w.safetensors"
+    assert run_cli([PY, "-m", "flowssc_ref.train", "export", str(trained_run), "--out", str(w), "--dtype", "f32"]).returncode == 0
+    out = tmp_path / "more-dit"
+    init = ["--set", f"init={json.dumps(str(w))}"]
+    res = run_cli(train_cmd("latents", out, *init, "--set", "augment=1"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "coarse: not trained in" in res.stderr and "vae: not trained in" in res.stderr
+    res = run_cli(train_cmd("dit", out, *init, "--steps", "2", "--batch", "2", "--set", "val_every=0", "--set", "val_frames=1"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    w2 = tmp_path / "w2.safetensors"
+    res = run_cli([PY, "-m", "flowssc_ref.train", "export", str(out), "--out", str(w2), "--dtype", "f32"])
+    assert res.returncode == 0, res.stderr[-3000:]
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    a, b = load_file(str(w)), load_file(str(w2))
+    for k in a:
+        if k.startswith(("coarse.", "vae.")) and not k.startswith("vae.latent_"):
+            assert torch.equal(a[k], b[k]), k
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("dit.")), "the DiT did not train"
+    with safe_open(str(w), framework="pt") as f0, safe_open(str(w2), framework="pt") as f1:
+        m0, m1 = f0.metadata(), f1.metadata()
+    assert json.loads(m1["train.coarse"])["steps"] == json.loads(m0["train.coarse"])["steps"]
+    assert json.loads(m1["train.vae"])["from_init"] == str(w)
+    dit0, dit1 = json.loads(m0["train.dit"]), json.loads(m1["train.dit"])
+    assert (dit1["steps_this_run"], dit1["steps"]) == (2, dit0["steps"] + 2)
+
+
 def test_bench_reports_every_stage_at_each_thread_count(tmp_path):
     out = tmp_path / "bench.json"
     res = run_cli([PY, "-m", "flowssc_ref.train", "bench", "--config", "tiny", "--data", str(DEMO), "--threads", "1", "--steps", "2", "--frames", "1", "--json", str(out)], timeout=900)

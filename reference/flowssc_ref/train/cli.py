@@ -160,14 +160,14 @@ def run_stage(stage: str, args) -> dict:
         result = loop.train(stages.VaeStage(cfg, train, val, opts, out), opts, out, d)
     elif stage == "latents":
         model = FlowSSC(cfg)
-        stages.load_stage_weights(model, Path(args.out), "vae")
+        stages.load_stage_weights(model, Path(args.out), "vae", opts.get("init"))
         if not opts["coarse_from"]:
-            stages.load_stage_weights(model, Path(args.out), "coarse")
+            stages.load_stage_weights(model, Path(args.out), "coarse", opts.get("init"))
         result = stages.build_latents(cfg, model, train, val, opts, out) if d.main else {}
     elif stage == "dit":
         torch.manual_seed(int(opts["seed"]) + 2)
         model = FlowSSC(cfg)
-        stages.load_stage_weights(model, Path(args.out), "vae")
+        stages.load_stage_weights(model, Path(args.out), "vae", opts.get("init"))
         stats = Path(args.out) / "latents" / "stats.safetensors"
         if not stats.exists():
             raise SystemExit(f"error: {stats}: missing; run the latents stage first")

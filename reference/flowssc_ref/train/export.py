@@ -29,14 +29,42 @@ def run_config(run: Path) -> Config:
     raise FileNotFoundError(f"{run}: no stage settings.json found (not a training run directory)")
 
 
+def run_init(run: Path) -> str | None:
+    """The exported weights file a run continued from (the `init` option of its latents or dit
+    stage), or None."""
+    for stage in ("latents", "dit"):
+        s = run / stage / "settings.json"
+        if s.exists():
+            init = json.loads(s.read_text())["options"].get("init")
+            if init:
+                return init
+    return None
+
+
+def safe_open_metadata(path: str) -> dict:
+    """The string metadata of a safetensors file."""
+    from safetensors import safe_open
+
+    with safe_open(path, framework="pt") as f:
+        return dict(f.metadata() or {})
+
+
 def export(run: Path, out: Path, dtype: str = "bf16", allow_untrained: bool = False) -> dict:
     cfg = run_config(run)
     torch.manual_seed(0)
     model = FlowSSC(cfg)
     meta = {"format": "flowssc", "config": cfg.name, "config_toml": json.dumps(cfg.raw), "dtype": dtype}
     untrained = []
+    init = run_init(run)
     for stage in stages.TRAINED_STAGES:
         ckpt = run / stage / "checkpoint.pt"
+        if not ckpt.exists() and init:
+            # Continued from exported weights: this stage is the init file's, with its record.
+            stages.load_stage_weights(model, run, stage, init)
+            earlier = safe_open_metadata(init).get(f"train.{stage}")
+            info = json.loads(earlier) if earlier else {}
+            meta[f"train.{stage}"] = json.dumps({**info, "from_init": str(init)})
+            continue
         if not ckpt.exists():
             if not allow_untrained:
                 raise FileNotFoundError(f"{ckpt}: stage {stage} was not trained (pass --allow-untrained to export the reference's initialisation for it)")
@@ -48,6 +76,12 @@ def export(run: Path, out: Path, dtype: str = "bf16", allow_untrained: bool = Fa
         if settings.exists():
             s = json.loads(settings.read_text())
             info.update({"data": s["data"], "train_frames": len(s["train_frames"]), "options": s["options"], "commit": s["commit"]})
+            started = s["options"].get("init")
+            earlier = safe_open_metadata(started).get(f"train.{stage}") if started else None
+            if earlier:
+                # Continued from exported weights: `steps` counts the earlier training too.
+                before = int(json.loads(earlier)["steps"])
+                info.update({"steps_this_run": info["steps"], "steps": before + info["steps"], "init": started, "init_record": json.loads(earlier)})
         done = run / stage / "done.json"
         if done.exists():
             info["result"] = json.loads(done.read_text())

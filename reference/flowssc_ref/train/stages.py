@@ -396,11 +396,19 @@ def init_from(module: torch.nn.Module, path: str | None, prefix: str) -> None:
         raise ValueError(f"{path}: does not fit {prefix}: missing {missing[:5]}, unexpected {unexpected[:5]}")
 
 
-def load_stage_weights(model: FlowSSC, run: Path, stage: str) -> None:
-    """Loads a finished stage's trained weights (the checkpoint's model; the DiT's EMA) into `model`."""
+def load_stage_weights(model: FlowSSC, run: Path, stage: str, init: str | None = None) -> None:
+    """Loads a finished stage's trained weights (the checkpoint's model; the DiT's EMA) into `model`.
+
+    A stage this run has not trained is taken from the exported weights file `init` when one is
+    given (continue only the DiT from shipped weights: the latents and dit stages then use the
+    shipped coarse predictor and VAE)."""
     ckpt = run / stage / "checkpoint.pt"
+    if not ckpt.exists() and init:
+        print(f"{stage}: not trained in {run}; taken from {init}", file=sys.stderr)
+        init_from(getattr(model, stage), init, stage)
+        return
     if not ckpt.exists():
-        raise FileNotFoundError(f"{ckpt}: stage {stage} has not been trained in {run} (run `python -m flowssc_ref.train {stage} ... --out {run}` first)")
+        raise FileNotFoundError(f"{ckpt}: stage {stage} has not been trained in {run} (run `python -m flowssc_ref.train {stage} ... --out {run}` first, or give `--set init=WEIGHTS`)")
     state = torch.load(ckpt, map_location="cpu", weights_only=False)
     if stage == "dit":
         model.dit.load_state_dict(state["extra"]["ema"])

@@ -145,7 +145,9 @@ fn probe(threads: usize, rounds: usize, m: usize, k: usize, n: usize) {
         f32b.time(flops, || ours(&wf, &mut c));
         faerb.time(flops, || faer(&mut c));
         f16b.time(flops, || ours(&wh, &mut c));
-        pb = pb.max(peak(true));
+        if isa == Isa::Avx512Bf16 {
+            pb = pb.max(peak(true));
+        }
         bf16b.time(flops, || ours(&wb, &mut c));
     }
     black_box(&c);
@@ -161,7 +163,9 @@ fn probe(threads: usize, rounds: usize, m: usize, k: usize, n: usize) {
     line("f32", f32b, pf);
     line("faer", faerb, pf);
     line("f16w", f16b, pf);
-    line("bf16", bf16b, pb);
+    // Without `vdpbf16ps` the bf16 weights are widened and computed with FMAs.
+    let bf16_peak = if isa == Isa::Avx512Bf16 { pb } else { pf };
+    line("bf16", bf16b, bf16_peak);
 }
 
 /// One short peak measurement on every thread of the current pool (best of 3): the

@@ -1,6 +1,6 @@
 //! GEMM against an f64 reference: every path, every weight dtype, every epilogue, odd shapes
 //! and strides, sizes around the SIMD width (16 / 8), the tiles (6 / 4 rows, 32 / 64 columns)
-//! and the blocks (MC = 144, NC up to 1536, KC = 768) +-1.
+//! and the blocks (MC = 144, NC up to 1536, KC = 768, AVX2 KC = 256) +-1.
 
 mod gemm_support;
 

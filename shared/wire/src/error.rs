@@ -23,6 +23,15 @@ pub enum WireError {
         /// iceoryx2's error.
         detail: String,
     },
+    /// A shared-memory file of the pipeline's prefix belongs to another user, or cannot be made
+    /// owner-only: someone else holds (or planted) the namespace.
+    #[error("{path}: {reason}; pick another `transport.prefix`")]
+    Namespace {
+        /// The file under /dev/shm.
+        path: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// A loan asked for more elements than the publisher was sized for.
     #[error(
         "service {service:?}: sample of {requested} elements exceeds the configured max-len {max_len}"

@@ -43,11 +43,66 @@ pub fn create_node(transport: &TransportConfig, name: &str) -> Result<IpcNode, W
         value: name.to_owned(),
         reason: "expected a short node name",
     })?;
-    NodeBuilder::new()
+    let node = NodeBuilder::new()
         .name(&node_name)
         .config(&config)
         .create::<ipc::Service>()
-        .map_err(|e| WireError::ipc("create the node", name, e))
+        .map_err(|e| WireError::ipc("create the node", name, e))?;
+    close_namespace(&transport.prefix, std::path::Path::new(SHM_DIR))?;
+    Ok(node)
+}
+
+/// Where POSIX shared memory (iceoryx2's segments) lives on Linux.
+const SHM_DIR: &str = "/dev/shm";
+
+/// Makes the prefix's node-counter file owner-only. iceoryx2 0.10 creates it world-writable
+/// (0666: `enable_global_access` in `GlobalManagementSegment`, so that several users can share a
+/// domain); every other file of a node or service is already 0600. Called after each node is
+/// created (the file exists from then on): a counter file of another user means someone else
+/// holds, or planted, the namespace, and the node is refused. The window between iceoryx2's
+/// creation and this call is what remains open (documented in `docs/pipeline.md`).
+pub(crate) fn close_namespace(prefix: &str, shm_dir: &std::path::Path) -> Result<(), WireError> {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let Ok(entries) = std::fs::read_dir(shm_dir) else {
+        return Ok(());
+    };
+    let me = std::fs::metadata("/proc/self").map(|m| m.uid()).ok();
+    for entry in entries.filter_map(Result::ok) {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !is_node_counter(prefix, &name) {
+            continue;
+        }
+        let path = entry.path();
+        let fail = |reason: String| WireError::Namespace {
+            path: path.display().to_string(),
+            reason,
+        };
+        let meta = std::fs::symlink_metadata(&path).map_err(|e| fail(e.to_string()))?;
+        if !meta.file_type().is_file() {
+            return Err(fail("not a regular file".into()));
+        }
+        if me.is_some_and(|uid| uid != meta.uid()) {
+            return Err(fail(format!("owned by uid {}, not this user", meta.uid())));
+        }
+        if meta.mode() & 0o077 != 0 {
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600))
+                .map_err(|e| fail(format!("cannot make it owner-only: {e}")))?;
+        }
+    }
+    Ok(())
+}
+
+/// Whether `name` is the node-counter file of exactly `prefix`: `<prefix><40 hex>_node.<version>
+/// .global_mgmt` (a longer prefix that starts with ours is another namespace).
+fn is_node_counter(prefix: &str, name: &str) -> bool {
+    let Some(rest) = name.strip_prefix(prefix) else {
+        return false;
+    };
+    let (hash, tail) = rest.split_at(rest.len().min(40));
+    hash.len() == 40
+        && hash.bytes().all(|b| b.is_ascii_hexdigit())
+        && tail.starts_with("_node.")
+        && tail.ends_with(".global_mgmt")
 }
 
 /// A node of the pipeline as [`list_nodes`] sees it.
@@ -119,4 +174,86 @@ pub fn shm_files(prefix: &str) -> std::collections::BTreeSet<String> {
                 .collect()
         })
         .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    use super::*;
+
+    const HASH: &str = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5";
+
+    fn scratch(tag: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("flowssc-wire-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir(&dir).unwrap();
+        dir
+    }
+
+    fn mode(path: &std::path::Path) -> u32 {
+        std::fs::metadata(path).unwrap().permissions().mode() & 0o777
+    }
+
+    #[test]
+    fn names_the_counter_of_exactly_this_prefix() {
+        let counter = format!("p_{HASH}_node.0_10_0.global_mgmt");
+        assert!(is_node_counter("p_", &counter));
+        assert!(!is_node_counter("p_x", &counter));
+        assert!(
+            !is_node_counter("p", &counter),
+            "prefix p_ is another namespace than p"
+        );
+        assert!(!is_node_counter("p_", &format!("p_{HASH}_1234.data")));
+        assert!(!is_node_counter("p_", "p_short_node.0_10_0.global_mgmt"));
+    }
+
+    #[test]
+    fn makes_the_world_writable_counter_owner_only_and_leaves_the_rest() {
+        let dir = scratch("close");
+        let counter = dir.join(format!("p_{HASH}_node.0_10_0.global_mgmt"));
+        let other = dir.join(format!("q_{HASH}_node.0_10_0.global_mgmt"));
+        for f in [&counter, &other] {
+            std::fs::write(f, b"x").unwrap();
+            std::fs::set_permissions(f, std::fs::Permissions::from_mode(0o666)).unwrap();
+        }
+        close_namespace("p_", &dir).unwrap();
+        assert_eq!(mode(&counter), 0o600);
+        assert_eq!(
+            mode(&other),
+            0o666,
+            "another prefix's file is not ours to change"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn refuses_a_counter_that_is_not_a_plain_file() {
+        let dir = scratch("link");
+        let counter = dir.join(format!("p_{HASH}_node.0_10_0.global_mgmt"));
+        std::os::unix::fs::symlink("/etc/passwd", &counter).unwrap();
+        let err = close_namespace("p_", &dir).unwrap_err().to_string();
+        assert!(
+            err.contains("not a regular file") && err.contains("transport.prefix"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_created_node_leaves_no_world_accessible_file() {
+        let transport = TransportConfig {
+            prefix: format!("wiremode{}_", std::process::id()),
+            ..TransportConfig::default()
+        };
+        let node = create_node(&transport, "mode-test").unwrap();
+        let files = crate::shm_files(&transport.prefix);
+        assert!(!files.is_empty());
+        for f in &files {
+            let m = mode(&std::path::Path::new(SHM_DIR).join(f));
+            assert_eq!(m & 0o077, 0, "{f} is {m:o}");
+        }
+        drop(node);
+        release_namespace(&transport).unwrap();
+    }
 }

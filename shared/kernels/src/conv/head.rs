@@ -6,6 +6,7 @@ use rayon::prelude::*;
 use super::bf16::ConvWorkspace;
 use super::direct::{SharedPtr, TARGET_TASKS};
 use super::error::{ConvError, check_isa, check_len};
+use super::head_lanes::{self, LaneWeights};
 use super::micro::{MAX_MR, Micro, MicroArgs, bf16_kernel, f32_kernel};
 use super::pack::{PANEL, PanelData, Panels, WeightDtype, bias_or_zeros};
 use super::tile::{NO_OFFSET, Tables, with_tables};
@@ -24,6 +25,8 @@ pub struct ArgmaxHead {
     panels: Panels,
     bias: Vec<f32>,
     zero_row: Vec<u32>,
+    /// The f32 weights for the voxels-on-lanes path (AVX2 without logits); `None` for bf16.
+    lanes: Option<LaneWeights>,
 }
 
 impl ArgmaxHead {
@@ -58,11 +61,14 @@ impl ArgmaxHead {
         let panels = Panels::pack(dtype, classes, channels, 1, |class, ci, _| {
             weights[class * channels + ci]
         });
+        let lanes =
+            (dtype == WeightDtype::F32).then(|| LaneWeights::new(weights, classes, channels));
         Ok(ArgmaxHead {
             channels,
             panels,
             bias,
             zero_row: vec![0; channels],
+            lanes,
         })
     }
 
@@ -92,6 +98,10 @@ impl ArgmaxHead {
             return Ok(());
         }
         match &self.panels.data {
+            PanelData::F32(_) if isa == Isa::Avx2 && logits.is_none() && self.lanes.is_some() => {
+                let lanes = self.lanes.as_ref().expect("f32 lane weights");
+                head_lanes::label(isa, lanes, &self.bias, features, self.channels, labels);
+            }
             PanelData::F32(b) => {
                 let zero = self.zero_row.as_ptr().cast();
                 self.run(

@@ -68,6 +68,7 @@ mod direct;
 mod epilogue;
 mod error;
 mod head;
+mod head_lanes;
 mod micro;
 mod pack;
 mod padded;

@@ -141,17 +141,90 @@ unsafe fn bf16_scalar(a: &HeadArgs<u32>) -> [u8; LANES] {
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{CLASS_ALIGN, HeadArgs, LANES, MAX_CHUNK, portable};
+    use super::{CLASS_ALIGN, HeadArgs, LANES, MAX_CHUNK};
     use std::arch::x86_64::*;
 
-    /// AVX2 + FMA f32 kernel (fused multiply-add, as `f32_avx2`).
+    /// AVX2 + FMA f32 kernel: the block as two halves of 8 lanes, each over the classes in
+    /// chunks of at most [`AVX2_CHUNK`] accumulators (one FMA per class and step, the weight
+    /// broadcast from memory), the same arithmetic per lane as `portable` with a fused
+    /// multiply-add.
     ///
     /// # Safety
     /// See [`super::portable`]; the CPU must support AVX2 and FMA.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn f32_avx2(a: &HeadArgs<f32>) -> [u8; LANES] {
-        // SAFETY: forwarded contract.
-        unsafe { portable(a, |acc, x, w| x.mul_add(w, acc)) }
+        let mut labels = [0_u8; LANES];
+        for half in 0..2 {
+            let mut best = _mm256_set1_ps(f32::NEG_INFINITY);
+            let mut index = _mm256_setzero_si256();
+            let mut c0 = 0;
+            while c0 < a.classes {
+                let left = (a.classes - c0).div_ceil(CLASS_ALIGN) * CLASS_ALIGN;
+                // SAFETY: each chunk reads classes below `c0 + W <= padded_classes` and lanes
+                // `8 * half .. 8 * half + 8` of the block's steps.
+                unsafe {
+                    match left.min(AVX2_CHUNK) {
+                        4 => f32_avx2_chunk::<4>(a, half, c0, &mut best, &mut index),
+                        8 => f32_avx2_chunk::<8>(a, half, c0, &mut best, &mut index),
+                        _ => f32_avx2_chunk::<12>(a, half, c0, &mut best, &mut index),
+                    }
+                }
+                c0 += AVX2_CHUNK;
+            }
+            let mut lanes = [0_i32; 8];
+            // SAFETY: 32 bytes are stored into the 8 x i32 array.
+            unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast(), index) };
+            for (label, &class) in labels[half * 8..half * 8 + 8].iter_mut().zip(&lanes) {
+                *label = class as u8;
+            }
+        }
+        labels
+    }
+
+    /// Accumulators per class chunk of the AVX2 kernel (12 of the 16 ymm registers).
+    const AVX2_CHUNK: usize = 12;
+
+    /// `W` classes from `c0`, lanes `8 * half ..`, of the AVX2 kernel, folded into the running
+    /// first maximum in class order.
+    ///
+    /// # Safety
+    /// See [`super::portable`], with `c0 + W <= padded_classes`; the CPU must support AVX2 and
+    /// FMA.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn f32_avx2_chunk<const W: usize>(
+        a: &HeadArgs<f32>,
+        half: usize,
+        c0: usize,
+        best: &mut __m256,
+        index: &mut __m256i,
+    ) {
+        let mut acc = [_mm256_setzero_ps(); W];
+        // SAFETY: the block's steps and the chunk's weights are inside the buffers.
+        unsafe {
+            for s in 0..a.steps {
+                let x = _mm256_loadu_ps(a.feat.add(s * LANES + half * 8));
+                let w = a.weights.add(s * a.padded_classes + c0);
+                for (j, acc) in acc.iter_mut().enumerate() {
+                    *acc = _mm256_fmadd_ps(x, _mm256_set1_ps(*w.add(j)), *acc);
+                }
+            }
+            for (j, acc) in acc.iter().enumerate() {
+                let class = c0 + j;
+                if class >= a.classes {
+                    break;
+                }
+                let value = _mm256_add_ps(*acc, _mm256_set1_ps(*a.bias.add(class)));
+                // `update`'s rule: take a larger value, or a NaN over a number.
+                let ordered = _mm256_cmp_ps::<_CMP_ORD_Q>(*best, *best);
+                let take = _mm256_and_ps(ordered, _mm256_cmp_ps::<_CMP_NLE_UQ>(value, *best));
+                *best = _mm256_blendv_ps(*best, value, take);
+                *index = _mm256_castps_si256(_mm256_blendv_ps(
+                    _mm256_castsi256_ps(*index),
+                    _mm256_castsi256_ps(_mm256_set1_epi32(class as i32)),
+                    take,
+                ));
+            }
+        }
     }
 
     /// Runs `chunk::<W>` over the classes in register chunks of at most [`MAX_CHUNK`], carrying

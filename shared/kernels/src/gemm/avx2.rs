@@ -1,5 +1,6 @@
-//! AVX2 + FMA (+ F16C) microkernel: 6 rows x 16 columns (12 ymm accumulators), run twice per
-//! 32-column weight panel.
+//! AVX2 + FMA (+ F16C) microkernel: 6 rows x 16 columns (12 ymm accumulators), one 16-column
+//! part of a 32-column weight panel per call. The driver runs part 0 over every row tile of a
+//! block, then part 1, so the part's 16 x KC slice of weights stays in L1 across the row tiles.
 
 use std::arch::x86_64::*;
 
@@ -9,6 +10,10 @@ use super::tile::{Tile, W_BF16, W_F32};
 
 /// Rows per tile.
 pub(crate) const MR: usize = 6;
+/// Column parts per weight panel (16 columns each).
+pub(crate) const PARTS: usize = 2;
+/// K block of this path: the part's weights (KC x 16 f32, 16 KiB) and A's tile (6 KiB) fit L1.
+pub(crate) const KC: usize = 256;
 
 type Acc = [[__m256; 2]; MR];
 
@@ -18,12 +23,9 @@ type Acc = [[__m256; 2]; MR];
 /// See [`super::tile::Microkernel`]; the CPU must support AVX2, FMA and F16C.
 #[target_feature(enable = "avx2,fma,f16c")]
 pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
-    for half in 0..2 {
-        if half * 16 >= t.cols {
-            break;
-        }
-        // SAFETY: forwarded Tile contract; `half` selects columns 16 * half .. 16 * half + 16.
-        unsafe { half_tile::<W>(t, half) };
+    if t.part * 16 < t.cols {
+        // SAFETY: forwarded Tile contract; `part` selects columns 16 * part .. 16 * part + 16.
+        unsafe { half_tile::<W>(t, t.part) };
     }
 }
 
@@ -34,11 +36,12 @@ pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
 #[target_feature(enable = "avx2,fma,f16c")]
 unsafe fn half_tile<const W: u8>(t: &Tile, half: usize) {
     let mut acc: Acc = [[_mm256_setzero_ps(); 2]; MR];
-    let a = t.a as *const f32;
+    let mut a = t.a;
     let hi_mask = _mm256_set1_epi32(0xFFFF_0000_u32 as i32);
     let scratch = |r: usize, c: usize| r * NR + half * 16 + c * 8;
-    // SAFETY: the driver hands a scratch tile of MR x NR f32, an A panel of MR x kb f32 and a
-    // weight slice of kb rows (Tile's contract); every load below stays inside them.
+    // SAFETY: the driver hands a scratch tile of MR x NR f32, A's MR rows of kb f32 (a packed
+    // panel, or A in place with every row valid) and a weight slice of kb rows (Tile's
+    // contract); every load below stays inside them.
     unsafe {
         if t.load_acc {
             for (r, row) in acc.iter_mut().enumerate() {
@@ -69,10 +72,11 @@ unsafe fn half_tile<const W: u8>(t: &Tile, half: usize) {
                 _ => unreachable!("unknown weight selector {W}"),
             };
             for (r, row) in acc.iter_mut().enumerate() {
-                let av = _mm256_set1_ps(*a.add(kk * MR + r));
+                let av = _mm256_set1_ps((a.add(r * t.a_row) as *const f32).read_unaligned());
                 row[0] = _mm256_fmadd_ps(av, b0, row[0]);
                 row[1] = _mm256_fmadd_ps(av, b1, row[1]);
             }
+            a = a.add(t.a_unit);
         }
         if !t.last {
             for (r, row) in acc.iter().enumerate() {
@@ -100,12 +104,23 @@ unsafe fn finish(t: &Tile, acc: &Acc, half: usize) {
     });
     // SAFETY: C, residual and per-column vectors are only touched through masks limited to the
     // tile's valid rows and columns.
+    // Masked loads and stores only at the right edge of C: AMD's masked stores cost about ten
+    // times a plain one.
+    let full = t.cols >= half * 16 + 16;
+    // SAFETY: as above; `full` means all 16 columns of this half are valid.
     unsafe {
+        let load = |p: *const f32, c: usize| {
+            if full {
+                _mm256_loadu_ps(p)
+            } else {
+                _mm256_maskload_ps(p, masks[c])
+            }
+        };
         let column = |p: *const f32, c: usize, default: f32| {
             if p.is_null() {
                 _mm256_set1_ps(default)
             } else {
-                _mm256_maskload_ps(p.add(half * 16 + c * 8), masks[c])
+                load(p.add(half * 16 + c * 8), c)
             }
         };
         let bias = [column(e.bias, 0, 0.0), column(e.bias, 1, 0.0)];
@@ -117,10 +132,14 @@ unsafe fn finish(t: &Tile, acc: &Acc, half: usize) {
                 let mut v = activate(e.act, _mm256_add_ps(row[c], bias[c]));
                 v = _mm256_fmadd_ps(v, scale[c], shift[c]);
                 if !e.res.is_null() {
-                    let res = _mm256_maskload_ps(e.res.add(r * e.res_ld + offset), masks[c]);
-                    v = _mm256_add_ps(res, v);
+                    v = _mm256_add_ps(load(e.res.add(r * e.res_ld + offset), c), v);
                 }
-                _mm256_maskstore_ps(e.c.add(r * e.ldc + offset), masks[c], v);
+                let out = e.c.add(r * e.ldc + offset);
+                if full {
+                    _mm256_storeu_ps(out, v);
+                } else {
+                    _mm256_maskstore_ps(out, masks[c], v);
+                }
             }
         }
     }

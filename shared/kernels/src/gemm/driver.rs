@@ -24,8 +24,9 @@ use super::tile::{Microkernel, Tile, TileEpilogue, W_BF16, W_F32};
 use super::{Epilogue, NR, Residual, scalar};
 use crate::Isa;
 
-/// K block: the depth of one microkernel call (even). Deeper blocks measured faster up to the
-/// model's K = 768 (fewer tile calls and C passes); 3072-deep layers run in 4 blocks.
+/// K block of the AVX-512 and scalar paths: the depth of one microkernel call (even). Deeper
+/// blocks measured faster up to the model's K = 768 (fewer tile calls and C passes); 3072-deep
+/// layers run in 4 blocks. The AVX2 path uses its own, shallower block (`avx2::KC`).
 pub(crate) const KC: usize = 768;
 /// Rows of C per task (a multiple of every path's MR).
 pub(crate) const MC: usize = 144;
@@ -39,6 +40,11 @@ struct Choice {
     mr: usize,
     /// Weight panels per tile of `kernel`.
     panels: usize,
+    /// Calls per tile, one per column part (`Tile::part`): the driver runs each part over all
+    /// row tiles before the next, so a part's weights stay in L1.
+    parts: usize,
+    /// K block (even).
+    kc: usize,
     packed_a: PackedA,
     /// Whether the kernels read A in place when it needs no conversion (Tile's strides).
     in_place: bool,
@@ -51,6 +57,8 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
     let f32a = |mr, panels, in_place, kernel, edge| Choice {
         mr,
         panels,
+        parts: 1,
+        kc: KC,
         in_place,
         packed_a: if dtype == WeightDtype::Bf16 {
             PackedA::F32RoundedBf16
@@ -70,6 +78,8 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
                 return Choice {
                     mr: R,
                     panels: P,
+                    parts: 1,
+                    kc: KC,
                     packed_a: PackedA::Bf16,
                     in_place: true,
                     kernel: avx512::kernel_dpbf16::<R, P>,
@@ -95,7 +105,11 @@ fn choose(isa: Isa, dtype: WeightDtype) -> Choice {
                     WeightDtype::F32 | WeightDtype::F16 => avx2::kernel::<W_F32>,
                     WeightDtype::Bf16 => avx2::kernel::<W_BF16>,
                 };
-                return f32a(avx2::MR, 1, false, kernel, kernel);
+                return Choice {
+                    parts: avx2::PARTS,
+                    kc: avx2::KC,
+                    ..f32a(avx2::MR, 1, true, kernel, kernel)
+                };
             }
             _ => {}
         }
@@ -217,7 +231,8 @@ unsafe fn run_block<T: ActivationElem>(
     let rows = MC.min(p.m - i0);
     let row_panels = rows.div_ceil(choice.mr);
     let col_panels = block.nc.min(n - j0).div_ceil(NR);
-    let k_blocks = kp.div_ceil(KC).max(1);
+    let kc = choice.kc;
+    let k_blocks = kp.div_ceil(kc).max(1);
     let esize = choice.packed_a.size();
     let tile_len = choice.mr * choice.panels * NR;
     let col_groups = col_panels.div_ceil(choice.panels);
@@ -229,8 +244,8 @@ unsafe fn run_block<T: ActivationElem>(
     let acc = grow(&mut ws.acc, acc_bytes).as_mut_ptr() as *mut f32;
     let panel_bytes = kp * NR * p.w.dtype().size();
     for kb_index in 0..k_blocks {
-        let k0 = kb_index * KC;
-        let kb = KC.min(kp - k0);
+        let k0 = kb_index * kc;
+        let kb = kc.min(kp - k0);
         let valid = kb.min(k - k0);
         // Full row panels of a K block without padding read A where it is, when it needs no
         // conversion; the rest is packed.
@@ -280,10 +295,12 @@ unsafe fn run_block<T: ActivationElem>(
             } else {
                 choice.edge
             };
-            for ip in 0..row_panels {
+            for (part, ip) in
+                (0..choice.parts).flat_map(|part| (0..row_panels).map(move |ip| (part, ip)))
+            {
                 let r0 = i0 + ip * choice.mr;
                 let (a, a_unit, a_row) = a_of(ip);
-                if group == 0 && ip + 1 < direct_panels {
+                if group == 0 && part == 0 && ip + 1 < direct_panels {
                     // The first pass over in-place rows of A reads them from memory: fetch the
                     // next tile's rows into L2 while this one computes.
                     let (next, _, row) = a_of(ip + 1);
@@ -298,6 +315,7 @@ unsafe fn run_block<T: ActivationElem>(
                     panel_stride,
                     rows: choice.mr.min(p.m - r0),
                     cols: (panels * NR).min(n - n0),
+                    part,
                     // Only dereferenced with more than one K block, where the scratch holds
                     // every tile of the block.
                     acc: acc.wrapping_add((group * row_panels + ip) * tile_len),

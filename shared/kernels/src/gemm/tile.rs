@@ -36,7 +36,7 @@ pub(crate) struct Tile {
     /// A's rows for this tile: 4-byte unit `u` (an f32, or a bf16 pair for the `vdpbf16ps`
     /// kernel) of row `r` at byte `u * a_unit + r * a_row`. Packed panels (K-major: `a_unit =
     /// 4 mr`, `a_row = 4`) have zero rows past `rows` and zero columns past K; the AVX-512
-    /// kernels may also get A in place (`a_unit = 4`, `a_row` = A's row stride in bytes), then
+    /// and AVX2 kernels may also get A in place (`a_unit = 4`, `a_row` = A's row stride in bytes), then
     /// with all `mr` rows and `kb` columns valid. The other kernels always get packed panels.
     pub a: *const u8,
     /// Bytes from one K unit of a row of A to the next.
@@ -53,6 +53,9 @@ pub(crate) struct Tile {
     pub rows: usize,
     /// Valid columns of the tile (`1..=32 * panels`).
     pub cols: usize,
+    /// For kernels that compute one column part of a panel per call (AVX2: two 16-column
+    /// parts), which part; 0 for kernels that cover whole panels.
+    pub part: usize,
     /// Scratch tile of `mr x 32 * panels` f32 (row-major) for accumulators between K blocks.
     pub acc: *mut f32,
     /// Start from the accumulators parked in `acc` (not from zero).
