@@ -110,14 +110,10 @@ impl UpsampleHead {
     }
 }
 
-/// [`run`] compiled for the best instruction set (same bits on every path: see `simd.rs`).
+/// [`run`] on the best instruction set (same bits on every path: see `simd.rs`).
 fn dispatch<const CIN: usize, const COUT: usize>(isa: Isa, uh: &UpsampleHead, task: Task<'_>) {
     #[cfg(target_arch = "x86_64")]
     {
-        #[target_feature(enable = "avx2,fma")]
-        fn avx2<const CIN: usize, const COUT: usize>(uh: &UpsampleHead, task: Task<'_>) {
-            run::<CIN, COUT>(uh, task)
-        }
         match isa {
             Isa::Avx512 | Isa::Avx512Bf16 if isa.is_supported() => {
                 // SAFETY: the CPU supports AVX-512 F (checked above).
@@ -125,7 +121,7 @@ fn dispatch<const CIN: usize, const COUT: usize>(isa: Isa, uh: &UpsampleHead, ta
             }
             Isa::Avx2 if isa.is_supported() => {
                 // SAFETY: the CPU supports AVX2 and FMA (checked above).
-                return unsafe { avx2::<CIN, COUT>(uh, task) };
+                return unsafe { x86_avx2::run_avx2::<CIN, COUT>(uh, task) };
             }
             _ => {}
         }
@@ -370,6 +366,139 @@ mod x86 {
                 let mut label = [0.0f32; LANES];
                 // SAFETY: `label` is 16 f32.
                 unsafe { _mm512_storeu_ps(label.as_mut_ptr(), arg) };
+                let (dx, dy, dz) = (tap / 4, (tap / 2) % 2, tap % 2);
+                let offset = (dx * gy + dy) * gz + dz;
+                for l in 0..lanes {
+                    task.labels[base[l] + offset] = label[l] as u8;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86_avx2 {
+    //! The kernel in AVX2 + FMA intrinsics: the same operations in the same order as the
+    //! portable [`super::run`] (so the same bits), the sixteen lanes as two halves of eight.
+
+    use std::arch::x86_64::*;
+
+    use super::{LANES, TAPS, Task, UpsampleHead, load_group};
+
+    /// `e^x` as [`crate::vae::simd`]'s `exp`, on 8 lanes (the `2^n` factor built exactly from
+    /// its exponent bits, as there).
+    #[target_feature(enable = "avx2,fma")]
+    fn exp(x: __m256) -> __m256 {
+        const LN2_HI: f32 = 355.0 / 512.0;
+        const LN2_LO: f32 = -2.121_944_4e-4;
+        const POLY: [f32; 6] = [
+            1.987_569_2e-4,
+            1.398_2e-3,
+            8.333_452e-3,
+            4.166_579_6e-2,
+            1.666_666_5e-1,
+            0.5,
+        ];
+        let x = _mm256_max_ps(
+            _mm256_min_ps(x, _mm256_set1_ps(88.0)),
+            _mm256_set1_ps(-87.0),
+        );
+        let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+            _mm256_mul_ps(x, _mm256_set1_ps(std::f32::consts::LOG2_E)),
+        );
+        let r = _mm256_fmadd_ps(n, _mm256_set1_ps(-LN2_HI), x);
+        let r = _mm256_fmadd_ps(n, _mm256_set1_ps(-LN2_LO), r);
+        let mut p = _mm256_set1_ps(POLY[0]);
+        for &c in &POLY[1..] {
+            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
+        }
+        let y = _mm256_fmadd_ps(
+            p,
+            _mm256_mul_ps(r, r),
+            _mm256_add_ps(r, _mm256_set1_ps(1.0)),
+        );
+        let pow2 = _mm256_slli_epi32::<23>(_mm256_add_epi32(
+            _mm256_cvtps_epi32(n),
+            _mm256_set1_epi32(127),
+        ));
+        _mm256_mul_ps(y, _mm256_castsi256_ps(pow2))
+    }
+
+    /// [`crate::vae::simd`]'s `gelu_tanh` on 8 lanes.
+    #[target_feature(enable = "avx2,fma")]
+    fn gelu(x: __m256) -> __m256 {
+        const TWO_SQRT_2_OVER_PI: f32 = 2.0 * 0.797_884_6;
+        let cubic = _mm256_fmadd_ps(
+            _mm256_set1_ps(0.044_715),
+            _mm256_mul_ps(x, x),
+            _mm256_set1_ps(1.0),
+        );
+        let z = _mm256_mul_ps(_mm256_mul_ps(_mm256_set1_ps(TWO_SQRT_2_OVER_PI), x), cubic);
+        let e = exp(_mm256_sub_ps(_mm256_setzero_ps(), z));
+        _mm256_div_ps(x, _mm256_add_ps(_mm256_set1_ps(1.0), e))
+    }
+
+    /// [`super::run`] with each half of a `[f32; 16]` in a register.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn run_avx2<const CIN: usize, const COUT: usize>(
+        uh: &UpsampleHead,
+        task: Task<'_>,
+    ) {
+        let [y, z] = task.yz;
+        let (gy, gz) = (2 * y, 2 * z);
+        let voxels = task.input.len() / CIN;
+        let classes = uh.classes;
+        let (hw, hb) = (&uh.head_weight[..classes * COUT], &uh.head_bias[..classes]);
+        for g0 in (0..voxels).step_by(LANES) {
+            let lanes = LANES.min(voxels - g0);
+            let (xin, base) = load_group::<CIN>(task.input, task.yz, g0, lanes);
+            for tap in 0..TAPS {
+                let w = &uh.up_weight[tap * CIN * COUT..(tap + 1) * CIN * COUT];
+                let mut label = [0.0f32; LANES];
+                for half in 0..2 {
+                    let mut feat: [__m256; COUT] =
+                        std::array::from_fn(|o| _mm256_set1_ps(uh.up_bias[o]));
+                    for (c, x) in xin.iter().enumerate() {
+                        // SAFETY: `x` is 16 f32; this half reads 8 of them.
+                        let x = unsafe { _mm256_loadu_ps(x.as_ptr().add(half * 8)) };
+                        for (o, f) in feat.iter_mut().enumerate() {
+                            *f = _mm256_fmadd_ps(_mm256_set1_ps(w[c * COUT + o]), x, *f);
+                        }
+                    }
+                    for f in feat.iter_mut() {
+                        *f = gelu(*f);
+                    }
+                    let mut best = _mm256_set1_ps(f32::NEG_INFINITY);
+                    let mut arg = _mm256_setzero_ps();
+                    let mut k = 0;
+                    while k < classes {
+                        let group = (classes - k).min(4);
+                        let mut logits = [_mm256_setzero_ps(); 4];
+                        for (j, lg) in logits.iter_mut().enumerate().take(group) {
+                            *lg = _mm256_set1_ps(hb[k + j]);
+                        }
+                        for (o, f) in feat.iter().enumerate() {
+                            for (j, lg) in logits.iter_mut().enumerate().take(group) {
+                                *lg = _mm256_fmadd_ps(
+                                    _mm256_set1_ps(hw[(k + j) * COUT + o]),
+                                    *f,
+                                    *lg,
+                                );
+                            }
+                        }
+                        for (j, lg) in logits.iter().enumerate().take(group) {
+                            let wins = _mm256_cmp_ps::<_CMP_GT_OQ>(*lg, best);
+                            best = _mm256_blendv_ps(best, *lg, wins);
+                            arg = _mm256_blendv_ps(arg, _mm256_set1_ps((k + j) as f32), wins);
+                        }
+                        k += group;
+                    }
+                    // SAFETY: this half's 8 of `label`'s 16 f32.
+                    unsafe { _mm256_storeu_ps(label.as_mut_ptr().add(half * 8), arg) };
+                }
                 let (dx, dy, dz) = (tap / 4, (tap / 2) % 2, tap % 2);
                 let offset = (dx * gy + dy) * gz + dz;
                 for l in 0..lanes {
