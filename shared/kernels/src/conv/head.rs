@@ -18,7 +18,9 @@ pub const MAX_CLASSES: usize = 256;
 /// A fused `1x1x1 conv (C -> classes) + argmax` head.
 ///
 /// Ties resolve to the lowest class index and a NaN logit wins over every number (its first
-/// occurrence), which is `torch.argmax`'s first-maximum semantics.
+/// occurrence), which is `torch.argmax`'s first-maximum semantics. On AVX2 with f32 weights and
+/// no logits asked for, the voxels go on the vector lanes ([`super::head_lanes`]); the labels
+/// are the same bits as the conv-tile path's.
 #[derive(Clone, Debug)]
 pub struct ArgmaxHead {
     channels: usize,

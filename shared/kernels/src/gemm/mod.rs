@@ -24,15 +24,16 @@
 //! # Blocking, threads and memory
 //! Goto/BLIS style: rayon tasks own blocks of C of MC = 144 rows by up to NC = 1536 columns
 //! (narrower when the thread count needs more tasks to keep every thread busy); inside a task K
-//! runs in blocks of KC = 768, and for each K block the task packs its rows of A once (K-major
+//! runs in blocks of KC = 768 (256 on AVX2), and for each K block the task packs its rows of A once (K-major
 //! panels of MR rows: `A[r][k]` at `k * MR + r`, bf16 pairs for `vdpbf16ps`, rounded and
 //! interleaved in registers on AVX-512 BF16), then walks the weight panels two by two, each
-//! pair reused by all row tiles of the block. The AVX-512 kernels read A in place instead
-//! (through its row stride) where it needs no conversion: f32 A with f32 / f16 weights, bf16 A
-//! with bf16 weights. They compute 6 x 64 tiles (24 zmm accumulators over two panels; 6 x 32 on
+//! pair reused by all row tiles of the block. The AVX-512 and AVX2 kernels read A in place
+//! instead (through its row stride) where it needs no conversion: f32 A with f32 / f16 weights,
+//! bf16 A with bf16 weights (AVX-512 BF16). They compute 6 x 64 tiles (24 zmm accumulators over two panels; 6 x 32 on
 //! a last odd panel), prefetch the weights ahead (wrapping to the slice start for the next tile),
 //! the next tile's in-place rows of A and, in the last K block, the tile's lines of C; AVX2
-//! computes 6 x 16 twice per panel; the scalar path 4 x 32.
+//! computes 6 x 16 tiles, the first 16 columns of a panel over all row tiles, then the other
+//! 16 (so each part's 256 x 16 weights stay in L1); the scalar path 4 x 32.
 //!
 //! The packed A block, the accumulators parked between K blocks (only when K > KC), the staging
 //! rows of a converting A pack and the widened f16 slices live in **thread-local buffers that
