@@ -132,11 +132,11 @@ pub(super) fn prefetch(data: &[f32]) {
 /// `log2(e)`.
 const LOG2E: f32 = std::f32::consts::LOG2_E;
 /// High part of `ln 2` (few bits, so `n * LN2_HI` is exact).
-const LN2_HI: f32 = 355.0 / 512.0;
+pub(super) const LN2_HI: f32 = 355.0 / 512.0;
 /// `ln 2 - LN2_HI`.
-const LN2_LO: f32 = -2.121_944_4e-4;
+pub(super) const LN2_LO: f32 = -2.121_944_4e-4;
 /// Cephes `expf` coefficients of `(e^r - 1 - r) / r^2`, highest degree first.
-const EXP_POLY: [f32; 6] = [
+pub(super) const EXP_POLY: [f32; 6] = [
     1.987_569_2e-4,
     1.398_2e-3,
     8.333_452e-3,

@@ -266,16 +266,7 @@ mod x86 {
     /// `e^x` as [`crate::vae::simd`]'s `exp`, on 16 lanes (`scalef` is the exact `2^n` scaling).
     #[target_feature(enable = "avx512f")]
     fn exp(x: __m512) -> __m512 {
-        const LN2_HI: f32 = 355.0 / 512.0;
-        const LN2_LO: f32 = -2.121_944_4e-4;
-        const POLY: [f32; 6] = [
-            1.987_569_2e-4,
-            1.398_2e-3,
-            8.333_452e-3,
-            4.166_579_6e-2,
-            1.666_666_5e-1,
-            0.5,
-        ];
+        use crate::vae::simd::{EXP_POLY as POLY, LN2_HI, LN2_LO};
         let x = _mm512_max_ps(
             _mm512_min_ps(x, _mm512_set1_ps(88.0)),
             _mm512_set1_ps(-87.0),
@@ -389,16 +380,7 @@ mod x86_avx2 {
     /// its exponent bits, as there).
     #[target_feature(enable = "avx2,fma")]
     fn exp(x: __m256) -> __m256 {
-        const LN2_HI: f32 = 355.0 / 512.0;
-        const LN2_LO: f32 = -2.121_944_4e-4;
-        const POLY: [f32; 6] = [
-            1.987_569_2e-4,
-            1.398_2e-3,
-            8.333_452e-3,
-            4.166_579_6e-2,
-            1.666_666_5e-1,
-            0.5,
-        ];
+        use crate::vae::simd::{EXP_POLY as POLY, LN2_HI, LN2_LO};
         let x = _mm256_max_ps(
             _mm256_min_ps(x, _mm256_set1_ps(88.0)),
             _mm256_set1_ps(-87.0),
