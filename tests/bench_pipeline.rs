@@ -307,3 +307,93 @@ fn bad_weights_fail_before_any_process_starts() {
     );
     let _ = std::fs::remove_file(&weights);
 }
+
+/// The pids and command lines of `parent`'s child processes.
+fn children_of(parent: u32) -> Vec<(i32, String)> {
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse::<i32>().ok())
+        .filter_map(|pid| {
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+            // The fields after the command name, which sits in parentheses.
+            let rest = &stat[stat.rfind(')')? + 2..];
+            let ppid: u32 = rest.split(' ').nth(1)?.parse().ok()?;
+            let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            (ppid == parent).then_some((pid, cmd))
+        })
+        .collect()
+}
+
+/// Polls `done` until it holds or `bound` passes; true when it held.
+fn wait_for(bound: std::time::Duration, mut done: impl FnMut() -> bool) -> bool {
+    let start = std::time::Instant::now();
+    while start.elapsed() < bound {
+        if done() {
+            return true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    done()
+}
+
+#[test]
+fn a_paused_bench_loses_no_frame_of_the_pipelined_layout() {
+    // The bench reads the output outside the pipeline's credit loop. Paused (SIGSTOP) while
+    // the stages run on, it must make decode wait, not lose the oldest frames to a full
+    // buffer, and its SIGCONT must not end any loop.
+    let frames = 12u64;
+    let prefix = format!("fbp{}pause_", std::process::id());
+    let child = flowssc_command()
+        .args([
+            "bench", "pipeline", "--model", "tiny", "--json", "--warmup", "0",
+        ])
+        .args(["--frames", &frames.to_string(), "--prefix", &prefix])
+        .args(["--data", &format!("{ROOT}/data/demo")])
+        .env("FLOWSSC_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawning flowssc");
+    let bench = child.id();
+    let long = std::time::Duration::from_secs(120);
+    let ingest = || {
+        children_of(bench)
+            .into_iter()
+            .find(|(_, cmd)| cmd.contains("stage ingest"))
+    };
+    assert!(wait_for(long, || ingest().is_some()), "no ingest stage");
+    let decode = children_of(bench)
+        .into_iter()
+        .find(|(_, cmd)| cmd.contains("stage decode"))
+        .expect("a decode stage")
+        .0;
+    // SAFETY: `kill` on the pid of our own child, which we have not reaped.
+    assert_eq!(unsafe { libc::kill(bench as i32, libc::SIGSTOP) }, 0);
+    // Decode blocked on the paused bench (sleeping in iceoryx2's retry, not waiting for input),
+    // or, were it not held back, every frame through and ingest gone.
+    let blocked = || {
+        std::fs::read_to_string(format!("/proc/{decode}/wchan"))
+            .is_ok_and(|w| w.contains("nanosleep"))
+    };
+    let waited = wait_for(long, || blocked() || ingest().is_none());
+    // SAFETY: as above.
+    assert_eq!(unsafe { libc::kill(bench as i32, libc::SIGCONT) }, 0);
+    assert!(waited, "decode neither blocked nor finished");
+    let out = child.wait_with_output().expect("waiting for flowssc");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    let report: Value = serde_json::from_slice(&out.stdout).expect("one JSON document");
+    for l in report["layouts"].as_array().expect("layouts") {
+        let sums = checksums(l);
+        assert_eq!(
+            sums.keys().copied().collect::<Vec<_>>(),
+            (0..frames).collect::<Vec<_>>(),
+            "{}: {}\n{stderr}",
+            l["name"],
+            l["dropped"]
+        );
+    }
+    assert!(shm_files(&prefix).is_empty(), "left in /dev/shm");
+}

@@ -200,7 +200,14 @@ fn stop_decode_then(tag: &str, decode_deadline: Duration, resume: bool) {
         log.contains("standby published"),
         "the standby published nothing:\n{log}"
     );
-    if !resume {
+    let decode_failed = log
+        .lines()
+        .any(|l| l.contains("stage failed") && l.contains("decode"));
+    if resume {
+        // SIGSTOP + SIGCONT makes a blocked epoll_wait return EINTR (signal(7)): that is no
+        // termination request, and decode goes on as the same process.
+        assert!(!decode_failed, "decode failed after its SIGCONT:\n{log}");
+    } else {
         assert!(
             log.lines()
                 .any(|l| l.contains("stalled") && l.contains("decode")),

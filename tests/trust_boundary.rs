@@ -191,5 +191,19 @@ fn hostile_headers_are_refused_counted_and_tombstoned_and_the_stage_keeps_runnin
     }
     let status = child.try_wait().unwrap().expect("refine stops on SIGTERM");
     assert!(status.success(), "refine exit {status:?}\n{}", log_text());
+    drop((
+        publisher, subscriber, heartbeats, input, output, health, node,
+    ));
+    // The stage is gone and so are this test's ports: nothing of the prefix may stay behind.
+    assert!(
+        flowssc_wire::release_namespace(&config.transport).unwrap(),
+        "a node of the prefix is still alive"
+    );
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.starts_with(&config.transport.prefix))
+        .collect();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }

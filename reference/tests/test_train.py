@@ -518,6 +518,42 @@ def test_dit_continues_from_exported_weights_in_a_new_run(trained_run, tmp_path)
     assert (dit1["steps_this_run"], dit1["steps"]) == (2, dit0["steps"] + 2)
 
 
+def test_vae_decoder_continues_alone_and_keeps_the_latent_space(trained_run, tmp_path):
+    """vae with freeze_encoder from exported weights, then export without latents or dit: only
+    vae.decoder changes; the encoder, the latent statistics, coarse and the DiT (trained on that
+    latent space) are the init file's. With the encoder free, export refuses the stale DiT."""
+    w = tmp_path / "w.safetensors"
+    assert run_cli([PY, "-m", "flowssc_ref.train", "export", str(trained_run), "--out", str(w), "--dtype", "f32"]).returncode == 0
+    init = ["--set", f"init={json.dumps(str(w))}", "--steps", "2", "--set", "val_every=0", "--set", "val_frames=1"]
+    out = tmp_path / "more-vae"
+    res = run_cli(train_cmd("vae", out, *init, "--set", "freeze_encoder=true"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    w2 = tmp_path / "w2.safetensors"
+    res = run_cli([PY, "-m", "flowssc_ref.train", "export", str(out), "--out", str(w2), "--dtype", "f32"])
+    assert res.returncode == 0, res.stderr[-3000:]
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    a, b = load_file(str(w)), load_file(str(w2))
+    assert a.keys() == b.keys()
+    for k in a:
+        if not k.startswith("vae.decoder."):
+            assert torch.equal(a[k], b[k]), k
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("vae.decoder.")), "the decoder did not train"
+    with safe_open(str(w), framework="pt") as f0, safe_open(str(w2), framework="pt") as f1:
+        m0, m1 = f0.metadata(), f1.metadata()
+    vae0, vae1 = json.loads(m0["train.vae"]), json.loads(m1["train.vae"])
+    assert (vae1["steps_this_run"], vae1["steps"]) == (2, vae0["steps"] + 2)
+    assert vae1["options"]["freeze_encoder"] is True
+    assert json.loads(m1["train.dit"])["from_init"] == str(w)
+
+    free = tmp_path / "free-vae"
+    assert run_cli(train_cmd("vae", free, *init)).returncode == 0
+    res = run_cli([PY, "-m", "flowssc_ref.train", "export", str(free), "--out", str(tmp_path / "w3.safetensors")])
+    assert res.returncode != 0 and "freeze_encoder=true" in res.stderr, res.stderr[-3000:]
+    assert not (tmp_path / "w3.safetensors").exists()
+
+
 def test_bench_reports_every_stage_at_each_thread_count(tmp_path):
     out = tmp_path / "bench.json"
     res = run_cli([PY, "-m", "flowssc_ref.train", "bench", "--config", "tiny", "--data", str(DEMO), "--threads", "1", "--steps", "2", "--frames", "1", "--json", str(out)], timeout=900)

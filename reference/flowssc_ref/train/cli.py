@@ -35,7 +35,7 @@ DEFAULTS = {
     "coarse": {"steps": 200, "lr": 3e-4, "warmup": 20, "weight_decay": 0.01, "augment": 2, "crop": 1.0,
                "lambda_ce": 1.0, "lambda_sem": 1.0, "lambda_geo": 1.0},
     "vae": {"steps": 200, "lr": 1e-3, "warmup": 20, "weight_decay": 0.0, "augment": 8, "crop": 0.5,
-            "lambda_ce": 1.0, "lambda_sem": 1.0, "lambda_geo": 1.0, "kl": 0.0},
+            "lambda_ce": 1.0, "lambda_sem": 1.0, "lambda_geo": 1.0, "kl": 0.0, "freeze_encoder": False},
     "latents": {"augment": 8, "coarse_from": None, "universal": False},
     "dit": {"steps": 200, "lr": 1e-4, "warmup": 20, "weight_decay": 0.0, "batch": 4, "bootstrap": 0.25, "ema": 0.999,
             "decoded": 0.0, "decoded_share": 0.25, "decoded_class_weights": True, "crop": 0.5, "lambda_ce": 1.0, "lambda_sem": 1.0, "lambda_geo": 1.0},

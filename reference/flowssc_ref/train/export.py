@@ -30,15 +30,27 @@ def run_config(run: Path) -> Config:
 
 
 def run_init(run: Path) -> str | None:
-    """The exported weights file a run continued from (the `init` option of its latents or dit
-    stage), or None."""
-    for stage in ("latents", "dit"):
+    """The exported weights file a run continued from (the `init` option of any of its stages),
+    or None."""
+    for stage in ("latents", "dit", "vae", "coarse"):
         s = run / stage / "settings.json"
         if s.exists():
             init = json.loads(s.read_text())["options"].get("init")
             if init:
                 return init
     return None
+
+
+def check_latent_space_kept(run: Path, init: str) -> None:
+    """A run without a latents stage keeps the init file's DiT and latent statistics: only
+    valid while the encoder that defines the latent space is the init file's too."""
+    settings = run / "vae" / "settings.json"
+    if (run / "vae" / "checkpoint.pt").exists() and settings.exists():
+        if not json.loads(settings.read_text())["options"].get("freeze_encoder"):
+            raise SystemExit(
+                f"error: {run}: the VAE was trained with its encoder free, so the latents of {init} no longer match; "
+                "run the latents and dit stages, or train the VAE with --set freeze_encoder=true"
+            )
 
 
 def safe_open_metadata(path: str) -> dict:
@@ -90,6 +102,12 @@ def export(run: Path, out: Path, dtype: str = "bf16", allow_untrained: bool = Fa
     if stats.exists():
         for k, v in load_file(str(stats)).items():
             getattr(model.vae, k.split(".")[-1]).copy_(v)
+    elif init:
+        # No latents stage: the latent space is the init file's, and so are its statistics.
+        check_latent_space_kept(run, init)
+        init_sd = load_file(str(init))
+        for k in ("latent_mean", "latent_std"):
+            getattr(model.vae, k).copy_(init_sd[f"vae.{k}"])
     elif not allow_untrained:
         raise FileNotFoundError(f"{stats}: the latents stage has not run (the latent normalisation is missing)")
     else:

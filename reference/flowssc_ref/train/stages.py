@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import sys
@@ -136,10 +137,16 @@ class VaeStage(PlainStage):
         self.weights = class_weights(class_counts(cfg, train, out.parent / "class_counts.json"))
         self.lam = _lambdas(opts)
         self.kl = float(opts.get("kl", 0.0))
+        # Decoder only: the encoder (so the latent space, its statistics and a DiT trained on
+        # it) stays exactly as `init` had it.
+        self.freeze_encoder = bool(opts.get("freeze_encoder", False))
+        if self.freeze_encoder:
+            self.model.encoder.requires_grad_(False)
 
     def sample_loss(self, item: dict, gen: torch.Generator, step: int):
         target = item["target"]
-        z = nets.encode_mean(self.model.encoder, target)
+        with torch.no_grad() if self.freeze_encoder else contextlib.nullcontext():
+            z = nets.encode_mean(self.model.encoder, target)
         sx, sy, _ = self.cfg.dec["sample-size"]
         frac = float(self.opts["crop"])
         x0, x1 = _crop(gen, sx, frac)

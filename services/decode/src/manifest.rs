@@ -162,6 +162,11 @@ pub struct ManifestRow {
 pub fn read_manifest(path: &Path) -> Result<Vec<ManifestRow>, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    parse_manifest(&text, path)
+}
+
+/// Parses manifest text; `path` names the file in errors, with the line of a malformed row.
+pub fn parse_manifest(text: &str, path: &Path) -> Result<Vec<ManifestRow>, String> {
     let mut lines = text.lines();
     match lines.next() {
         Some(MANIFEST_HEADER) => {}

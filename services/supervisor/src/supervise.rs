@@ -523,7 +523,7 @@ impl Supervisor {
 
         let mut failure = None;
         let mut outcome = RunOutcome::Stopped;
-        let result = waitset.wait_and_process(|id| {
+        let result = flowssc_wire::run_event_loop(&waitset, |id| {
             let step = (|| -> Result<Option<RunOutcome>, SuperviseError> {
                 if let Some(standby) = &mut standby
                     && let Err(e) = standby.poll(self.silent_for(Stage::Decode))

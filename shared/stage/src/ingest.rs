@@ -297,7 +297,7 @@ pub fn run_ingest<S: FrameSource>(
     let replay_after = config.flow.replay_after;
     let mut failure = None;
     let mut exit = StageExit::Terminated;
-    let outcome = waitset.wait_and_process(|id| {
+    let outcome = flowssc_wire::run_event_loop(&waitset, |id| {
         let step = (|| -> Result<(), StageError> {
             if id.has_event_from(&progress_guard) {
                 ingest.read_progress()?;

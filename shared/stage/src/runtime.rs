@@ -456,7 +456,7 @@ pub fn run_transform<C: StageCompute>(
 
     let mut failure = None;
     let mut orphaned = false;
-    let outcome = waitset.wait_and_process(|id| {
+    let outcome = flowssc_wire::run_event_loop(&waitset, |id| {
         let step = if id.has_event_from(&input_guard) {
             transform.drain()
         } else if is(&coarse_guard, &id) || is(&deadline_guard, &id) {

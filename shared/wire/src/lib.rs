@@ -8,13 +8,15 @@
 //! * Control plane: `flowssc/health` ([`Heartbeat`]), `flowssc/progress` ([`FrameDone`]) and
 //!   `flowssc/control` (events).
 //! * Every sample service has an event service of the same name; publishers notify after
-//!   `send()` and receivers block on a `WaitSet` (no busy polling).
+//!   `send()` and receivers block on a `WaitSet` (no busy polling), run by [`run_event_loop`]
+//!   (which ends on SIGTERM / SIGINT only, not on the EINTR of a SIGSTOP + SIGCONT).
 //! * A pipeline's files live under its own iceoryx2 prefix ([`TransportConfig::prefix`]).
 
 mod checksum;
 mod control;
 mod drop;
 mod error;
+mod event_loop;
 mod header;
 mod hop;
 mod message;
@@ -27,6 +29,7 @@ pub use checksum::fnv1a64;
 pub use control::{FrameDone, Heartbeat, StageState, control_event};
 pub use drop::{DROP_REASONS, DropReason, reason_counts_text};
 pub use error::WireError;
+pub use event_loop::{run_event_loop, termination_requested};
 pub use header::{DType, FrameHeader, HEADER_VERSION, MAX_RANK, MAX_SEQUENCE, MODEL_ID_LEN, flags};
 pub use hop::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop, footprints, service_name};
 pub use message::{

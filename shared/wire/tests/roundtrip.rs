@@ -139,3 +139,49 @@ fn a_bad_prefix_is_a_clear_error() {
     let err = create_node(&transport, "x").expect_err("invalid prefix");
     assert!(err.to_string().contains("transport.prefix"), "{err}");
 }
+
+/// Loans, fills and sends one labels sample with sequence `seq`; returns what `send` said.
+fn send_labels(
+    publisher: &flowssc_wire::TensorPublisher<LabelsHop>,
+    seq: u64,
+) -> Result<usize, flowssc_wire::WireError> {
+    let mut sample = publisher.loan(10).unwrap();
+    sample.payload_mut().fill(seq as u8);
+    sample.user_header_mut().sequence = seq;
+    publisher.send(sample)
+}
+
+#[test]
+fn a_backpressure_hop_never_overwrites_a_full_subscriber() {
+    let mut transport = test_transport("bp");
+    transport.labels.overflow = flowssc_wire::Overflow::Backpressure;
+    transport.labels.backpressure_timeout = Duration::from_millis(50);
+    let buffer = transport.labels.buffer_size as u64;
+    {
+        let node = create_node(&transport, "wire-test").unwrap();
+        let service = open_tensor_service::<LabelsHop>(&node, &transport).unwrap();
+        let publisher = service.publisher().unwrap();
+        let subscriber = service.subscriber().unwrap();
+        for seq in 0..buffer {
+            assert_eq!(send_labels(&publisher, seq).unwrap(), 1, "sample {seq}");
+        }
+        // The buffer is full and nobody reads: the send waits its bound, then fails.
+        let refused = send_labels(&publisher, buffer);
+        assert!(refused.is_err(), "a full buffer took one more: {refused:?}");
+        let mut got = Vec::new();
+        while let Some(sample) = subscriber.receive().unwrap() {
+            assert!(
+                sample
+                    .payload()
+                    .iter()
+                    .all(|&v| v == sample.user_header().sequence as u8)
+            );
+            got.push(sample.user_header().sequence);
+        }
+        assert_eq!(got, (0..buffer).collect::<Vec<_>>());
+        // Room again: the next send goes through.
+        assert_eq!(send_labels(&publisher, buffer + 1).unwrap(), 1);
+    }
+    assert!(flowssc_wire::release_namespace(&transport).unwrap());
+    assert!(shm_files(&transport.prefix).is_empty());
+}

@@ -276,10 +276,10 @@ pub fn run(args: SoakArgs) -> Result<()> {
             let result = waitset
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
                 .map_err(|e| anyhow::anyhow!("wait set: {e:?}"))?;
-            if matches!(
-                result,
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-            ) {
+            // An EINTR that is no SIGINT / SIGTERM (e.g. SIGCONT) only waits again.
+            let interrupted =
+                result == WaitSetRunResult::Interrupt && flowssc_wire::termination_requested();
+            if result == WaitSetRunResult::TerminationRequest || interrupted {
                 tracing::warn!("soak interrupted; shutting down");
                 break None;
             }

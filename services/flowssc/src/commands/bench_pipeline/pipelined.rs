@@ -74,8 +74,8 @@ pub fn run(setup: &BenchSetup) -> Result<LayoutRun> {
     })
 }
 
-/// Blocks on the output service's wake-ups, recording every frame, until `done()` (checked on
-/// a short interval) or [`PATIENCE`].
+/// Blocks on the output service's wake-ups and a short interval, recording every frame, until
+/// `done()` or [`PATIENCE`].
 fn consume(
     subscriber: &TensorSubscriber<LabelsHop>,
     records: &mut Vec<FrameRecord>,
@@ -84,7 +84,7 @@ fn consume(
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .map_err(|e| anyhow::anyhow!("bench wait set: {e:?}"))?;
-    let frames = waitset
+    let _frames = waitset
         .attach_notification(subscriber.listener())
         .map_err(|e| anyhow::anyhow!("bench wait set: {e:?}"))?;
     let _tick = waitset
@@ -92,20 +92,21 @@ fn consume(
         .map_err(|e| anyhow::anyhow!("bench wait set: {e:?}"))?;
     let start = Instant::now();
     let mut failure = None;
-    waitset
-        .wait_and_process(|id| {
-            if id.has_event_from(&frames)
-                && let Err(e) = drain(subscriber, records)
-            {
-                failure = Some(e);
-                return CallbackProgression::Stop;
-            }
-            if done() || start.elapsed() > PATIENCE {
-                return CallbackProgression::Stop;
-            }
-            CallbackProgression::Continue
-        })
-        .map_err(|e| anyhow::anyhow!("bench wait set: {e:?}"))?;
+    flowssc_wire::run_event_loop(&waitset, |_| {
+        // Drain on every tick too: iceoryx2 0.10 connects this subscriber to decode's new
+        // publisher only in `receive()`, and decode's backpressure only holds for a connected
+        // subscriber (to an unconnected one, samples past its buffer are discarded). Receiving
+        // while the stages start connects it long before the first frame.
+        if let Err(e) = drain(subscriber, records) {
+            failure = Some(e);
+            return CallbackProgression::Stop;
+        }
+        if done() || start.elapsed() > PATIENCE {
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow::anyhow!("bench wait set: {e:?}"))?;
     match failure {
         Some(e) => Err(e),
         None if !done() => bail!(

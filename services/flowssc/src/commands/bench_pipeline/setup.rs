@@ -1,6 +1,8 @@
-//! The one set-up every layout shares: the effective pipeline config (dataset mode, lossless;
-//! paced at `--rate` if given; model, weights resolved once, an own iceoryx2 prefix), a dataset of exactly N frames (the source's frames looped,
-//! as symbolic links in a scratch folder), and the payload size of each hop.
+//! The one set-up every layout shares: the effective pipeline config (dataset mode, lossless,
+//! the output hop with backpressure so the bench's own subscriber loses nothing; paced at
+//! `--rate` if given; model, weights resolved once, an own iceoryx2 prefix), a dataset of
+//! exactly N frames (the source's frames looped, as symbolic links in a scratch folder), and the
+//! payload size of each hop.
 
 use std::path::{Path, PathBuf};
 
@@ -9,9 +11,10 @@ use flowssc_ingest::{KittiSource, list_dataset};
 use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_scene::kitti::{KittiRoot, frame_name};
 use flowssc_stage::{ComputeKind, FrameSource, Mode, PipelineConfig, SourceKind};
-use flowssc_wire::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop};
+use flowssc_wire::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop, Overflow};
 
 use super::PipelineArgs;
+use super::pipelined::PATIENCE;
 use crate::engine::resolve_weights;
 
 /// Everything the three layouts share.
@@ -104,6 +107,12 @@ impl BenchSetup {
             .prefix
             .clone()
             .unwrap_or_else(|| format!("flowssc_bench{pid}_"));
+        // The bench reads the output like any external consumer, outside the credit loop
+        // (decode acknowledges each frame on the progress service): on a starved machine it
+        // could fall `buffer-size` samples behind and lose the oldest to latest-wins. So decode
+        // waits for it instead: every frame reaches the bench, as in the other two layouts.
+        config.transport.labels.overflow = Overflow::Backpressure;
+        config.transport.labels.backpressure_timeout = PATIENCE;
         config.validate(origin)?;
 
         let source = KittiSource::new(&root, 0, config.transport.image.max_len)?;

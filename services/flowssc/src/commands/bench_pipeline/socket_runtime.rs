@@ -106,7 +106,13 @@ pub fn read_frame<T: bytemuck::Pod>(
     max_len: usize,
 ) -> io::Result<Result<bool, u64>> {
     let head = header_bytes_mut(header);
-    let first = input.read(head)?;
+    // `read_exact` retries EINTR (e.g. after SIGSTOP + SIGCONT) by itself; this first read too.
+    let first = loop {
+        match input.read(head) {
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+            other => break other?,
+        }
+    };
     if first == 0 {
         return Ok(Ok(false));
     }
