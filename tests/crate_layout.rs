@@ -2,7 +2,8 @@
 //! framework sits on the wire layer only; the four stages build on the framework, the model and
 //! the scene data, never on each other or on the supervisor; the supervisor never on a stage;
 //! the shared library crates never on a service; and production dependencies never name the
-//! test kit (it is a dev-dependency or an optional feature).
+//! test kit (it is a dev-dependency or an optional feature); nothing depends on the fuzz harness
+//! (`flowssc-fuzzing`, a leaf for `fuzz/`).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -101,6 +102,16 @@ fn every_crate_depends_only_in_the_direction_the_architecture_draws() {
             if let Some(rule) = rule {
                 wrong.push(format!("{name} -> {dep}: {rule}"));
             }
+        }
+        if member
+            .normal
+            .iter()
+            .chain(&member.optional)
+            .any(|d| d == "flowssc-fuzzing")
+        {
+            wrong.push(format!(
+                "{name} -> flowssc-fuzzing: the fuzz harness is a leaf only fuzz/ and its own tests use"
+            ));
         }
         if member.normal.iter().any(|d| d == "flowssc-testkit") {
             wrong.push(format!(

@@ -42,7 +42,7 @@ pub use degrade::Fallback;
 pub use health::HealthReporter;
 pub use ingest::{RESUME_AT_ENV, run_ingest};
 pub use order::{Gap, GapCounter, OrderGate};
-pub use poison::{poison_path, read_poison, write_poison};
+pub use poison::{parse_poison, poison_path, read_poison, write_poison};
 pub use private_dir::{RunDir, is_private, user_cache_dir};
 pub use process::{
     ProcessError, SUPERVISOR_PID_ENV, apply_stage_resources, exit_with_parent, supervisor_pid,

@@ -16,8 +16,13 @@ pub fn poison_path(run_dir: &Path) -> PathBuf {
 /// The quarantined sequence numbers listed in `run_dir` (none when there is no list).
 pub fn read_poison(run_dir: &Path) -> BTreeSet<u64> {
     std::fs::read_to_string(poison_path(run_dir))
-        .map(|text| text.lines().filter_map(|l| l.trim().parse().ok()).collect())
+        .map(|text| parse_poison(&text))
         .unwrap_or_default()
+}
+
+/// The sequence numbers of a `poison` list's text; lines that are no number are skipped.
+pub fn parse_poison(text: &str) -> BTreeSet<u64> {
+    text.lines().filter_map(|l| l.trim().parse().ok()).collect()
 }
 
 /// Writes the list `sequences` into `run_dir`, atomically (a reader sees the old list or the

@@ -1,0 +1,6 @@
+//! libFuzzer glue for `flowssc_fuzzing`'s `voxels` target.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    flowssc_fuzzing::run("voxels", data);
+});
