@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use flowssc_fuzzing::{TARGETS, run, seed_corpus};
+use flowssc_scene::synth::rng::Rng;
 
 fn fuzz_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz")
@@ -90,45 +91,33 @@ fn every_committed_input_replays_clean() {
     }
 }
 
-/// A small xorshift so the mutations are the same on every run.
-struct Mutations(u64);
-
-impl Mutations {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
+/// `seed` with one of: a flipped bit, a byte set to an edge value, a truncation, a duplicated
+/// span (drawn from the project's seeded generator, so every run makes the same mutations).
+fn mutate(rng: &mut Rng, seed: &[u8]) -> Vec<u8> {
+    let mut out = seed.to_vec();
+    if out.is_empty() {
+        return out;
     }
-
-    /// `seed` with one of: a flipped bit, a byte set to an edge value, a truncation, a
-    /// duplicated span.
-    fn mutate(&mut self, seed: &[u8]) -> Vec<u8> {
-        let mut out = seed.to_vec();
-        if out.is_empty() {
-            return out;
+    let at = rng.below(out.len());
+    match rng.below(4) {
+        0 => out[at] ^= 1 << rng.below(8),
+        1 => out[at] = [0x00, 0xff, 0x7f, 0x80, b'9', b'-'][rng.below(6)],
+        2 => out.truncate(at),
+        _ => {
+            let end = (at + 1 + rng.below(16)).min(out.len());
+            let span = out[at..end].to_vec();
+            out.splice(at..at, span);
         }
-        let at = (self.next() % out.len() as u64) as usize;
-        match self.next() % 4 {
-            0 => out[at] ^= 1 << (self.next() % 8),
-            1 => out[at] = [0x00, 0xff, 0x7f, 0x80, b'9', b'-'][(self.next() % 6) as usize],
-            2 => out.truncate(at),
-            _ => {
-                let end = (at + 1 + (self.next() % 16) as usize).min(out.len());
-                let span = out[at..end].to_vec();
-                out.splice(at..at, span);
-            }
-        }
-        out
     }
+    out
 }
 
 #[test]
 fn mutated_seeds_run_clean() {
-    let mut mutations = Mutations(0x9e37_79b9_7f4a_7c15);
+    let mut rng = Rng::keyed(&[0x9e37_79b9_7f4a_7c15]);
     for seed in seed_corpus() {
         for _ in 0..300 {
-            let input = mutations.mutate(&seed.bytes);
+            let input = mutate(&mut rng, &seed.bytes);
             let outcome = std::panic::catch_unwind(|| run(seed.target, &input));
             assert!(
                 outcome.is_ok(),
