@@ -8,6 +8,9 @@
 //!   as another process would have) that blocks on the event wake-up, receives, and answers
 //!   with a one-element sample the sender blocks on: two event wake-ups per iteration, the cost
 //!   a pipeline hop pays on top of the in-process numbers;
+//! * `heartbeat/send/N_monitors`: one stage heartbeat sent (publish + wake-up notify) with the
+//!   supervisor's receiver and N `flowssc top` pollers attached: what a monitor costs a stage
+//!   (only the send is timed; the readers drain between sends, outside the timing);
 //! * `unix_socket/write_read`: the copying baseline, header + payload written into a Unix
 //!   socket pair and read into the consumer's buffer by another thread (which acknowledges with
 //!   one byte, so an iteration is one complete one-way transfer).
@@ -18,13 +21,13 @@
 use std::hint::black_box;
 use std::io::{Read, Write};
 use std::os::unix::net::UnixStream;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkGroup, Criterion, Throughput, measurement::WallTime};
 use flowssc_cli::commands::bench_pipeline::socket_runtime::{read_frame, write_frame};
 use flowssc_wire::{
-    CoarseHop, FrameHeader, LabelsHop, LatentHop, TransportConfig, create_node,
-    open_tensor_service, release_namespace,
+    CoarseHop, FrameHeader, Heartbeat, LabelsHop, LatentHop, TransportConfig, create_node,
+    open_health, open_tensor_service, release_namespace,
 };
 
 /// Tensor sizes in bytes: 1 MB, 2.6 MB (about a KITTI f32 image crop or a 2 MB label grid plus
@@ -39,6 +42,7 @@ fn main() {
         .configure_from_args();
     iceoryx2_hops(&mut criterion);
     iceoryx2_round_trip(&mut criterion);
+    heartbeat_send(&mut criterion);
     unix_socket(&mut criterion);
     criterion.final_summary();
 }
@@ -91,6 +95,56 @@ fn iceoryx2_hops(c: &mut Criterion) {
         }
         g.finish();
         let _ = subscriber.clear_events();
+    }
+    if let Err(e) = release_namespace(&transport) {
+        eprintln!("cannot release {}: {e}", transport.prefix);
+    }
+}
+
+fn heartbeat_send(c: &mut Criterion) {
+    let transport = TransportConfig {
+        prefix: format!("flowssc_tbenchhb{}_", std::process::id()),
+        ..TransportConfig::default()
+    };
+    {
+        let node = create_node(&transport, "flowssc-transport-bench").expect("iceoryx2 node");
+        let health = open_health(&node, &transport).expect("health service");
+        let sender = health.sender().expect("sender");
+        let supervisor = health.receiver().expect("receiver");
+        let mut g = group(c, "heartbeat");
+        for monitors in [0, 1, 2] {
+            let pollers: Vec<_> = (0..monitors)
+                .map(|_| health.poller().expect("poller"))
+                .collect();
+            g.bench_function(format!("send/{monitors}_monitors"), |b| {
+                b.iter_custom(|iters| {
+                    let mut sent = Duration::ZERO;
+                    for i in 0..iters {
+                        let beat = Heartbeat {
+                            beat: i,
+                            ..Heartbeat::default()
+                        };
+                        let start = Instant::now();
+                        sender.send(black_box(beat)).expect("send");
+                        sent += start.elapsed();
+                        supervisor
+                            .drain(|b| {
+                                black_box(b);
+                            })
+                            .expect("drain");
+                        if i % 16 == 0 {
+                            for p in &pollers {
+                                p.drain(|b| {
+                                    black_box(b);
+                                })
+                                .expect("drain");
+                            }
+                        }
+                    }
+                    sent
+                })
+            });
+        }
     }
     if let Err(e) = release_namespace(&transport) {
         eprintln!("cannot release {}: {e}", transport.prefix);

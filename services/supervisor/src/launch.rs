@@ -5,7 +5,7 @@ use std::process::{Child, Command};
 
 use flowssc_wire::Stage;
 
-use flowssc_stage::{RESUME_AT_ENV, RUN_DIR_ENV, SUPERVISOR_PID_ENV};
+use flowssc_stage::{RESTARTS_ENV, RESUME_AT_ENV, RUN_DIR_ENV, SUPERVISOR_PID_ENV};
 
 use crate::supervise::SuperviseError;
 
@@ -21,12 +21,14 @@ pub struct Launcher {
 }
 
 impl Launcher {
-    /// Starts `stage` with the supervisor's private `run_dir` named in its environment; a
-    /// restarted ingest gets the sequence number to resume at.
+    /// Starts `stage` with the supervisor's private `run_dir` and the number of processes
+    /// that ran the stage before (`restarts`) named in its environment; a restarted stage gets
+    /// the sequence number to resume at.
     pub(crate) fn spawn(
         &self,
         stage: Stage,
         resume_at: Option<u64>,
+        restarts: usize,
         run_dir: &Path,
     ) -> Result<Child, SuperviseError> {
         let mut command = Command::new(&self.exe);
@@ -36,7 +38,8 @@ impl Launcher {
             .arg("--config")
             .arg(&self.config_path)
             .env(SUPERVISOR_PID_ENV, std::process::id().to_string())
-            .env(RUN_DIR_ENV, run_dir);
+            .env(RUN_DIR_ENV, run_dir)
+            .env(RESTARTS_ENV, restarts.to_string());
         if let Some(seq) = resume_at {
             command.env(RESUME_AT_ENV, seq.to_string());
         }

@@ -299,7 +299,7 @@ impl<'a> Standby<'a> {
             health.count_tombstone(input.reason());
             health.forwarded(input.sequence)?;
         } else {
-            health.published(input.sequence, true)?;
+            health.published(input.sequence, true, header.capture_ns)?;
         }
         tracing::info!(
             seq = input.sequence,

@@ -219,7 +219,8 @@ impl Supervisor {
         let restarted = !self.slots[index].pids.is_empty();
         let resume_at = restarted.then(|| self.resume_point(stage));
         let run_dir = self.run_dir()?;
-        let child = self.launcher.spawn(stage, resume_at, &run_dir)?;
+        let earlier = self.slots[index].pids.len();
+        let child = self.launcher.spawn(stage, resume_at, earlier, &run_dir)?;
         let slot = &mut self.slots[index];
         tracing::info!(stage = %slot.stage, pid = child.id(), "stage spawned");
         let now = Instant::now();

@@ -321,7 +321,8 @@ impl<C: StageCompute> Transform<'_, C> {
             seq = input.sequence,
             "frame deadline missed: coarse labels published DEGRADED"
         );
-        self.health.published(input.sequence, true)?;
+        self.health
+            .published(input.sequence, true, header.capture_ns)?;
         self.finish(&header)
     }
 }

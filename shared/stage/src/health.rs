@@ -2,6 +2,18 @@
 
 use flowssc_wire::{DropReason, Heartbeat, MessageSender, Stage, StageState, WireError, now_ns};
 
+/// Environment variable through which the supervisor tells a stage how many processes ran the
+/// stage before it (reported in every heartbeat, so a monitor that attaches late sees restarts).
+pub const RESTARTS_ENV: &str = "FLOWSSC_RESTARTS";
+
+/// The restart count the supervisor passed; 0 without one.
+fn restarts_from_env() -> u32 {
+    std::env::var(RESTARTS_ENV)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
+}
+
 /// CPU microseconds (user + system) and peak RSS KiB of this process so far; zeros if
 /// `getrusage` fails.
 fn own_usage() -> (u64, u64) {
@@ -34,6 +46,7 @@ impl HealthReporter {
                 stage: stage as u32,
                 state: StageState::Starting as u32,
                 last_sequence: u64::MAX,
+                restarts: restarts_from_env(),
                 ..Heartbeat::default()
             },
         }
@@ -54,8 +67,22 @@ impl HealthReporter {
         self.send(StageState::Ready)
     }
 
-    /// Ends a frame that went out with a payload as `sequence` (`degraded`: the fallback).
-    pub fn published(&mut self, sequence: u64, degraded: bool) -> Result<(), WireError> {
+    /// Ends a frame that went out with a payload as `sequence` (`degraded`: the fallback),
+    /// captured at `capture_ns` (wall clock, 0 if unknown): records its time in this stage
+    /// and its age.
+    pub fn published(
+        &mut self,
+        sequence: u64,
+        degraded: bool,
+        capture_ns: u64,
+    ) -> Result<(), WireError> {
+        let now = now_ns();
+        if self.beat.busy_since_ns != 0 {
+            self.beat.last_frame_ns = now.saturating_sub(self.beat.busy_since_ns);
+        }
+        if capture_ns != 0 {
+            self.beat.last_age_ns = now.saturating_sub(capture_ns);
+        }
         self.beat.frames_out += 1;
         self.beat.frames_degraded += u64::from(degraded);
         self.beat.last_sequence = sequence;

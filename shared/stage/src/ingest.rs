@@ -176,7 +176,7 @@ impl<S: FrameSource> Ingest<'_, S> {
                 }
                 *sample.user_header_mut() = header;
                 self.publisher.send(sample)?;
-                self.health.published(seq, false)?;
+                self.health.published(seq, false, header.capture_ns)?;
             }
             Err(err) => self.send_tombstone(header, &err)?,
         }

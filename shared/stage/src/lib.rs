@@ -39,7 +39,7 @@ pub use config::{
     SourceKind, StageConfig, StagesConfig, SupervisorConfig, default_config_text,
 };
 pub use degrade::Fallback;
-pub use health::HealthReporter;
+pub use health::{HealthReporter, RESTARTS_ENV};
 pub use ingest::{RESUME_AT_ENV, run_ingest};
 pub use order::{Gap, GapCounter, OrderGate};
 pub use poison::{parse_poison, poison_path, read_poison, write_poison};

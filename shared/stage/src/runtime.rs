@@ -257,8 +257,11 @@ impl<C: StageCompute> Transform<'_, C> {
         self.publisher.send_quiet(out)?;
         // Counters first: the acknowledgement may end the run (the supervisor's report reads
         // the heartbeats).
-        self.health
-            .published(input.sequence, header.has_flag(flags::DEGRADED))?;
+        self.health.published(
+            input.sequence,
+            header.has_flag(flags::DEGRADED),
+            header.capture_ns,
+        )?;
         self.finish(&header)?;
         Ok(true)
     }

@@ -35,7 +35,7 @@ impl StageState {
 /// interval tick and around every frame.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flowssc.HeartbeatV3")]
+#[type_name("flowssc.HeartbeatV4")]
 pub struct Heartbeat {
     /// Send time, ns since the Unix epoch.
     pub timestamp_ns: u64,
@@ -62,14 +62,21 @@ pub struct Heartbeat {
     pub cpu_us: u64,
     /// Peak resident set of the sender so far, KiB (`getrusage`'s `ru_maxrss`).
     pub peak_rss_kib: u64,
+    /// How long the last frame published with a payload took in this stage, ns (from the
+    /// heartbeat that began it to the one that ended it); 0 before the first.
+    pub last_frame_ns: u64,
+    /// Age of the last frame published with a payload when it went out, ns since its capture
+    /// (the header's `capture_ns`, wall clock); 0 before the first or without a capture time.
+    pub last_age_ns: u64,
     /// Process id of the sender.
     pub pid: u32,
     /// [`Stage`](crate::Stage) code of the sender.
     pub stage: u32,
     /// [`StageState`] code.
     pub state: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// Processes of this stage the supervisor started before the sender (0 for the first, and
+    /// for a process no supervisor started).
+    pub restarts: u32,
 }
 
 impl Heartbeat {

@@ -33,8 +33,8 @@ pub use event_loop::{run_event_loop, termination_requested};
 pub use header::{DType, FrameHeader, HEADER_VERSION, MAX_RANK, MAX_SEQUENCE, MODEL_ID_LEN, flags};
 pub use hop::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop, footprints, service_name};
 pub use message::{
-    CONTROL, HEALTH, MessageReceiver, MessageSender, MessageService, PROGRESS, open_control,
-    open_health, open_progress,
+    CONTROL, HEALTH, MessagePoller, MessageReceiver, MessageSender, MessageService, PROGRESS,
+    attach_health, open_control, open_health, open_progress,
 };
 pub use node::{
     IpcNode, NodeInfo, cleanup_dead_nodes, create_node, iceoryx_config, list_nodes,

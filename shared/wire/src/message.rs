@@ -28,6 +28,9 @@ pub const CONTROL: &str = "control";
 const HEALTH_PUBLISHERS: usize = 8;
 /// Queued heartbeats per subscriber; latest wins, so a slow reader only loses old beats.
 const HEALTH_BUFFER: usize = 64;
+/// Subscribers (and listeners) per message service: the supervisor, a soak's verifier and
+/// two monitors (`flowssc top`).
+const MESSAGE_SUBSCRIBERS: usize = 4;
 
 /// An opened message service of `T`.
 pub struct MessageService<T: Debug + ZeroCopySend + Copy + 'static> {
@@ -37,6 +40,15 @@ pub struct MessageService<T: Debug + ZeroCopySend + Copy + 'static> {
     event: event::PortFactory<ipc::Service>,
 }
 
+/// Whether opening a message service may create it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Opening {
+    /// The pipeline's own processes: whoever comes first creates it.
+    OpenOrCreate,
+    /// An observer (the monitor): the service must exist already.
+    ExistingOnly,
+}
+
 fn open_message<T: Debug + ZeroCopySend + Copy + 'static>(
     node: &IpcNode,
     transport: &TransportConfig,
@@ -44,6 +56,7 @@ fn open_message<T: Debug + ZeroCopySend + Copy + 'static>(
     publishers: usize,
     buffer: usize,
     history: usize,
+    opening: Opening,
 ) -> Result<MessageService<T>, WireError> {
     let name = service_name(short);
     let service = ServiceName::new(&name).map_err(|e| WireError::ipc("name", &name, e))?;
@@ -55,19 +68,25 @@ fn open_message<T: Debug + ZeroCopySend + Copy + 'static>(
         .subscriber_max_borrowed_samples(1)
         .history_size(history)
         .max_publishers(publishers)
-        .max_subscribers(4)
-        .max_nodes(transport.max_nodes)
-        .open_or_create()
-        .map_err(|e| WireError::ipc("open the pub-sub service", &name, e))?;
+        .max_subscribers(MESSAGE_SUBSCRIBERS)
+        .max_nodes(transport.max_nodes);
+    let pubsub = match opening {
+        Opening::OpenOrCreate => pubsub.open_or_create(),
+        Opening::ExistingOnly => pubsub.open().map_err(Into::into),
+    }
+    .map_err(|e| WireError::ipc("open the pub-sub service", &name, e))?;
     let event = node
         .service_builder(&service)
         .event()
         .max_notifiers(publishers)
-        .max_listeners(4)
+        .max_listeners(MESSAGE_SUBSCRIBERS)
         .max_nodes(transport.max_nodes)
-        .notifier_dead_event(EventId::new(NOTIFIER_DEAD_EVENT))
-        .open_or_create()
-        .map_err(|e| WireError::ipc("open the event service", &name, e))?;
+        .notifier_dead_event(EventId::new(NOTIFIER_DEAD_EVENT));
+    let event = match opening {
+        Opening::OpenOrCreate => event.open_or_create(),
+        Opening::ExistingOnly => event.open().map_err(Into::into),
+    }
+    .map_err(|e| WireError::ipc("open the event service", &name, e))?;
     Ok(MessageService {
         name,
         buffer,
@@ -76,12 +95,31 @@ fn open_message<T: Debug + ZeroCopySend + Copy + 'static>(
     })
 }
 
+/// The health service's settings, opened as `opening` says.
+fn health_service(
+    node: &IpcNode,
+    transport: &TransportConfig,
+    opening: Opening,
+) -> Result<MessageService<Heartbeat>, WireError> {
+    let (publishers, buffer) = (HEALTH_PUBLISHERS, HEALTH_BUFFER);
+    open_message(node, transport, HEALTH, publishers, buffer, 0, opening)
+}
+
 /// Opens the health service (heartbeats of every stage).
 pub fn open_health(
     node: &IpcNode,
     transport: &TransportConfig,
 ) -> Result<MessageService<Heartbeat>, WireError> {
-    open_message(node, transport, HEALTH, HEALTH_PUBLISHERS, HEALTH_BUFFER, 0)
+    health_service(node, transport, Opening::OpenOrCreate)
+}
+
+/// Opens the health service of a running pipeline without creating it (an observer such as
+/// `flowssc top`): fails when no stage of the prefix has opened it.
+pub fn attach_health(
+    node: &IpcNode,
+    transport: &TransportConfig,
+) -> Result<MessageService<Heartbeat>, WireError> {
+    health_service(node, transport, Opening::ExistingOnly)
 }
 
 /// Opens the progress service (frame-done acknowledgements). History 1, so a restarted ingest
@@ -90,7 +128,7 @@ pub fn open_progress(
     node: &IpcNode,
     transport: &TransportConfig,
 ) -> Result<MessageService<FrameDone>, WireError> {
-    open_message(node, transport, PROGRESS, 2, 64, 1)
+    open_message(node, transport, PROGRESS, 2, 64, 1, Opening::OpenOrCreate)
 }
 
 /// Opens the control event service (ids in [`control_event`](crate::control::control_event)).
@@ -129,24 +167,30 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> MessageService<T> {
         })
     }
 
-    /// Creates a receiver (subscriber + listener); it also gets the service's history.
-    pub fn receiver(&self) -> Result<MessageReceiver<T>, WireError> {
+    /// Creates a poller: a subscriber without a listener, so senders wake no one more on its
+    /// account (an observer that reads on its own schedule, e.g. `flowssc top`).
+    pub fn poller(&self) -> Result<MessagePoller<T>, WireError> {
         let subscriber = self
             .pubsub
             .subscriber_builder()
             .buffer_size(self.buffer)
             .create()
             .map_err(|e| WireError::ipc("create the subscriber", &self.name, e))?;
+        Ok(MessagePoller {
+            name: self.name.clone(),
+            subscriber,
+        })
+    }
+
+    /// Creates a receiver (subscriber + listener); it also gets the service's history.
+    pub fn receiver(&self) -> Result<MessageReceiver<T>, WireError> {
+        let messages = self.poller()?;
         let listener = self
             .event
             .listener_builder()
             .create()
             .map_err(|e| WireError::ipc("create the listener", &self.name, e))?;
-        Ok(MessageReceiver {
-            name: self.name.clone(),
-            subscriber,
-            listener,
-        })
+        Ok(MessageReceiver { messages, listener })
     }
 }
 
@@ -169,8 +213,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> MessageSender<T> {
 
 /// Receives messages of `T`.
 pub struct MessageReceiver<T: Debug + ZeroCopySend + Copy + 'static> {
-    name: String,
-    subscriber: Subscriber<ipc::Service, T, ()>,
+    messages: MessagePoller<T>,
     listener: Listener<ipc::Service>,
 }
 
@@ -181,10 +224,25 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> MessageReceiver<T> {
     }
 
     /// Consumes pending wake-up events, then returns every queued message, oldest first.
-    pub fn drain(&self, mut each: impl FnMut(T)) -> Result<(), WireError> {
+    pub fn drain(&self, each: impl FnMut(T)) -> Result<(), WireError> {
         self.listener
             .try_wait(|_| {})
-            .map_err(|e| WireError::ipc("read events", &self.name, e))?;
+            .map_err(|e| WireError::ipc("read events", &self.messages.name, e))?;
+        self.messages.drain(each)
+    }
+}
+
+/// Reads messages of `T` when asked, without a wake-up listener (see
+/// [`MessageService::poller`]). Messages beyond the service's buffer between two reads are
+/// lost, oldest first.
+pub struct MessagePoller<T: Debug + ZeroCopySend + Copy + 'static> {
+    name: String,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> MessagePoller<T> {
+    /// Returns every queued message, oldest first.
+    pub fn drain(&self, mut each: impl FnMut(T)) -> Result<(), WireError> {
         while let Some(sample) = self
             .subscriber
             .receive()

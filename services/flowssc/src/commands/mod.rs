@@ -14,3 +14,4 @@ pub mod run;
 pub mod soak;
 pub mod stage;
 pub mod synth;
+pub mod top;
