@@ -172,14 +172,22 @@ pub fn shipped_weights_path(name: &str) -> PathBuf {
         .join(format!("flowssc-{name}.safetensors"))
 }
 
-/// The shipped trained weights of `cfg`, if a file exists (under the working directory or the
-/// source tree this binary was built from) and fits the config.
+/// Where an installed binary's shipped weights live, relative to the binary's folder: the
+/// package's layout (`/usr/bin/flowssc`, `/usr/share/flowssc/weights/...`; `deploy/package.sh`).
+const INSTALLED_SHARE: &str = "../share/flowssc";
+
+/// The shipped trained weights of `cfg`, if a file exists (under the working directory, beside
+/// an installed binary in `../share/flowssc/`, or in the source tree this binary was built
+/// from) and fits the config.
 pub fn shipped_weights(cfg: &ModelConfig) -> Option<PathBuf> {
     let rel = shipped_weights_path(&cfg.name);
-    let candidates = [
-        rel.clone(),
-        Path::new(env!("CARGO_MANIFEST_DIR")).join(&rel),
-    ];
+    let installed = std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(|dir| dir.join(INSTALLED_SHARE).join(&rel)));
+    let candidates = [rel.clone()]
+        .into_iter()
+        .chain(installed)
+        .chain([Path::new(env!("CARGO_MANIFEST_DIR")).join(&rel)]);
     let path = candidates.into_iter().find(|p| p.is_file())?;
     match WeightFile::open_validated(&path, cfg) {
         Ok(_) => Some(path),

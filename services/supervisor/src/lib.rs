@@ -7,10 +7,12 @@
 //! `flowssc stage <name> --config <file>` for each stage.
 
 mod launch;
+mod notify;
 mod report;
 mod standby;
 mod supervise;
 
 pub use launch::Launcher;
+pub use notify::{NOTIFY_SOCKET_ENV, SystemdNotify, WATCHDOG_PID_ENV, WATCHDOG_USEC_ENV};
 pub use report::{FrameTotals, ProcessFigures, RunReport, StageReport};
 pub use supervise::{RunOutcome, SuperviseError, Supervisor};

@@ -21,6 +21,7 @@ use flowssc_stage::{
 };
 
 use crate::launch::{Launcher, signal};
+use crate::notify::SystemdNotify;
 use crate::report::{Ledger, Outcomes, RunReport, StageReport, frame_totals};
 use crate::standby::{Standby, StandbyPorts};
 
@@ -166,6 +167,8 @@ pub struct Supervisor {
     /// Dataset mode: crashes per in-flight sequence number, and the quarantined ones.
     crashes: BTreeMap<u64, u32>,
     poisoned: BTreeSet<u64>,
+    /// systemd's readiness and watchdog notifications (nothing without `NOTIFY_SOCKET`).
+    notify: SystemdNotify,
 }
 
 /// What the supervisor receives: the stages' heartbeats and decode's acknowledgements.
@@ -193,6 +196,7 @@ impl Supervisor {
             run_dir: None,
             crashes: BTreeMap::new(),
             poisoned: BTreeSet::new(),
+            notify: SystemdNotify::from_env(),
         }
     }
 
@@ -441,6 +445,7 @@ impl Supervisor {
                 progress: open_progress(&node, &transport)?.receiver()?,
             };
             let result = self.supervise(&node, &inbox);
+            self.notify.stopping();
             self.stop_all();
             // The stages' last words (final counters) arrive while they stop.
             if let Err(e) = self.read_heartbeats(&inbox) {
@@ -551,6 +556,8 @@ impl Supervisor {
                         let _ = replay.notify();
                     }
                 }
+                let all_ready = self.slots.iter().all(|s| s.ready);
+                self.notify.on_turn(all_ready, Instant::now());
                 Ok(None)
             })();
             match step {

@@ -1,0 +1,77 @@
+#!/usr/bin/env bash
+# Builds the Debian package of flowssc (binary, configs, shipped weights, demo frames, systemd
+# unit, docs): `deploy/package.sh OUT_DIR [BINARY]` writes OUT_DIR/flowssc_VERSION_ARCH.deb.
+# BINARY defaults to target/release/flowssc (`cargo build --release` first). Needs dpkg-deb
+# and fakeroot-free `dpkg-deb --root-owner-group` (dpkg 1.19+). DEB_COMPRESSION=none|gzip|xz
+# (default xz) picks the compressor. Install: `sudo apt install ./flowssc_*.deb`; then edit
+# /etc/flowssc/pipeline.toml and `sudo systemctl enable --now flowssc` (docs/deployment.md).
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+out=${1:?usage: deploy/package.sh OUT_DIR [BINARY]}
+bin=${2:-$root/target/release/flowssc}
+[ -x "$bin" ] || { echo "error: $bin: no flowssc binary (cargo build --release)" >&2; exit 1; }
+version=$(sed -n 's/^version = "\(.*\)"/\1/p' "$root/Cargo.toml" | head -1)
+arch=$(dpkg --print-architecture)
+stage=$(mktemp -d)
+trap 'rm -rf "$stage"' EXIT
+share=$stage/usr/share/flowssc
+
+install -Dm755 "$bin" "$stage/usr/bin/flowssc"
+install -Dm644 "$root/deploy/systemd/flowssc.service" "$stage/lib/systemd/system/flowssc.service"
+for f in "$root"/weights/*/*; do
+    install -Dm644 "$f" "$share/weights/$(basename "$(dirname "$f")")/$(basename "$f")"
+done
+mkdir -p "$share/demo" && cp -r "$root/data/demo/." "$share/demo/"
+for f in "$root"/config/models/*.toml; do install -Dm644 "$f" "$share/models/$(basename "$f")"; done
+install -Dm644 "$root/config/pipeline.toml" "$share/pipeline.default.toml"
+# The installed config: the bundled demo frames until a camera is configured.
+install -d "$stage/etc/flowssc"
+sed -e 's|^root = "data/demo"|root = "/usr/share/flowssc/demo"|' \
+    "$root/config/pipeline.toml" > "$stage/etc/flowssc/pipeline.toml"
+grep -q '^root = "/usr/share/flowssc/demo"' "$stage/etc/flowssc/pipeline.toml" \
+    || { echo "error: config/pipeline.toml: source.root is not data/demo any more" >&2; exit 1; }
+for doc in README.md docs/deployment.md docs/pipeline.md weights/edge/MODEL_CARD.md; do
+    install -Dm644 "$root/$doc" "$stage/usr/share/doc/flowssc/$(basename "$doc")"
+done
+
+install -d "$stage/DEBIAN"
+size=$(du -sk "$stage" | cut -f1)
+cat > "$stage/DEBIAN/control" <<CONTROL
+Package: flowssc
+Version: $version
+Architecture: $arch
+Maintainer: flowssc developers <flowssc@example.invalid>
+Installed-Size: $size
+Depends: libc6
+Section: science
+Priority: optional
+Description: FlowSSC semantic scene completion on CPUs
+ A camera frame in, a 256x256x32 semantic voxel grid out: four stage processes
+ under a supervisor, exchanging tensors over iceoryx2 shared memory. Ships the
+ trained edge weights, the demo frames and a systemd unit (Type=notify).
+CONTROL
+echo /etc/flowssc/pipeline.toml > "$stage/DEBIAN/conffiles"
+cat > "$stage/DEBIAN/postinst" <<'POSTINST'
+#!/bin/sh
+set -e
+if [ "$1" = configure ]; then
+    if ! getent passwd flowssc >/dev/null; then
+        adduser --system --group --no-create-home --home /var/lib/flowssc flowssc >/dev/null
+    fi
+    if [ -d /run/systemd/system ]; then
+        systemctl daemon-reload || true
+    fi
+fi
+POSTINST
+cat > "$stage/DEBIAN/postrm" <<'POSTRM'
+#!/bin/sh
+set -e
+if [ -d /run/systemd/system ]; then
+    systemctl daemon-reload || true
+fi
+POSTRM
+chmod 755 "$stage/DEBIAN/postinst" "$stage/DEBIAN/postrm"
+mkdir -p "$out"
+deb="$out/flowssc_${version}_${arch}.deb"
+dpkg-deb --root-owner-group -Z"${DEB_COMPRESSION:-xz}" --build "$stage" "$deb" >/dev/null
+echo "$deb"
