@@ -72,6 +72,7 @@ fn top_reports_every_stage_of_a_running_pipeline_and_sees_its_restarts() {
     let (first, last) = (&snaps[0], &snaps[2]);
     assert_eq!(last["prefix"], config.transport.prefix.as_str());
     assert_eq!(last["supervisor_pid"], pipeline.child.id());
+    assert!(last["supervisor_rss_mib"].as_f64().unwrap() > 0.0, "{last}");
     assert!(last["nodes_alive"].as_u64().unwrap() >= 5, "{last}");
     assert!(last["shm"]["bytes"].as_u64().unwrap() > 0, "{last}");
     assert!(last["heartbeats"].as_u64().unwrap() > 0, "{last}");

@@ -403,6 +403,8 @@ impl Supervisor {
                 self.fail(index, &format!("stalled: {why}"))?;
             }
         }
+        // A stage that failed just now, with no backoff, restarts in this tick, not the next.
+        let now = Instant::now();
         for index in 0..self.slots.len() {
             if self.slots[index].restart_at.is_some_and(|t| t <= now) {
                 let (cleaned, failed) = cleanup_dead_nodes(node);

@@ -157,8 +157,8 @@ fn soak_config(args: &SoakArgs, work: &Path) -> Result<PipelineConfig> {
     Ok(c)
 }
 
-/// Defaults without `--config`: fast heartbeats and restarts, 1 s (test transform) or 5 s
-/// (model) stage deadlines, small hops for the test transform.
+/// Defaults without `--config`: fast heartbeats and restarts (healthy after 1 s of ready), 1 s
+/// (test transform) or 5 s (model) stage deadlines, small hops for the test transform.
 fn soak_defaults(model: bool) -> PipelineConfig {
     let mut c = PipelineConfig::default();
     if !model {
@@ -184,6 +184,10 @@ fn soak_defaults(model: bool) -> PipelineConfig {
     c.flow.heartbeat_interval = Duration::from_millis(100);
     c.supervisor.restart_backoff = Duration::from_millis(50);
     c.supervisor.restart_backoff_max = Duration::from_millis(500);
+    // The soak's faults are independent of what a stage does (one per `--kill-every` on a
+    // random stage), not a crash loop: a process ready for 1 s has proved itself, so each
+    // fault's restart is a first one (no backoff) unless it hits a process younger than that.
+    c.supervisor.healthy_after = Duration::from_secs(1);
     c.supervisor.ready_timeout = Duration::from_secs(30);
     c.supervisor.shutdown_grace = Duration::from_secs(5);
     c
@@ -352,16 +356,37 @@ fn build_report(
     let seen_in = seen.sequences.range(..frames_in).count() as u64;
     let seen_decoded = seen.sequences.range(..decoded).count() as u64;
     // Recovery: from each fault to the first delivery of a frame captured after it.
-    let recovery = chaos
+    let recovery: Vec<(Fault, f64)> = chaos
         .injected
         .iter()
         .filter_map(|fault| {
             seen.deliveries
                 .iter()
                 .find(|(_, capture_ns)| *capture_ns > fault.at_ns)
-                .map(|(at, _)| at.saturating_duration_since(fault.at).as_secs_f64() * 1e3)
+                .map(|(at, _)| {
+                    let ms = at.saturating_duration_since(fault.at).as_secs_f64() * 1e3;
+                    (fault.fault, ms)
+                })
         })
         .collect();
+    let recovery_of = |kind: Option<Fault>| {
+        let of_kind = recovery
+            .iter()
+            .filter(|(f, _)| kind.is_none_or(|k| *f == k));
+        Percentiles::of(of_kind.map(|(_, ms)| *ms).collect())
+    };
+    let kill_restarts = || {
+        chaos
+            .injected
+            .iter()
+            .filter(|f| f.fault == Fault::Kill)
+            .map(|f| verifier.restart_times(f.stage, f.pid as u32, f.at))
+    };
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    let restart_ready_ms =
+        Percentiles::of(kill_restarts().filter_map(|(r, _)| r).map(ms).collect());
+    let restart_output_ms =
+        Percentiles::of(kill_restarts().filter_map(|(_, o)| o).map(ms).collect());
     let processes: BTreeSet<(Stage, i32)> = chaos
         .seen_pids
         .iter()
@@ -398,7 +423,11 @@ fn build_report(
             m
         }),
         restarts: processes.len().saturating_sub(Stage::ALL.len()) as u64,
-        recovery_ms: Percentiles::of(recovery),
+        recovery_ms: recovery_of(None),
+        recovery_kill_ms: recovery_of(Some(Fault::Kill)),
+        restart_ready_ms,
+        restart_output_ms,
+        recovery_stall_ms: recovery_of(Some(Fault::Stall)),
         standby_published: 0,
         shm_files_before: shm_before,
         shm_files_after: 0,

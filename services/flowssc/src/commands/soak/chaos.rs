@@ -47,6 +47,8 @@ pub struct Injected {
     pub at_ns: u64,
     /// The stage.
     pub stage: Stage,
+    /// The process the fault hit.
+    pub pid: i32,
     /// The fault.
     pub fault: Fault,
 }
@@ -162,6 +164,7 @@ impl Chaos {
                 at: now,
                 at_ns: flowssc_wire::now_ns(),
                 stage,
+                pid,
                 fault,
             });
         }

@@ -84,6 +84,17 @@ pub struct SoakReport {
     pub restarts: u64,
     /// Time from a fault to the first delivered frame captured after it, ms.
     pub recovery_ms: Percentiles,
+    /// The same after the kills only (the supervisor sees the death and restarts at once).
+    pub recovery_kill_ms: Percentiles,
+    /// After each kill: until the stage's new process reported ready (spawn, model load,
+    /// ports).
+    pub restart_ready_ms: Percentiles,
+    /// After each kill: until the stage's new process had sent its first frame out (ready,
+    /// then the first input through it).
+    pub restart_output_ms: Percentiles,
+    /// The same after the stalls only (at least the stage's deadline: a stopped process is
+    /// only known dead when its heartbeats are missing for that long).
+    pub recovery_stall_ms: Percentiles,
     /// Of decode's outputs (grids and tombstones, in `published` and `dropped`), those the
     /// supervisor's standby published while decode was silent (`--frame-deadline`).
     pub standby_published: u64,
@@ -142,6 +153,18 @@ impl core::fmt::Display for SoakReport {
             r.max,
             r.count,
             self.standby_published
+        )?;
+        let (k, st) = (&self.recovery_kill_ms, &self.recovery_stall_ms);
+        writeln!(
+            f,
+            "  recovery after kills ms p50 {:.1} p99 {:.1} max {:.1} ({}); after stalls p50 {:.1} p99 {:.1} max {:.1} ({})",
+            k.p50, k.p99, k.max, k.count, st.p50, st.p99, st.max, st.count
+        )?;
+        let (r, o) = (&self.restart_ready_ms, &self.restart_output_ms);
+        writeln!(
+            f,
+            "  killed stage's new process: ready ms p50 {:.1} p99 {:.1} max {:.1} ({}); first frame out p50 {:.1} p99 {:.1} max {:.1} ({})",
+            r.p50, r.p99, r.max, r.count, o.p50, o.p99, o.max, o.count
         )?;
         writeln!(
             f,

@@ -3,7 +3,7 @@
 //! latest counters per process.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::Result;
 
@@ -12,8 +12,8 @@ use flowssc_stage::PipelineConfig;
 use flowssc_wire::iceoryx2::port::listener::Listener;
 use flowssc_wire::iceoryx2::prelude::ipc;
 use flowssc_wire::{
-    DROP_REASONS, DropReason, Heartbeat, IpcNode, LabelsHop, MessageReceiver, Stage, TensorService,
-    TensorSubscriber, create_node, flags, open_health, open_tensor_service,
+    DROP_REASONS, DropReason, Heartbeat, IpcNode, LabelsHop, MessageReceiver, Stage, StageState,
+    TensorService, TensorSubscriber, create_node, flags, open_health, open_tensor_service,
 };
 
 /// What the consumer saw.
@@ -140,6 +140,10 @@ pub struct Verifier {
     expected: Expected,
     /// Latest heartbeat per (stage, pid).
     beats: HashMap<(u32, u32), Heartbeat>,
+    /// Per (stage, pid): when its first heartbeat in state ready, and its first one with a
+    /// frame out, arrived (a restarted process's recovery).
+    first_ready: HashMap<(u32, u32), Instant>,
+    first_output: HashMap<(u32, u32), Instant>,
     /// What was received.
     pub seen: Seen,
 }
@@ -150,6 +154,8 @@ impl Verifier {
         Self {
             expected,
             beats: HashMap::new(),
+            first_ready: HashMap::new(),
+            first_output: HashMap::new(),
             seen: Seen::default(),
         }
     }
@@ -194,14 +200,42 @@ impl Verifier {
                 .deliveries
                 .push((Instant::now(), header.capture_ns));
         }
-        let beats = &mut self.beats;
+        let (beats, ready, output) = (
+            &mut self.beats,
+            &mut self.first_ready,
+            &mut self.first_output,
+        );
+        let now = Instant::now();
         ports.health.drain(|b| {
             let key = (b.stage, b.pid);
+            if b.state == StageState::Ready as u32 {
+                ready.entry(key).or_insert(now);
+            }
+            if b.frames_out + b.tombstones_published() > 0 {
+                output.entry(key).or_insert(now);
+            }
             if beats.get(&key).is_none_or(|old| old.beat < b.beat) {
                 beats.insert(key, b);
             }
         })?;
         Ok(())
+    }
+
+    /// After a fault at `at` on `stage`: how long until a process of the stage started after
+    /// it (not `old_pid`) was ready, and until it had sent a frame out; `None` if never seen.
+    pub fn restart_times(
+        &self,
+        stage: Stage,
+        old_pid: u32,
+        at: Instant,
+    ) -> (Option<Duration>, Option<Duration>) {
+        let after = |map: &HashMap<(u32, u32), Instant>| {
+            map.iter()
+                .filter(|((s, pid), t)| *s == stage as u32 && *pid != old_pid && **t > at)
+                .map(|(_, t)| t.saturating_duration_since(at))
+                .min()
+        };
+        (after(&self.first_ready), after(&self.first_output))
     }
 
     /// The stages' counters summed over every process seen.

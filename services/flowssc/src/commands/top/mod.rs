@@ -64,6 +64,8 @@ pub struct Snapshot {
     pub nodes_dead: usize,
     /// The supervisor's pid, when one is alive.
     pub supervisor_pid: Option<u32>,
+    /// The supervisor's current resident set, MiB (`/proc`; `None` where unreadable).
+    pub supervisor_rss_mib: Option<f64>,
     /// The pipeline's shared-memory files.
     pub shm: ShmUse,
     /// Heartbeats read since attaching.
@@ -200,6 +202,7 @@ fn snapshot(
         nodes_alive: others().filter(|n| n.alive).count(),
         nodes_dead: others().filter(|n| !n.alive).count(),
         supervisor_pid: supervisor,
+        supervisor_rss_mib: supervisor.and_then(probe::rss_mib),
         shm: probe::shm_use(&transport.prefix),
         heartbeats: tally.heartbeats,
         stages,

@@ -130,9 +130,11 @@ fn render(frame: &mut Frame, s: &Snapshot, interval: Duration, window: Duration)
     ])
     .areas(frame.area());
     let summary = format!(
-        "prefix {}  supervisor {}  nodes {} alive, {} dead  shm {:.1} MiB in {} files  heartbeats {}",
+        "prefix {}  supervisor {} ({})  nodes {} alive, {} dead  shm {:.1} MiB in {} files  heartbeats {}",
         s.prefix,
         s.supervisor_pid.map_or("-".into(), |p| p.to_string()),
+        s.supervisor_rss_mib
+            .map_or("-".into(), |m| format!("{m:.0} MiB")),
         s.nodes_alive,
         s.nodes_dead,
         s.shm.bytes as f64 / (1024.0 * 1024.0),
@@ -235,6 +237,7 @@ mod tests {
             nodes_alive: 5,
             nodes_dead: 0,
             supervisor_pid: Some(7),
+            supervisor_rss_mib: Some(20.0),
             shm: ShmUse {
                 files: 12,
                 bytes: 3 << 20,
