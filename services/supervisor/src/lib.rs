@@ -6,6 +6,7 @@
 //! Process layout: the single `flowssc` binary is every process; the supervisor starts
 //! `flowssc stage <name> --config <file>` for each stage.
 
+mod child_exit;
 mod launch;
 mod notify;
 mod report;

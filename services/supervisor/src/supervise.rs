@@ -20,6 +20,7 @@ use flowssc_stage::{
     write_poison,
 };
 
+use crate::child_exit::ChildExits;
 use crate::launch::{Launcher, signal};
 use crate::notify::SystemdNotify;
 use crate::report::{Ledger, Outcomes, RunReport, StageReport, frame_totals};
@@ -404,6 +405,9 @@ impl Supervisor {
             }
         }
         // A stage that failed just now, with no backoff, restarts in this tick, not the next.
+        // The dead node is cleaned before the spawn: spawning first (to overlap the two) made
+        // the new process contend for the cleanup and reach ready later (soak: 55-59 ms p50
+        // against 44-47 ms).
         let now = Instant::now();
         for index in 0..self.slots.len() {
             if self.slots[index].restart_at.is_some_and(|t| t <= now) {
@@ -514,6 +518,18 @@ impl Supervisor {
         let _tick = waitset
             .attach_interval(self.config.supervisor.tick)
             .map_err(|e| waitset_error(Stage::Ingest, e))?;
+        // A stage's death wakes the loop at once (SIGCHLD); without the pipe, the tick finds it.
+        let child_exits = ChildExits::get()
+            .inspect_err(|e| tracing::warn!("deaths are seen at the next tick only: {e}"))
+            .ok();
+        let _exit_guard = match &child_exits {
+            Some(exits) => Some(
+                waitset
+                    .attach_notification(exits)
+                    .map_err(|e| waitset_error(Stage::Ingest, e))?,
+            ),
+            None => None,
+        };
         // Live mode with a frame deadline: the standby publishes while decode is silent.
         let run_dir = self.run_dir()?;
         let ports = StandbyPorts::open(node, &self.config, &run_dir)?;
@@ -544,6 +560,9 @@ impl Supervisor {
                             "standby failed, the run goes on: {e}"
                         );
                     }
+                }
+                if let Some(exits) = &child_exits {
+                    exits.drain();
                 }
                 if id.has_event_from(&health_guard) {
                     self.read_heartbeats(inbox)?;
