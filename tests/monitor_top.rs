@@ -95,9 +95,12 @@ fn top_reports_every_stage_of_a_running_pipeline_and_sees_its_restarts() {
             "{stage}: no progress between two refreshes: {first} {last}"
         );
     }
-    // End to end: decode's age covers every stage, so it is at least refine's time in it.
-    let age = row(last, "decode")["age_ms"]["p50"].as_f64().unwrap();
-    assert!(age >= 0.0, "{last}");
+    // Each frame's age at decode includes its time in decode, and both come from the same
+    // heartbeats, so the median age is at least the median frame time.
+    let decode = row(last, "decode");
+    let (age, own) = (&decode["age_ms"], &decode["frame_ms"]);
+    assert_eq!(age["n"], own["n"], "{decode}");
+    assert!(age["p50"].as_f64() >= own["p50"].as_f64(), "{decode}");
 
     // The monitor restarted nothing.
     for (stage, pid) in stages.iter().zip(&pids) {
