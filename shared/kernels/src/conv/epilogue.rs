@@ -3,6 +3,7 @@
 
 use super::micro::MAX_MR;
 use crate::Isa;
+use crate::ops::pow2_of_integer;
 
 /// Activation applied in the epilogue.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -60,8 +61,7 @@ fn exp_approx(x: f32) -> f32 {
         q = q.mul_add(r, c);
     }
     let p = q.mul_add(r * r, r) + 1.0;
-    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
-    p * scale
+    p * pow2_of_integer(n)
 }
 
 /// `x * sigmoid(x)`.
@@ -195,6 +195,11 @@ fn row(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn activations_of_nan_stay_nan() {
+        assert!(silu(f32::NAN).is_nan() && gelu_tanh(f32::NAN).is_nan());
+    }
 
     #[test]
     fn activations_match_f64_definitions() {

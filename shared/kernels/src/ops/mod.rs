@@ -30,6 +30,7 @@ pub use layernorm::{LAYER_NORM_BF16_MAX_DIM, LnAffine, layer_norm, layer_norm_bf
 pub use softmax::softmax_rows;
 pub use triplane::{Plane, Triplane, sample_plane_add, sample_triplane};
 pub use triplane_grid::{sample_triplane_grid, triplane_grid_scratch_len};
+pub use vmath::pow2_of_integer;
 
 use crate::Isa;
 

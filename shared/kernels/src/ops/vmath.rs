@@ -1,4 +1,5 @@
-//! Vector math shared by the ops kernels: `exp` for AVX2 and AVX-512, and horizontal reductions.
+//! Vector math shared by the ops kernels: `exp` for AVX2 and AVX-512, horizontal reductions,
+//! and the portable `2^n` that the auto-vectorised `exp`s of the conv epilogue and the VAE use.
 //!
 //! `exp` uses the classic range reduction `x = n ln2 + r`, `|r| <= ln2 / 2`, with `ln2` split in
 //! a high and a low part, and a degree-6 polynomial for `e^r` (coefficients of the Cephes `expf`
@@ -27,6 +28,19 @@ const EXP_POLY: [f32; 6] = [
 const EXP_HI: f32 = 88.0;
 /// Smallest input whose `2^n` stays a normal number (AVX2 path); below it the result is 0.
 const EXP_LO: f32 = -87.0;
+
+/// `2^n` for an integral `n` in `[-126, 127]`, built from its exponent bits without a
+/// float-to-int conversion: adding `1.5 * 2^23` puts `n` in the low mantissa bits (exact for
+/// `|n| < 2^22`), so the result equals `f32::from_bits(((n as i32 + 127) as u32) << 23)`. Rust's
+/// saturating `as i32` keeps LLVM from vectorising the epilogue loops (it checks every lane for
+/// NaN); this form is plain integer arithmetic on the bits. A NaN `n` gives some finite or
+/// infinite power of two, and the caller's NaN polynomial keeps the product NaN.
+#[inline(always)]
+pub fn pow2_of_integer(n: f32) -> f32 {
+    const SHIFTER: f32 = 12_582_912.0; // 1.5 * 2^23
+    let biased = (n + SHIFTER).to_bits().wrapping_sub(SHIFTER.to_bits());
+    f32::from_bits(biased.wrapping_add(127) << 23)
+}
 
 /// `e^x` on 16 lanes.
 #[cfg(target_arch = "x86_64")]
@@ -102,4 +116,17 @@ pub(crate) fn hmax_avx2(v: __m256) -> f32 {
 pub(crate) fn tail_mask16(n: usize) -> u16 {
     debug_assert!(n <= 16);
     ((1u32 << n) - 1) as u16
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pow2_of_integer;
+
+    #[test]
+    fn pow2_of_integer_matches_the_exponent_bits() {
+        for n in -126..=127 {
+            let want = f32::from_bits(((n + 127) as u32) << 23);
+            assert_eq!(pow2_of_integer(n as f32).to_bits(), want.to_bits(), "n={n}");
+        }
+    }
 }

@@ -158,8 +158,9 @@ pub(super) fn exp(x: f32) -> f32 {
         p = p.mul_add(r, c);
     }
     let y = p.mul_add(r * r, r + 1.0);
-    // n is in [-126, 127], so 2^n is a normal number.
-    y * f32::from_bits((((n as i32) + 127) as u32) << 23)
+    // n is in [-126, 127], so 2^n is a normal number (built from its bits: no saturating
+    // float-to-int conversion, which would keep this loop from vectorising).
+    y * flowssc_kernels::ops::pow2_of_integer(n)
 }
 
 /// Tanh-approximated GELU written as `x sigmoid(2 sqrt(2/pi) (x + 0.044715 x^3))` (PyTorch

@@ -302,7 +302,69 @@ mod x86 {
         _mm512_div_ps(x, _mm512_add_ps(_mm512_set1_ps(1.0), e))
     }
 
+    /// The labels of one child (`tap`) of the sixteen voxels in `xin` as bytes: the
+    /// transposed-conv features, GELU, and the head's argmax (classes four at a time, then one
+    /// at a time, in the same order as [`super::argmax`]).
+    #[target_feature(enable = "avx512f")]
+    fn tap_labels<const CIN: usize, const COUT: usize>(
+        uh: &UpsampleHead,
+        xin: &[__m512; CIN],
+        tap: usize,
+    ) -> __m128i {
+        let classes = uh.classes;
+        let (hw, hb) = (&uh.head_weight[..classes * COUT], &uh.head_bias[..classes]);
+        let w = &uh.up_weight[tap * CIN * COUT..(tap + 1) * CIN * COUT];
+        let mut feat: [__m512; COUT] = std::array::from_fn(|o| _mm512_set1_ps(uh.up_bias[o]));
+        for (c, x) in xin.iter().enumerate() {
+            let wc = &w[c * COUT..(c + 1) * COUT];
+            for (f, &wv) in feat.iter_mut().zip(wc) {
+                *f = _mm512_fmadd_ps(_mm512_set1_ps(wv), *x, *f);
+            }
+        }
+        for f in feat.iter_mut() {
+            *f = gelu(*f);
+        }
+        let mut best = _mm512_set1_ps(f32::NEG_INFINITY);
+        let mut arg = _mm512_setzero_ps();
+        let mut update = |logit: __m512, k: usize| {
+            let wins = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(logit, best);
+            best = _mm512_mask_mov_ps(best, wins, logit);
+            arg = _mm512_mask_mov_ps(arg, wins, _mm512_set1_ps(k as f32));
+        };
+        let mut k = 0;
+        while k + 4 <= classes {
+            let rows: [&[f32]; 4] =
+                std::array::from_fn(|j| &hw[(k + j) * COUT..(k + j + 1) * COUT]);
+            let mut logits: [__m512; 4] = std::array::from_fn(|j| _mm512_set1_ps(hb[k + j]));
+            for (o, f) in feat.iter().enumerate() {
+                for (lg, row) in logits.iter_mut().zip(rows) {
+                    *lg = _mm512_fmadd_ps(_mm512_set1_ps(row[o]), *f, *lg);
+                }
+            }
+            for (j, lg) in logits.into_iter().enumerate() {
+                update(lg, k + j);
+            }
+            k += 4;
+        }
+        while k < classes {
+            let row = &hw[k * COUT..(k + 1) * COUT];
+            let mut lg = _mm512_set1_ps(hb[k]);
+            for (f, &wv) in feat.iter().zip(row) {
+                lg = _mm512_fmadd_ps(_mm512_set1_ps(wv), *f, lg);
+            }
+            update(lg, k);
+            k += 1;
+        }
+        // Class indices are below 256, so the truncating narrow equals `as u8`.
+        _mm512_cvtepi32_epi8(_mm512_cvttps_epi32(arg))
+    }
+
     /// [`super::run`] with each `[f32; 16]` in a register.
+    ///
+    /// When a z-row holds a whole number of groups (`Z % 16 == 0`, the decoder's usual case),
+    /// the sixteen voxels of a group are consecutive in z, so the children `dz = 0` and
+    /// `dz = 1` of a `(dx, dy)` pair fill 32 consecutive labels: they are interleaved and
+    /// stored at once instead of byte by byte.
     ///
     /// # Safety
     /// The CPU must support AVX-512 F.
@@ -314,53 +376,38 @@ mod x86 {
         let [y, z] = task.yz;
         let (gy, gz) = (2 * y, 2 * z);
         let voxels = task.input.len() / CIN;
-        let classes = uh.classes;
-        let (hw, hb) = (&uh.head_weight[..classes * COUT], &uh.head_bias[..classes]);
+        let whole_rows = z % LANES == 0;
         for g0 in (0..voxels).step_by(LANES) {
             let lanes = LANES.min(voxels - g0);
             let (xin, base) = load_group::<CIN>(task.input, task.yz, g0, lanes);
-            for tap in 0..TAPS {
-                let w = &uh.up_weight[tap * CIN * COUT..(tap + 1) * CIN * COUT];
-                let mut feat: [__m512; COUT] =
-                    std::array::from_fn(|o| _mm512_set1_ps(uh.up_bias[o]));
-                for (c, x) in xin.iter().enumerate() {
-                    // SAFETY: `x` is 16 f32.
-                    let x = unsafe { _mm512_loadu_ps(x.as_ptr()) };
-                    for (o, f) in feat.iter_mut().enumerate() {
-                        *f = _mm512_fmadd_ps(_mm512_set1_ps(w[c * COUT + o]), x, *f);
+            // SAFETY: each row of `xin` is 16 f32.
+            let xin: [__m512; CIN] =
+                std::array::from_fn(|c| unsafe { _mm512_loadu_ps(xin[c].as_ptr()) });
+            for pair in 0..TAPS / 2 {
+                let (dx, dy) = (pair / 2, pair % 2);
+                let offset = (dx * gy + dy) * gz;
+                let even = tap_labels::<CIN, COUT>(uh, &xin, 2 * pair);
+                let odd = tap_labels::<CIN, COUT>(uh, &xin, 2 * pair + 1);
+                if whole_rows {
+                    let out = &mut task.labels[base[0] + offset..base[0] + offset + 2 * LANES];
+                    // SAFETY: `out` is 32 bytes (the slice above is bounds-checked).
+                    unsafe {
+                        let ptr = out.as_mut_ptr().cast::<__m128i>();
+                        _mm_storeu_si128(ptr, _mm_unpacklo_epi8(even, odd));
+                        _mm_storeu_si128(ptr.add(1), _mm_unpackhi_epi8(even, odd));
                     }
-                }
-                for f in feat.iter_mut() {
-                    *f = gelu(*f);
-                }
-                let mut best = _mm512_set1_ps(f32::NEG_INFINITY);
-                let mut arg = _mm512_setzero_ps();
-                let mut k = 0;
-                while k < classes {
-                    let group = (classes - k).min(4);
-                    let mut logits = [_mm512_setzero_ps(); 4];
-                    for (j, lg) in logits.iter_mut().enumerate().take(group) {
-                        *lg = _mm512_set1_ps(hb[k + j]);
+                } else {
+                    let mut bytes = [[0u8; LANES]; 2];
+                    // SAFETY: each row of `bytes` is 16 bytes.
+                    unsafe {
+                        _mm_storeu_si128(bytes[0].as_mut_ptr().cast(), even);
+                        _mm_storeu_si128(bytes[1].as_mut_ptr().cast(), odd);
                     }
-                    for (o, f) in feat.iter().enumerate() {
-                        for (j, lg) in logits.iter_mut().enumerate().take(group) {
-                            *lg = _mm512_fmadd_ps(_mm512_set1_ps(hw[(k + j) * COUT + o]), *f, *lg);
+                    for (dz, row) in bytes.iter().enumerate() {
+                        for l in 0..lanes {
+                            task.labels[base[l] + offset + dz] = row[l];
                         }
                     }
-                    for (j, lg) in logits.iter().enumerate().take(group) {
-                        let wins = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(*lg, best);
-                        best = _mm512_mask_mov_ps(best, wins, *lg);
-                        arg = _mm512_mask_mov_ps(arg, wins, _mm512_set1_ps((k + j) as f32));
-                    }
-                    k += group;
-                }
-                let mut label = [0.0f32; LANES];
-                // SAFETY: `label` is 16 f32.
-                unsafe { _mm512_storeu_ps(label.as_mut_ptr(), arg) };
-                let (dx, dy, dz) = (tap / 4, (tap / 2) % 2, tap % 2);
-                let offset = (dx * gy + dy) * gz + dz;
-                for l in 0..lanes {
-                    task.labels[base[l] + offset] = label[l] as u8;
                 }
             }
         }
@@ -594,17 +641,19 @@ mod tests {
             &values(classes, 9),
         )
         .unwrap();
-        let dims = [3, 9, 16];
-        let input = values(dims.iter().product::<usize>() * cin, 10);
-        let run = |isa: Isa| {
-            let mut labels = vec![0u8; 8 * dims.iter().product::<usize>()];
-            uh.forward(isa, &input, dims, &mut labels);
-            labels
-        };
-        let want = run(Isa::Scalar);
-        assert!(want.iter().any(|&l| l != want[0]), "several classes occur");
-        for isa in Isa::ALL.into_iter().filter(|isa| isa.is_supported()) {
-            assert_eq!(run(isa), want, "{isa:?}");
+        // z = 16 and 32: whole groups per z-row (the paired store); z = 13: groups across rows.
+        for dims in [[3, 9, 16], [2, 3, 32], [2, 5, 13]] {
+            let input = values(dims.iter().product::<usize>() * cin, 10);
+            let run = |isa: Isa| {
+                let mut labels = vec![0u8; 8 * dims.iter().product::<usize>()];
+                uh.forward(isa, &input, dims, &mut labels);
+                labels
+            };
+            let want = run(Isa::Scalar);
+            assert!(want.iter().any(|&l| l != want[0]), "several classes occur");
+            for isa in Isa::ALL.into_iter().filter(|isa| isa.is_supported()) {
+                assert_eq!(run(isa), want, "{isa:?} {dims:?}");
+            }
         }
         assert!(
             UpsampleHead::new(12, 16, &[0.0; 12 * 16 * 8], &[0.0; 16], &[0.0; 16], &[0.0])
