@@ -127,7 +127,10 @@ pub fn run(
         for case in selected {
             let (best, seconds, calls) = pool.install(|| time_case(case, config));
             let value = case.work / best / 1e9;
-            let peak = peaks.get(case.peak);
+            // bf16 work on a path without `vdpbf16ps` runs on the f32 FMA units: that peak.
+            let peak = peaks
+                .get(case.peak)
+                .or_else(|| (case.peak == PeakKind::Bf16Dot).then_some(peaks.f32_fma));
             let record = Record {
                 kernel: case.kernel.to_string(),
                 dtype: case.dtype.to_string(),

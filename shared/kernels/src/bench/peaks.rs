@@ -1,6 +1,10 @@
 //! This CPU's own peaks, measured on `t` threads at once inside a rayon pool: the f32 FMA rate
 //! and the `vdpbf16ps` rate of register-only loops, and stream-copy memory bandwidth.
 //!
+//! The loops use the kernels' path ([`Isa::active`], so `FLOWSSC_ISA` too): a path forced to
+//! AVX2 on an AVX-512 CPU is measured against the AVX2 FMA peak (half the zmm one), and has no
+//! `vdpbf16ps` peak, so every ratio compares a path with what that path's instructions can do.
+//!
 //! - FMA: 16 independent zmm accumulators (`acc = acc * a + b`; 12 ymm on AVX2-only CPUs), enough
 //!   to cover the FMA latency on two pipes. FLOPs = 2 per lane per FMA.
 //! - dpbf16: 16 independent `vdpbf16ps` accumulators; FLOPs = 2 multiply-adds per lane per
@@ -23,6 +27,7 @@ use rayon::ThreadPool;
 use std::arch::x86_64::*;
 
 use super::PeakKind;
+use crate::Isa;
 
 /// Peaks measured for one thread count (GFLOP/s and GB/s, i.e. 1e9 per second).
 #[derive(Clone, Copy, Debug)]
@@ -147,12 +152,13 @@ fn bandwidth_peak(pool: &ThreadPool, config: &PeakConfig) -> f64 {
     best / 1e9
 }
 
-/// Copies `src` into `dst` with plain vector loads and stores (no non-temporal hints).
+/// Copies `src` into `dst` with plain vector loads and stores (no non-temporal hints), zmm
+/// wide on the AVX-512 paths.
 fn stream_copy(src: &[f32], dst: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F (checked just above).
+        if matches!(Isa::active(), Isa::Avx512 | Isa::Avx512Bf16) {
+            // SAFETY: the active path is supported by the CPU, and it is an AVX-512 one.
             unsafe { copy_avx512(src, dst) };
             return;
         }
@@ -182,31 +188,25 @@ fn copy_avx512(src: &[f32], dst: &mut [f32]) {
     dst[full..n].copy_from_slice(&src[full..n]);
 }
 
-/// Whether `vdpbf16ps` is available.
+/// Whether the active path has `vdpbf16ps`.
 fn bf16_supported() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bf16")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    Isa::active() == Isa::Avx512Bf16
 }
 
-/// The best f32 FMA loop this CPU runs.
+/// The f32 FMA loop of the active path.
 fn fma_loop(iters: u64) -> f64 {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F (checked just above).
-            return unsafe { fma_avx512(iters) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-            return unsafe { fma_avx2(iters) };
+        match Isa::active() {
+            Isa::Avx512 | Isa::Avx512Bf16 => {
+                // SAFETY: the active path is supported by the CPU (AVX-512F).
+                return unsafe { fma_avx512(iters) };
+            }
+            Isa::Avx2 => {
+                // SAFETY: the active path is supported by the CPU (AVX2 and FMA).
+                return unsafe { fma_avx2(iters) };
+            }
+            Isa::Scalar => {}
         }
     }
     fma_scalar(iters)
@@ -217,7 +217,7 @@ fn dpbf16_loop(iters: u64) -> f64 {
     #[cfg(target_arch = "x86_64")]
     {
         if bf16_supported() {
-            // SAFETY: the CPU supports AVX-512F and AVX512_BF16 (checked just above).
+            // SAFETY: the active path, which the CPU supports, has AVX-512F and AVX512_BF16.
             return unsafe { dpbf16_avx512(iters) };
         }
     }
