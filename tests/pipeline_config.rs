@@ -21,6 +21,36 @@ fn committed_config_equals_the_defaults() {
 }
 
 #[test]
+fn the_two_core_layout_differs_from_the_defaults_only_in_its_stage_layout() {
+    use flowssc_stage::PipelineConfig;
+    let path = std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/pipeline-2core.toml"
+    ));
+    let two_core = PipelineConfig::from_file(path).expect("config/pipeline-2core.toml loads");
+    two_core.validate(path).expect("and validates");
+    let defaults = PipelineConfig::from_toml(
+        &flowssc_stage::default_config_text(),
+        std::path::Path::new("defaults"),
+    )
+    .unwrap();
+    let layout = |c: &PipelineConfig| {
+        let s = &c.stages;
+        [&s.ingest, &s.coarse, &s.refine, &s.decode].map(|st| (st.cores.clone(), st.threads))
+    };
+    assert_eq!(
+        layout(&two_core),
+        [(vec![0], 1), (vec![0], 1), (vec![1], 1), (vec![0], 1)]
+    );
+    let mut relaid = two_core.clone();
+    relaid.stages = defaults.stages.clone();
+    assert_eq!(
+        relaid, defaults,
+        "only [stages.*] cores and threads may differ"
+    );
+}
+
+#[test]
 fn an_unknown_key_is_refused_with_file_and_key() {
     let dir = std::env::temp_dir().join(format!("flowssc-badcfg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
