@@ -165,14 +165,16 @@ proptest! {
         let out_len = spec.output_dims(in_dims).iter().product::<usize>() * cout;
         for dtype in DTYPES {
             let conv = Conv::new(spec, &weights, None, Activation::Silu, dtype).unwrap();
-            let isa = Isa::detect();
-            let run = |threads| with_threads(threads, || {
-                let mut output = vec![0.0_f32; out_len];
-                conv.forward(isa, &input, in_dims, None, &mut output, &mut ConvWorkspace::new())
-                    .unwrap();
-                output.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
-            });
-            prop_assert_eq!(run(1), run(2), "{:?}", dtype);
+            // Every path: bf16 weights on AVX2 / AVX-512 without BF16 take the widened f32 path.
+            for isa in Isa::available() {
+                let run = |threads| with_threads(threads, || {
+                    let mut output = vec![0.0_f32; out_len];
+                    conv.forward(isa, &input, in_dims, None, &mut output, &mut ConvWorkspace::new())
+                        .unwrap();
+                    output.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                });
+                prop_assert_eq!(run(1), run(2), "{} {:?}", isa, dtype);
+            }
         }
     }
 

@@ -114,6 +114,11 @@ impl Conv {
             residual,
         };
         match &self.panels.data {
+            _ if self.panels.runs_widened(isa) => {
+                let gemm = TileGemm::widened(isa, &self.panels, &self.bias, self.act);
+                let rounded = workspace.padded_f32_rounded_to_bf16(input, input_dims, pad, cin);
+                job.run(&gemm, rounded, cin, output);
+            }
             PanelData::F32(b) => {
                 let gemm = TileGemm::new(
                     isa,

@@ -35,8 +35,11 @@
 //!
 //! The bf16 path converts the f32 input once per call into a bf16 copy held by the caller's
 //! [`ConvWorkspace`] (grown once, reused), with `Cin` padded to even; the result is f32. bf16
-//! weights on a path without `avx512_bf16` run a portable scalar bf16 kernel with the same
-//! rounding of inputs (correct, slow). The fused heads ([`ArgmaxHead`], and
+//! weights on AVX2 or AVX-512 without `avx512_bf16` are widened once to the f32 layout (exact)
+//! and the input rounded to bf16 into the workspace, then the f32 microkernels run: the bf16
+//! path's result to rounding, at the f32 path's speed. The scalar path keeps a portable bf16
+//! kernel, the reference of the others (the fused heads below use it on every path without
+//! `avx512_bf16`: slow, and only met with `--dtype bf16` forced there). The fused heads ([`ArgmaxHead`], and
 //! [`TransposedArgmaxHead`] for a kernel = stride transposed conv, voxels on the vector lanes)
 //! never store logits.
 //!

@@ -1,6 +1,9 @@
 //! Weight packing into microkernel panels, and batch-norm folding.
 
+use std::sync::OnceLock;
+
 use super::error::{ConvError, check_len};
+use crate::Isa;
 
 /// Output channels per packed panel (one zmm of f32, two ymm).
 pub const PANEL: usize = 16;
@@ -35,6 +38,11 @@ pub(crate) struct Panels {
     pub taps: usize,
     /// Number of panels (`ceil(cols / 16)`).
     pub count: usize,
+    /// Input channels (reduction steps per tap of the f32 layout).
+    pub cin: usize,
+    /// bf16 weights widened to the f32 layout, made on the first call of a path without
+    /// `vdpbf16ps` ([`Panels::widened_f32`]).
+    widened: OnceLock<Vec<f32>>,
 }
 
 impl Panels {
@@ -89,6 +97,37 @@ impl Panels {
             cols,
             taps,
             count,
+            cin,
+            widened: OnceLock::new(),
+        }
+    }
+
+    /// Whether a call on `isa` runs bf16 weights through the f32 kernels: bf16 weights on an
+    /// AVX2 or AVX-512 path without `vdpbf16ps`. The weights are widened once (exact: every bf16
+    /// is an f32) and the input rounded to bf16 as the bf16 kernels round it, so the result is
+    /// the bf16 path's to rounding, at the f32 path's speed. The scalar path keeps the portable
+    /// bf16 kernel, the reference of the others.
+    pub fn runs_widened(&self, isa: Isa) -> bool {
+        matches!(self.data, PanelData::Bf16(_)) && matches!(isa, Isa::Avx2 | Isa::Avx512)
+    }
+
+    /// The f32 layout `[panel][tap][ci][16]` of these weights: the data itself for f32 panels,
+    /// the bf16 panels widened (once, then kept) otherwise.
+    pub fn widened_f32(&self) -> &[f32] {
+        match &self.data {
+            PanelData::F32(data) => data,
+            PanelData::Bf16(words) => self.widened.get_or_init(|| {
+                let pairs = self.cin.div_ceil(2);
+                let mut data = Vec::with_capacity(self.count * self.taps * self.cin * PANEL);
+                for panel_tap in words.chunks_exact(pairs * PANEL) {
+                    for ci in 0..self.cin {
+                        let row = &panel_tap[(ci / 2) * PANEL..][..PANEL];
+                        let shift = 16 * (ci % 2);
+                        data.extend(row.iter().map(|&w| f32::from_bits((w >> shift) << 16)));
+                    }
+                }
+                data
+            }),
         }
     }
 
@@ -184,4 +223,32 @@ pub fn fold_batch_norm(
         })
         .collect();
     Ok((folded_weights, folded_bias))
+}
+
+#[cfg(test)]
+mod widened_tests {
+    use super::{Panels, WeightDtype, bf16_bits};
+    use crate::Isa;
+
+    #[test]
+    fn widened_bf16_panels_equal_the_rounded_weights_packed_as_f32() {
+        for (cols, cin, taps) in [(1, 1, 1), (5, 3, 2), (16, 7, 27), (33, 8, 4)] {
+            let weight = |co: usize, ci: usize, tap: usize| {
+                ((co * 31 + ci * 7 + tap * 3) % 17) as f32 * 0.123_456_7 - 1.0
+            };
+            let rounded =
+                |co, ci, tap| f32::from_bits(u32::from(bf16_bits(weight(co, ci, tap))) << 16);
+            let bf16 = Panels::pack(WeightDtype::Bf16, cols, cin, taps, weight);
+            let f32 = Panels::pack(WeightDtype::F32, cols, cin, taps, rounded);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(bf16.widened_f32()),
+                bits(f32.widened_f32()),
+                "{cols} {cin} {taps}"
+            );
+            assert!(bf16.runs_widened(Isa::Avx2) && bf16.runs_widened(Isa::Avx512));
+            assert!(!bf16.runs_widened(Isa::Avx512Bf16) && !bf16.runs_widened(Isa::Scalar));
+            assert!(!f32.runs_widened(Isa::Avx2));
+        }
+    }
 }

@@ -8,6 +8,7 @@
 use rayon::prelude::*;
 
 use super::bf16::{ConvWorkspace, convert_rows};
+use super::pack::bf16_bits;
 use crate::Isa;
 
 /// Padded rows (of the fastest axis) per rayon task, at least.
@@ -35,6 +36,25 @@ impl ConvWorkspace {
         let buf: &mut [f32] = bytemuck::cast_slice_mut(grow(&mut self.padded, len));
         fill(buf, input, dims, pad, cin, cin, |src, dst| {
             dst.copy_from_slice(src)
+        });
+        buf
+    }
+
+    /// `input` rounded to bf16 (nearest even, as the bf16 kernels round it) and kept as f32,
+    /// with a zero halo of `pad`: the input of bf16 weights run through the f32 kernels.
+    pub(crate) fn padded_f32_rounded_to_bf16(
+        &mut self,
+        input: &[f32],
+        dims: [usize; 3],
+        pad: [usize; 3],
+        cin: usize,
+    ) -> &[f32] {
+        let len = padded_dims(dims, pad).iter().product::<usize>() * cin;
+        let buf: &mut [f32] = bytemuck::cast_slice_mut(grow(&mut self.padded, len));
+        fill(buf, input, dims, pad, cin, cin, |src, dst| {
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = f32::from_bits(u32::from(bf16_bits(s)) << 16);
+            }
         });
         buf
     }

@@ -51,6 +51,23 @@ pub(crate) struct TileGemm<'a, E> {
     pub act: Activation,
 }
 
+impl<'a> TileGemm<'a, f32> {
+    /// The f32 microkernels of `isa` over `panels` in the f32 layout ([`Panels::widened_f32`]:
+    /// bf16 weights widened), `Cin` steps per tap.
+    pub fn widened(isa: Isa, panels: &'a Panels, bias: &'a [f32], act: Activation) -> Self {
+        let b = panels.widened_f32();
+        Self::new(
+            isa,
+            super::micro::f32_kernel(isa),
+            b,
+            panels.cin,
+            panels,
+            bias,
+            act,
+        )
+    }
+}
+
 impl<'a, E> TileGemm<'a, E> {
     /// Binds `panels` whose data is `b`, with `k` steps per tap.
     pub fn new(

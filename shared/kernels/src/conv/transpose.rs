@@ -131,6 +131,19 @@ impl ConvTranspose {
             return Ok(());
         }
         match &self.panels.data {
+            _ if self.panels.runs_widened(isa) => {
+                let gemm = TileGemm::widened(isa, &self.panels, &self.bias, self.act);
+                let rounded = workspace.padded_f32_rounded_to_bf16(input, input_dims, [0; 3], cin);
+                self.run(
+                    &gemm,
+                    rounded,
+                    cin,
+                    self.zero_row.as_ptr().cast(),
+                    input_dims,
+                    residual,
+                    output,
+                );
+            }
             PanelData::F32(b) => {
                 let gemm = TileGemm::new(
                     isa,
