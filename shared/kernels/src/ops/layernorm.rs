@@ -214,11 +214,18 @@ fn row_scalar(x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
 fn row_avx512(x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
     let dim = x.len();
     let xp = x.as_ptr();
-    // Loads lanes [i, i + 16) masked to the row; masked lanes read as 0.
+    // Loads lanes [i, i + 16) of the row; past its end (the last chunk only) masked, reading 0.
+    // Full chunks use plain loads and stores: AMD's masked stores are slow (Zen 5: LayerNorm
+    // at 12 GB/s with every chunk masked, below the AVX2 path's 20).
     let load = |p: *const f32, i: usize| {
-        let mask = tail_mask16((dim - i).min(16));
-        // SAFETY: lanes at or beyond `dim` are masked off and not read.
-        unsafe { _mm512_maskz_loadu_ps(mask, p.add(i)) }
+        if dim - i >= 16 {
+            // SAFETY: `i + 16 <= dim`, inside the row.
+            unsafe { _mm512_loadu_ps(p.add(i)) }
+        } else {
+            let mask = tail_mask16(dim - i);
+            // SAFETY: lanes at or beyond `dim` are masked off and not read.
+            unsafe { _mm512_maskz_loadu_ps(mask, p.add(i)) }
+        }
     };
     let mut acc = [_mm512_setzero_ps(); 4];
     let mut i = 0;
@@ -261,8 +268,13 @@ fn row_avx512(x: &[f32], y: &mut [f32], eps: f32, post: Post<'_>) {
         if let Some(add) = post.add {
             r = _mm512_add_ps(r, load(add.as_ptr(), i));
         }
-        // SAFETY: `y` has `dim` elements; lanes at or beyond `dim` are masked off.
-        unsafe { _mm512_mask_storeu_ps(yp.add(i), mask, r) };
+        if dim - i >= 16 {
+            // SAFETY: `y` has `dim` elements and `i + 16 <= dim`.
+            unsafe { _mm512_storeu_ps(yp.add(i), r) };
+        } else {
+            // SAFETY: `y` has `dim` elements; lanes at or beyond `dim` are masked off.
+            unsafe { _mm512_mask_storeu_ps(yp.add(i), mask, r) };
+        }
         i += 16;
     }
 }
