@@ -104,6 +104,20 @@ impl ArgmaxHead {
                 let lanes = self.lanes.as_ref().expect("f32 lane weights");
                 head_lanes::label(isa, lanes, &self.bias, features, self.channels, labels);
             }
+            _ if self.panels.runs_widened(isa) => {
+                // bf16 weights without `vdpbf16ps`: the f32 kernel on the widened weights and
+                // the features rounded to bf16 (see `Panels::runs_widened`).
+                let rounded = workspace.padded_f32_rounded_to_bf16(
+                    features,
+                    [1, 1, voxels],
+                    [0; 3],
+                    self.channels,
+                );
+                let zero = self.zero_row.as_ptr().cast();
+                let b = self.panels.widened_f32();
+                let f32k = f32_kernel(isa);
+                self.run(isa, f32k, b, rounded, self.channels, zero, labels, logits);
+            }
             PanelData::F32(b) => {
                 let zero = self.zero_row.as_ptr().cast();
                 self.run(
