@@ -106,26 +106,37 @@ fn argmax_scalar(row: &[f32]) -> usize {
 fn argmax_avx512(row: &[f32]) -> usize {
     let n = row.len();
     let p = row.as_ptr();
+    // Full chunks with plain loads, the last partial one masked (the same lanes compared, so
+    // the same result as masking every chunk, which measured 2.5x slower than AVX2 on Zen 5).
+    let full = n - n % 16;
+    let tail = tail_mask16(n - full);
     let mut maxv = _mm512_set1_ps(f32::NEG_INFINITY);
-    let mut i = 0;
-    while i < n {
-        let mask = tail_mask16((n - i).min(16));
+    for i in (0..full).step_by(16) {
+        // SAFETY: `i + 16 <= full <= n`.
+        let v = unsafe { _mm512_loadu_ps(p.add(i)) };
+        maxv = _mm512_max_ps(maxv, v);
+    }
+    if full < n {
         // SAFETY: lanes at or beyond `n` are masked off and not read.
-        let v = unsafe { _mm512_maskz_loadu_ps(mask, p.add(i)) };
-        maxv = _mm512_mask_max_ps(maxv, mask, maxv, v);
-        i += 16;
+        let v = unsafe { _mm512_maskz_loadu_ps(tail, p.add(full)) };
+        maxv = _mm512_mask_max_ps(maxv, tail, maxv, v);
     }
     let target = _mm512_set1_ps(_mm512_reduce_max_ps(maxv));
-    let mut i = 0;
-    while i < n {
-        let mask = tail_mask16((n - i).min(16));
+    for i in (0..full).step_by(16) {
         // SAFETY: as above.
-        let v = unsafe { _mm512_maskz_loadu_ps(mask, p.add(i)) };
-        let hit = _mm512_mask_cmpeq_ps_mask(mask, v, target);
+        let v = unsafe { _mm512_loadu_ps(p.add(i)) };
+        let hit = _mm512_cmpeq_ps_mask(v, target);
         if hit != 0 {
             return i + hit.trailing_zeros() as usize;
         }
-        i += 16;
+    }
+    if full < n {
+        // SAFETY: as above.
+        let v = unsafe { _mm512_maskz_loadu_ps(tail, p.add(full)) };
+        let hit = _mm512_mask_cmpeq_ps_mask(tail, v, target);
+        if hit != 0 {
+            return full + hit.trailing_zeros() as usize;
+        }
     }
     0
 }
