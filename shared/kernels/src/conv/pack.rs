@@ -227,7 +227,7 @@ pub fn fold_batch_norm(
 
 #[cfg(test)]
 mod widened_tests {
-    use super::{Panels, WeightDtype, bf16_bits};
+    use super::{Panels, WeightDtype};
     use crate::Isa;
 
     #[test]
@@ -236,8 +236,7 @@ mod widened_tests {
             let weight = |co: usize, ci: usize, tap: usize| {
                 ((co * 31 + ci * 7 + tap * 3) % 17) as f32 * 0.123_456_7 - 1.0
             };
-            let rounded =
-                |co, ci, tap| f32::from_bits(u32::from(bf16_bits(weight(co, ci, tap))) << 16);
+            let rounded = |co, ci, tap| half::bf16::from_f32(weight(co, ci, tap)).to_f32();
             let bf16 = Panels::pack(WeightDtype::Bf16, cols, cin, taps, weight);
             let f32 = Panels::pack(WeightDtype::F32, cols, cin, taps, rounded);
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

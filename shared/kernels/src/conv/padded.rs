@@ -8,7 +8,6 @@
 use rayon::prelude::*;
 
 use super::bf16::{ConvWorkspace, convert_rows};
-use super::pack::bf16_bits;
 use crate::Isa;
 
 /// Padded rows (of the fastest axis) per rayon task, at least.
@@ -53,7 +52,7 @@ impl ConvWorkspace {
         let buf: &mut [f32] = bytemuck::cast_slice_mut(grow(&mut self.padded, len));
         fill(buf, input, dims, pad, cin, cin, |src, dst| {
             for (d, &s) in dst.iter_mut().zip(src) {
-                *d = f32::from_bits(u32::from(bf16_bits(s)) << 16);
+                *d = half::bf16::from_f32(s).to_f32();
             }
         });
         buf
