@@ -36,8 +36,6 @@ pub(crate) unsafe fn kernel<const W: u8>(t: &Tile) {
 #[target_feature(enable = "avx2,fma,f16c")]
 unsafe fn half_tile<const W: u8>(t: &Tile, half: usize) {
     let mut acc: Acc = [[_mm256_setzero_ps(); 2]; MR];
-    let mut a = t.a;
-    let hi_mask = _mm256_set1_epi32(0xFFFF_0000_u32 as i32);
     let scratch = |r: usize, c: usize| r * NR + half * 16 + c * 8;
     // SAFETY: the driver hands a scratch tile of MR x NR f32, A's MR rows of kb f32 (a packed
     // panel, or A in place with every row valid) and a weight slice of kb rows (Tile's
@@ -50,33 +48,15 @@ unsafe fn half_tile<const W: u8>(t: &Tile, half: usize) {
                 }
             }
         }
-        for kk in 0..t.kb {
-            let col = half * 16;
-            let [b0, b1] = match W {
-                W_F32 => {
-                    let p = (t.b as *const f32).add(kk * NR + col);
-                    [_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))]
-                }
-                W_BF16 => {
-                    let p = (t.b as *const u16).add((kk / 2) * 2 * NR + col * 2) as *const __m256i;
-                    let (v0, v1) = (_mm256_loadu_si256(p), _mm256_loadu_si256(p.add(1)));
-                    let widen = |v: __m256i| {
-                        if kk % 2 == 0 {
-                            _mm256_castsi256_ps(_mm256_slli_epi32::<16>(v))
-                        } else {
-                            _mm256_castsi256_ps(_mm256_and_si256(v, hi_mask))
-                        }
-                    };
-                    [widen(v0), widen(v1)]
-                }
-                _ => unreachable!("unknown weight selector {W}"),
-            };
-            for (r, row) in acc.iter_mut().enumerate() {
-                let av = _mm256_set1_ps((a.add(r * t.a_row) as *const f32).read_unaligned());
-                row[0] = _mm256_fmadd_ps(av, b0, row[0]);
-                row[1] = _mm256_fmadd_ps(av, b1, row[1]);
-            }
-            a = a.add(t.a_unit);
+        let col = half * 16;
+        // Packed panels put a k's MR values side by side (constant displacements from one
+        // pointer); A in place has one pointer per row. Either way the loop carries one
+        // running offset: stepping a single pointer row by row made a chain of six dependent
+        // adds per k, as long as the k's FMAs.
+        if t.a_row == 4 && t.a_unit == 4 * MR {
+            k_loop::<W, true>(&mut acc, t, col);
+        } else {
+            k_loop::<W, false>(&mut acc, t, col);
         }
         if !t.last {
             for (r, row) in acc.iter().enumerate() {
@@ -87,6 +67,54 @@ unsafe fn half_tile<const W: u8>(t: &Tile, half: usize) {
             return;
         }
         finish(t, &acc, half);
+    }
+}
+
+/// `acc += A[.., k] x B[k, col .. col + 16]` over the tile's `kb` (even) steps of K, two at
+/// a time (a bf16 pair's low and high halves). `PACKED`: A is a K-major panel (`a_unit = 4 MR`,
+/// `a_row = 4`); otherwise rows at `a + r * a_row`, units `a_unit` apart.
+///
+/// # Safety
+/// Tile's contract.
+#[target_feature(enable = "avx2,fma,f16c")]
+#[inline]
+unsafe fn k_loop<const W: u8, const PACKED: bool>(acc: &mut Acc, t: &Tile, col: usize) {
+    let hi_mask = _mm256_set1_epi32(0xFFFF_0000_u32 as i32);
+    // SAFETY: Tile's contract: A's MR rows of kb units and a weight slice of kb rows.
+    unsafe {
+        let rows: [*const u8; MR] = std::array::from_fn(|r| t.a.add(r * t.a_row));
+        let a_unit = if PACKED { 4 * MR } else { t.a_unit };
+        let fma = |acc: &mut Acc, kk: usize, b: [__m256; 2]| {
+            for (r, row) in acc.iter_mut().enumerate() {
+                let p = if PACKED {
+                    t.a.add(kk * 4 * MR + 4 * r)
+                } else {
+                    rows[r].add(kk * a_unit)
+                };
+                let av = _mm256_set1_ps((p as *const f32).read_unaligned());
+                row[0] = _mm256_fmadd_ps(av, b[0], row[0]);
+                row[1] = _mm256_fmadd_ps(av, b[1], row[1]);
+            }
+        };
+        for kk in (0..t.kb).step_by(2) {
+            match W {
+                W_F32 => {
+                    let p = (t.b as *const f32).add(kk * NR + col);
+                    fma(acc, kk, [_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))]);
+                    let p = p.add(NR);
+                    fma(acc, kk + 1, [_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))]);
+                }
+                W_BF16 => {
+                    let p = (t.b as *const u16).add(kk * NR + col * 2) as *const __m256i;
+                    let (v0, v1) = (_mm256_loadu_si256(p), _mm256_loadu_si256(p.add(1)));
+                    let low = |v: __m256i| _mm256_castsi256_ps(_mm256_slli_epi32::<16>(v));
+                    let high = |v: __m256i| _mm256_castsi256_ps(_mm256_and_si256(v, hi_mask));
+                    fma(acc, kk, [low(v0), low(v1)]);
+                    fma(acc, kk + 1, [high(v0), high(v1)]);
+                }
+                _ => unreachable!("unknown weight selector {W}"),
+            }
+        }
     }
 }
 

@@ -254,6 +254,65 @@ fn argmax<const COUT: usize>(
     arg
 }
 
+/// The head's weight rows of classes `k .. k + N` (`[K][COUT]` weights) as fixed-size
+/// arrays, so that the loops over the features unroll without bounds checks.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn head_rows<const COUT: usize, const N: usize>(weight: &[f32], k: usize) -> [&[f32; COUT]; N] {
+    std::array::from_fn(|j| {
+        weight[(k + j) * COUT..][..COUT]
+            .try_into()
+            .expect("COUT weights per class")
+    })
+}
+
+/// Where the children `dz = 0, 1` of one `(dx, dy)` pair of a group of voxels go.
+#[cfg(target_arch = "x86_64")]
+struct ChildLabels<'a> {
+    /// Each lane's first child's index in the task's labels.
+    base: &'a [usize; LANES],
+    /// Valid lanes of the group.
+    lanes: usize,
+    /// The pair's offset from a lane's first child.
+    offset: usize,
+    /// The z-rows hold whole groups (`Z % 16 == 0`): the group's 32 children are consecutive.
+    whole_rows: bool,
+}
+
+/// Stores the labels of the children `dz = 0` (`even`) and `dz = 1` (`odd`) of a group's
+/// sixteen voxels (one byte per lane): interleaved in one 32-byte store when the rows hold
+/// whole groups, byte by byte otherwise. SSE2 only (every x86_64).
+#[cfg(target_arch = "x86_64")]
+fn store_pair(
+    labels: &mut [u8],
+    at: &ChildLabels<'_>,
+    [even, odd]: [std::arch::x86_64::__m128i; 2],
+) {
+    use std::arch::x86_64::*;
+    let first = at.base[0] + at.offset;
+    if at.whole_rows {
+        let out = &mut labels[first..first + 2 * LANES];
+        // SAFETY: `out` is 32 bytes (the slice above is bounds-checked); SSE2 is part of x86_64.
+        unsafe {
+            let ptr = out.as_mut_ptr().cast::<__m128i>();
+            _mm_storeu_si128(ptr, _mm_unpacklo_epi8(even, odd));
+            _mm_storeu_si128(ptr.add(1), _mm_unpackhi_epi8(even, odd));
+        }
+    } else {
+        let mut bytes = [[0u8; LANES]; 2];
+        // SAFETY: each row of `bytes` is 16 bytes; SSE2 is part of x86_64.
+        unsafe {
+            _mm_storeu_si128(bytes[0].as_mut_ptr().cast(), even);
+            _mm_storeu_si128(bytes[1].as_mut_ptr().cast(), odd);
+        }
+        for (dz, row) in bytes.iter().enumerate() {
+            for l in 0..at.lanes {
+                labels[at.base[l] + at.offset + dz] = row[l];
+            }
+        }
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     //! The kernel in AVX-512 intrinsics: the same operations in the same order as the portable
@@ -261,7 +320,7 @@ mod x86 {
 
     use std::arch::x86_64::*;
 
-    use super::{LANES, TAPS, Task, UpsampleHead, load_group};
+    use super::{ChildLabels, LANES, TAPS, Task, UpsampleHead, head_rows, load_group, store_pair};
 
     /// `e^x` as [`crate::vae::simd`]'s `exp`, on 16 lanes (`scalef` is the exact `2^n` scaling).
     #[target_feature(enable = "avx512f")]
@@ -333,8 +392,7 @@ mod x86 {
         };
         let mut k = 0;
         while k + 4 <= classes {
-            let rows: [&[f32]; 4] =
-                std::array::from_fn(|j| &hw[(k + j) * COUT..(k + j + 1) * COUT]);
+            let rows = head_rows::<COUT, 4>(hw, k);
             let mut logits: [__m512; 4] = std::array::from_fn(|j| _mm512_set1_ps(hb[k + j]));
             for (o, f) in feat.iter().enumerate() {
                 for (lg, row) in logits.iter_mut().zip(rows) {
@@ -347,7 +405,7 @@ mod x86 {
             k += 4;
         }
         while k < classes {
-            let row = &hw[k * COUT..(k + 1) * COUT];
+            let [row] = head_rows::<COUT, 1>(hw, k);
             let mut lg = _mm512_set1_ps(hb[k]);
             for (f, &wv) in feat.iter().zip(row) {
                 lg = _mm512_fmadd_ps(_mm512_set1_ps(wv), *f, lg);
@@ -388,27 +446,13 @@ mod x86 {
                 let offset = (dx * gy + dy) * gz;
                 let even = tap_labels::<CIN, COUT>(uh, &xin, 2 * pair);
                 let odd = tap_labels::<CIN, COUT>(uh, &xin, 2 * pair + 1);
-                if whole_rows {
-                    let out = &mut task.labels[base[0] + offset..base[0] + offset + 2 * LANES];
-                    // SAFETY: `out` is 32 bytes (the slice above is bounds-checked).
-                    unsafe {
-                        let ptr = out.as_mut_ptr().cast::<__m128i>();
-                        _mm_storeu_si128(ptr, _mm_unpacklo_epi8(even, odd));
-                        _mm_storeu_si128(ptr.add(1), _mm_unpackhi_epi8(even, odd));
-                    }
-                } else {
-                    let mut bytes = [[0u8; LANES]; 2];
-                    // SAFETY: each row of `bytes` is 16 bytes.
-                    unsafe {
-                        _mm_storeu_si128(bytes[0].as_mut_ptr().cast(), even);
-                        _mm_storeu_si128(bytes[1].as_mut_ptr().cast(), odd);
-                    }
-                    for (dz, row) in bytes.iter().enumerate() {
-                        for l in 0..lanes {
-                            task.labels[base[l] + offset + dz] = row[l];
-                        }
-                    }
-                }
+                let children = ChildLabels {
+                    base: &base,
+                    lanes,
+                    offset,
+                    whole_rows,
+                };
+                store_pair(task.labels, &children, [even, odd]);
             }
         }
     }
@@ -421,7 +465,7 @@ mod x86_avx2 {
 
     use std::arch::x86_64::*;
 
-    use super::{LANES, TAPS, Task, UpsampleHead, load_group};
+    use super::{ChildLabels, LANES, TAPS, Task, UpsampleHead, head_rows, load_group, store_pair};
 
     /// `e^x` as [`crate::vae::simd`]'s `exp`, on 8 lanes (the `2^n` factor built exactly from
     /// its exponent bits, as there).
@@ -467,7 +511,89 @@ mod x86_avx2 {
         _mm256_div_ps(x, _mm256_add_ps(_mm256_set1_ps(1.0), e))
     }
 
+    /// Output channels per block of the transposed conv: eight accumulators, the input and
+    /// the broadcast weight fit the sixteen ymm registers (all sixteen channels at once spilled
+    /// on every FMA).
+    const BLOCK: usize = 8;
+
+    /// The labels (as i32) of one child (`tap`) of the eight voxels in `xin`: the
+    /// transposed-conv features, GELU, and the head's argmax (classes four at a time, then one
+    /// at a time), in the order of [`super::run`] and [`super::argmax`].
+    ///
+    /// `feat` is scratch for the `COUT` features (each channel's sum over the inputs in input
+    /// order, as there).
+    #[target_feature(enable = "avx2,fma")]
+    fn tap_labels<const CIN: usize, const COUT: usize>(
+        uh: &UpsampleHead,
+        xin: &[__m256; CIN],
+        tap: usize,
+        feat: &mut [__m256; COUT],
+    ) -> __m256i {
+        let classes = uh.classes;
+        let (hw, hb) = (&uh.head_weight[..classes * COUT], &uh.head_bias[..classes]);
+        let w = &uh.up_weight[tap * CIN * COUT..(tap + 1) * CIN * COUT];
+        for o0 in (0..COUT).step_by(BLOCK) {
+            let mut acc: [__m256; BLOCK] =
+                std::array::from_fn(|o| _mm256_set1_ps(uh.up_bias[o0 + o]));
+            for (c, x) in xin.iter().enumerate() {
+                let wc: &[f32; BLOCK] = w[c * COUT + o0..][..BLOCK].try_into().unwrap();
+                for (a, &wv) in acc.iter_mut().zip(wc) {
+                    *a = _mm256_fmadd_ps(_mm256_set1_ps(wv), *x, *a);
+                }
+            }
+            for (f, a) in feat[o0..o0 + BLOCK].iter_mut().zip(acc) {
+                *f = gelu(a);
+            }
+        }
+        let mut best = _mm256_set1_ps(f32::NEG_INFINITY);
+        let mut arg = _mm256_setzero_ps();
+        let mut update = |logit: __m256, k: usize| {
+            let wins = _mm256_cmp_ps::<_CMP_GT_OQ>(logit, best);
+            best = _mm256_blendv_ps(best, logit, wins);
+            arg = _mm256_blendv_ps(arg, _mm256_set1_ps(k as f32), wins);
+        };
+        let mut k = 0;
+        while k + 4 <= classes {
+            let rows = head_rows::<COUT, 4>(hw, k);
+            let mut logits: [__m256; 4] = std::array::from_fn(|j| _mm256_set1_ps(hb[k + j]));
+            for (o, f) in feat.iter().enumerate() {
+                for (lg, row) in logits.iter_mut().zip(rows) {
+                    *lg = _mm256_fmadd_ps(_mm256_set1_ps(row[o]), *f, *lg);
+                }
+            }
+            for (j, lg) in logits.into_iter().enumerate() {
+                update(lg, k + j);
+            }
+            k += 4;
+        }
+        while k < classes {
+            let [row] = head_rows::<COUT, 1>(hw, k);
+            let mut lg = _mm256_set1_ps(hb[k]);
+            for (f, &wv) in feat.iter().zip(row) {
+                lg = _mm256_fmadd_ps(_mm256_set1_ps(wv), *f, lg);
+            }
+            update(lg, k);
+            k += 1;
+        }
+        _mm256_cvttps_epi32(arg)
+    }
+
+    /// Sixteen i32 labels (below 256) as sixteen bytes, in order.
+    #[target_feature(enable = "avx2")]
+    fn narrow(lo: __m256i, hi: __m256i) -> __m128i {
+        // packs interleaves 128-bit lanes: [lo 0-3, hi 0-3 | lo 4-7, hi 4-7] -> reorder.
+        let words = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packs_epi32(lo, hi));
+        _mm_packus_epi16(
+            _mm256_castsi256_si128(words),
+            _mm256_extracti128_si256::<1>(words),
+        )
+    }
+
     /// [`super::run`] with each half of a `[f32; 16]` in a register.
+    ///
+    /// When a z-row holds a whole number of groups (`Z % 16 == 0`, the decoder's usual case),
+    /// the children `dz = 0` and `dz = 1` of a `(dx, dy)` pair fill 32 consecutive labels:
+    /// they are interleaved and stored at once, as on the AVX-512 path.
     ///
     /// # Safety
     /// The CPU must support AVX2 and FMA.
@@ -479,60 +605,33 @@ mod x86_avx2 {
         let [y, z] = task.yz;
         let (gy, gz) = (2 * y, 2 * z);
         let voxels = task.input.len() / CIN;
-        let classes = uh.classes;
-        let (hw, hb) = (&uh.head_weight[..classes * COUT], &uh.head_bias[..classes]);
+        let whole_rows = z % LANES == 0;
+        let mut feat = [_mm256_setzero_ps(); COUT];
         for g0 in (0..voxels).step_by(LANES) {
             let lanes = LANES.min(voxels - g0);
             let (xin, base) = load_group::<CIN>(task.input, task.yz, g0, lanes);
-            for tap in 0..TAPS {
-                let w = &uh.up_weight[tap * CIN * COUT..(tap + 1) * CIN * COUT];
-                let mut label = [0.0f32; LANES];
-                for half in 0..2 {
-                    let mut feat: [__m256; COUT] =
-                        std::array::from_fn(|o| _mm256_set1_ps(uh.up_bias[o]));
-                    for (c, x) in xin.iter().enumerate() {
-                        // SAFETY: `x` is 16 f32; this half reads 8 of them.
-                        let x = unsafe { _mm256_loadu_ps(x.as_ptr().add(half * 8)) };
-                        for (o, f) in feat.iter_mut().enumerate() {
-                            *f = _mm256_fmadd_ps(_mm256_set1_ps(w[c * COUT + o]), x, *f);
-                        }
-                    }
-                    for f in feat.iter_mut() {
-                        *f = gelu(*f);
-                    }
-                    let mut best = _mm256_set1_ps(f32::NEG_INFINITY);
-                    let mut arg = _mm256_setzero_ps();
-                    let mut k = 0;
-                    while k < classes {
-                        let group = (classes - k).min(4);
-                        let mut logits = [_mm256_setzero_ps(); 4];
-                        for (j, lg) in logits.iter_mut().enumerate().take(group) {
-                            *lg = _mm256_set1_ps(hb[k + j]);
-                        }
-                        for (o, f) in feat.iter().enumerate() {
-                            for (j, lg) in logits.iter_mut().enumerate().take(group) {
-                                *lg = _mm256_fmadd_ps(
-                                    _mm256_set1_ps(hw[(k + j) * COUT + o]),
-                                    *f,
-                                    *lg,
-                                );
-                            }
-                        }
-                        for (j, lg) in logits.iter().enumerate().take(group) {
-                            let wins = _mm256_cmp_ps::<_CMP_GT_OQ>(*lg, best);
-                            best = _mm256_blendv_ps(best, *lg, wins);
-                            arg = _mm256_blendv_ps(arg, _mm256_set1_ps((k + j) as f32), wins);
-                        }
-                        k += group;
-                    }
-                    // SAFETY: this half's 8 of `label`'s 16 f32.
-                    unsafe { _mm256_storeu_ps(label.as_mut_ptr().add(half * 8), arg) };
-                }
-                let (dx, dy, dz) = (tap / 4, (tap / 2) % 2, tap % 2);
-                let offset = (dx * gy + dy) * gz + dz;
-                for l in 0..lanes {
-                    task.labels[base[l] + offset] = label[l] as u8;
-                }
+            let halves: [[__m256; CIN]; 2] = std::array::from_fn(|h| {
+                std::array::from_fn(|c| {
+                    // SAFETY: each row of `xin` is 16 f32; half h reads the 8 from 8 h.
+                    unsafe { _mm256_loadu_ps(xin[c].as_ptr().add(8 * h)) }
+                })
+            });
+            for pair in 0..TAPS / 2 {
+                let (dx, dy) = (pair / 2, pair % 2);
+                let offset = (dx * gy + dy) * gz;
+                let [even, odd] = std::array::from_fn(|dz| {
+                    let [lo, hi] = std::array::from_fn(|h| {
+                        tap_labels::<CIN, COUT>(uh, &halves[h], 2 * pair + dz, &mut feat)
+                    });
+                    narrow(lo, hi)
+                });
+                let children = ChildLabels {
+                    base: &base,
+                    lanes,
+                    offset,
+                    whole_rows,
+                };
+                store_pair(task.labels, &children, [even, odd]);
             }
         }
     }
