@@ -92,6 +92,10 @@ pub(crate) struct Transform<'a, C: StageCompute> {
     pub(crate) progress: Option<MessageSender<FrameDone>>,
     pub(crate) health: HealthReporter,
     pub(crate) ordered: bool,
+    /// Live mode before the last stage: a frame with a newer one queued behind it is stale and
+    /// skipped unread (the last stage counts the gap as overload), so a stage that fell behind
+    /// catches up at once instead of working through its queue of old frames.
+    pub(crate) skip_stale: bool,
     /// Live mode at the last stage: publish increasing sequence numbers only, count the gaps.
     pub(crate) live_out: bool,
     pub(crate) checksum: bool,
@@ -124,8 +128,20 @@ impl<C: StageCompute> Transform<'_, C> {
 
     /// Processes one queued sample; `false` when none was queued.
     fn process_one(&mut self) -> Result<bool, StageError> {
-        let Some(sample) = self.subscriber.receive()? else {
-            return Ok(false);
+        let sample = if self.skip_stale {
+            let Some(newest) = self.subscriber.receive_newest()? else {
+                return Ok(false);
+            };
+            if newest.skipped > 0 {
+                let seq = newest.sample.user_header().sequence;
+                tracing::debug!(stage = %self.stage, seq, skipped = newest.skipped, "stale frames skipped");
+            }
+            newest.sample
+        } else {
+            let Some(sample) = self.subscriber.receive()? else {
+                return Ok(false);
+            };
+            sample
         };
         let input = *sample.user_header();
         let refused = self
@@ -401,6 +417,7 @@ pub fn run_transform<C: StageCompute>(
         progress,
         health,
         ordered: last && config.mode == Mode::Dataset,
+        skip_stale: !last && config.mode == Mode::Live,
         live_out: last && config.mode == Mode::Live,
         checksum: config.flow.checksum,
         admission,

@@ -46,7 +46,7 @@ pub use qos::{
 };
 pub use stage::{STAGE_COUNT, Stage};
 pub use tensor::{
-    NOTIFIER_DEAD_EVENT, TensorPublisher, TensorSample, TensorSampleMut, TensorService,
+    NOTIFIER_DEAD_EVENT, Newest, TensorPublisher, TensorSample, TensorSampleMut, TensorService,
     TensorSubscriber, open_tensor_service,
 };
 

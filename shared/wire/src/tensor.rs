@@ -146,6 +146,7 @@ impl<H: Hop> TensorService<H> {
             name: self.name.clone(),
             subscriber,
             listener,
+            max_borrowed: self.qos.max_borrowed,
         })
     }
 }
@@ -243,6 +244,17 @@ pub struct TensorSubscriber<H: Hop> {
     name: String,
     subscriber: Subscriber<ipc::Service, [H::Elem], FrameHeader>,
     listener: Listener<ipc::Service>,
+    /// Samples this subscriber may hold at once (the hop's `max-borrowed`).
+    max_borrowed: usize,
+}
+
+/// What [`TensorSubscriber::receive_newest`] returns: the sample to process and how many
+/// older frames it superseded.
+pub struct Newest<H: Hop> {
+    /// The sample to process: the newest queued frame, or a tombstone queued before it.
+    pub sample: TensorSample<H>,
+    /// Frames dropped unread because a newer sample was queued behind them.
+    pub skipped: u64,
 }
 
 impl<H: Hop> TensorSubscriber<H> {
@@ -264,5 +276,30 @@ impl<H: Hop> TensorSubscriber<H> {
         self.subscriber
             .receive()
             .map_err(|e| WireError::ipc("receive a sample", &self.name, e))
+    }
+
+    /// Live mode's receive: a frame with a newer sample queued behind it is stale (the stage
+    /// fell behind), so it is dropped unread and the next one taken, until the newest frame.
+    /// Tombstones (header-only samples of dropped frames) are returned in turn, never skipped,
+    /// so their drop reasons reach the accounting. The skipped frames become gaps that the
+    /// last stage counts as [`DropReason::Overload`](crate::DropReason::Overload), as
+    /// latest-frame-wins overflow does. A hop that lets a subscriber hold only one sample
+    /// (`max-borrowed = 1`) gets plain [`receive`](Self::receive).
+    pub fn receive_newest(&self) -> Result<Option<Newest<H>>, WireError> {
+        let Some(mut sample) = self.receive()? else {
+            return Ok(None);
+        };
+        let mut skipped = 0;
+        if self.max_borrowed < 2 {
+            return Ok(Some(Newest { sample, skipped }));
+        }
+        while !sample.user_header().is_dropped() {
+            let Some(newer) = self.receive()? else {
+                break;
+            };
+            drop(std::mem::replace(&mut sample, newer));
+            skipped += 1;
+        }
+        Ok(Some(Newest { sample, skipped }))
     }
 }

@@ -6,7 +6,8 @@ use std::time::Duration;
 
 use flowssc_wire::iceoryx2::prelude::*;
 use flowssc_wire::{
-    FrameHeader, LabelsHop, LatentHop, TransportConfig, create_node, flags, open_tensor_service,
+    DropReason, FrameHeader, LabelsHop, LatentHop, TransportConfig, create_node, flags,
+    open_tensor_service,
 };
 
 fn shm_files(prefix: &str) -> BTreeSet<String> {
@@ -125,6 +126,50 @@ fn latest_frame_wins_when_the_buffer_is_full() {
             got.push(s.user_header().sequence);
         }
         assert_eq!(got, (3..buffer + 3).collect::<Vec<_>>());
+    }
+    assert!(flowssc_wire::release_namespace(&transport).unwrap());
+    assert!(shm_files(&transport.prefix).is_empty());
+}
+
+#[test]
+fn receive_newest_skips_stale_frames_but_keeps_tombstones() {
+    let transport = test_transport("newest");
+    {
+        let node = create_node(&transport, "wire-test").unwrap();
+        let service = open_tensor_service::<LabelsHop>(&node, &transport).unwrap();
+        let publisher = service.publisher().unwrap();
+        let subscriber = service.subscriber().unwrap();
+        let send = |seq: u64, dropped: bool| {
+            let mut s = publisher.loan(if dropped { 0 } else { 10 }).unwrap();
+            s.payload_mut().fill(seq as u8);
+            s.user_header_mut().sequence = seq;
+            if dropped {
+                s.user_header_mut().mark_dropped(DropReason::Compute);
+            }
+            publisher.send(s).unwrap();
+        };
+        // A tombstone first is returned at once; frames with a newer sample behind them are
+        // stale, even when that sample is a tombstone (which is kept).
+        // (Four samples: the hop's buffer.)
+        assert_eq!(transport.labels.buffer_size, 4);
+        for (seq, dropped) in [(0, true), (1, false), (2, false), (3, true)] {
+            send(seq, dropped);
+        }
+        let mut got = Vec::new();
+        while let Some(n) = subscriber.receive_newest().unwrap() {
+            let h = *n.sample.user_header();
+            got.push((h.sequence, h.is_dropped(), n.skipped));
+            if h.sequence == 3 {
+                send(4, false);
+                send(5, false);
+            }
+        }
+        assert_eq!(got, vec![(0, true, 0), (3, true, 2), (5, false, 1)]);
+        // One queued frame alone is taken as it is.
+        send(6, false);
+        let n = subscriber.receive_newest().unwrap().expect("frame 6");
+        assert_eq!((n.sample.user_header().sequence, n.skipped), (6, 0));
+        assert!(n.sample.payload().iter().all(|&b| b == 6));
     }
     assert!(flowssc_wire::release_namespace(&transport).unwrap());
     assert!(shm_files(&transport.prefix).is_empty());
