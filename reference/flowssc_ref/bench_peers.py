@@ -160,18 +160,19 @@ def main(argv: list[str] | None = None) -> dict:
     a = ap.parse_args(argv)
     a.dtypes = a.dtypes.split(",")
     threads = [int(t) for t in a.threads.split(",")]
-    work = Path(a.work) if a.work else Path(tempfile.mkdtemp(prefix="flowssc-peers-"))
+    # Paths resolved here: the flowssc processes run from the repository root, not this cwd.
+    work = Path(a.work).resolve() if a.work else Path(tempfile.mkdtemp(prefix="flowssc-peers-"))
     work.mkdir(parents=True, exist_ok=True)
-    binary = Path(a.flowssc) if a.flowssc else bi.find_flowssc()
+    binary = Path(a.flowssc).resolve() if a.flowssc else bi.find_flowssc()
     cfg_name = a.config
     cfg_paths = {mode: bi.config_variant(cfg_name, mode, work) for mode in ("global", "local")}
     cfgs = {mode: Config.load(str(p)) for mode, p in cfg_paths.items()}
-    weights = Path(a.weights) if a.weights else work / "weights.safetensors"
+    weights = Path(a.weights).resolve() if a.weights else work / "weights.safetensors"
     if not a.weights:
         import subprocess
 
         subprocess.run([str(binary), "init-weights", "--config", str(cfg_paths["local"]), "--seed", "0", "--out", str(weights)], check=True)
-    data = Path(a.data)
+    data = Path(a.data).resolve()
     seq = sorted(p.name for p in (data / "sequences").iterdir() if (p / "image_2").is_dir())[0]
     frames = sorted(p.stem for p in (data / "sequences" / seq / "image_2").glob("*.png"))
     image = bi.read_png(data / "sequences" / seq / "image_2" / f"{frames[0]}.png")
