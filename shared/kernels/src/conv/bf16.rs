@@ -59,6 +59,33 @@ impl ConvWorkspace {
         (&self.pairs[..pairs_len], &mut self.planar[..planar_len])
     }
 
+    /// `input` rounded to bf16 (nearest even, as [`ConvWorkspace::convert`] rounds it) and
+    /// kept as f32, and the first `planar_len` f32 of the planar buffer beside it: the input
+    /// of the transposed head's bf16 weights run through its f32 kernels.
+    pub(crate) fn rounded_with_planar(
+        &mut self,
+        input: &[f32],
+        planar_len: usize,
+    ) -> (&[f32], &mut [f32]) {
+        self.planar(planar_len);
+        if self.padded.len() < input.len() {
+            self.padded.resize(input.len(), 0);
+        }
+        let rounded: &mut [f32] = bytemuck::cast_slice_mut(&mut self.padded[..input.len()]);
+        rounded
+            .par_chunks_mut(CONVERT_CHUNK)
+            .zip(input.par_chunks(CONVERT_CHUNK))
+            .for_each(|(dst, src)| {
+                for (d, &s) in dst.iter_mut().zip(src) {
+                    *d = half::bf16::from_f32(s).to_f32();
+                }
+            });
+        (
+            bytemuck::cast_slice(&self.padded[..input.len()]),
+            bytemuck::cast_slice_mut(&mut self.planar[..planar_len]),
+        )
+    }
+
     /// Converts `positions` rows of `cin` f32 channels into `ceil(cin / 2)` pair words per row
     /// (low half = even channel, the last odd channel paired with zero) and returns them.
     pub(crate) fn convert(&mut self, isa: Isa, input: &[f32], cin: usize) -> &[u32] {

@@ -47,6 +47,8 @@ pub struct TransposedArgmaxHead {
     factor: [usize; 3],
     weights: HeadWeights,
     bias: Vec<f32>,
+    /// bf16 weights widened to the f32 layout (exact), made on the first call that needs them.
+    widened: std::sync::OnceLock<Vec<f32>>,
 }
 
 /// Where one slab task reads and writes.
@@ -132,6 +134,27 @@ impl TransposedArgmaxHead {
             factor,
             weights,
             bias,
+            widened: std::sync::OnceLock::new(),
+        })
+    }
+
+    /// The bf16 pair words `[child][pair][padded classes]` widened to the f32 layout
+    /// `[child][channel][padded classes]` (every bf16 is an f32: exact), once.
+    fn widened_f32(&self, words: &[u32]) -> &[f32] {
+        self.widened.get_or_init(|| {
+            let (pairs, k) = (self.channels.div_ceil(2), self.padded_classes);
+            let mut data = Vec::with_capacity(words.len() / pairs * self.channels);
+            for child in words.chunks_exact(pairs * k) {
+                for c in 0..self.channels {
+                    let row = &child[(c / 2) * k..(c / 2 + 1) * k];
+                    let shift = if c % 2 == 0 { 16 } else { 0 };
+                    data.extend(
+                        row.iter()
+                            .map(|&w| f32::from_bits((w << shift) & 0xFFFF_0000)),
+                    );
+                }
+            }
+            data
         })
     }
 
@@ -176,6 +199,23 @@ impl TransposedArgmaxHead {
                 let planar: &mut [f32] = bytemuck::cast_slice_mut(planar);
                 let kernel = f32_head_kernel(isa);
                 self.run(kernel, w, features, self.channels, planar, dims, labels);
+            }
+            HeadWeights::Bf16(w) if matches!(isa, Isa::Avx2 | Isa::Avx512) => {
+                // No `vdpbf16ps`: the f32 kernel on the widened weights and the features rounded
+                // to bf16 (the products are exact in f32, so the labels are the bf16 path's).
+                let widened = self.widened_f32(w);
+                let (rounded, planar) =
+                    workspace.rounded_with_planar(features, planar_words * self.channels);
+                let kernel = f32_head_kernel(isa);
+                self.run(
+                    kernel,
+                    widened,
+                    rounded,
+                    self.channels,
+                    planar,
+                    dims,
+                    labels,
+                );
             }
             HeadWeights::Bf16(w) => {
                 let pairs = self.channels.div_ceil(2);
