@@ -116,18 +116,9 @@ impl Panels {
     pub fn widened_f32(&self) -> &[f32] {
         match &self.data {
             PanelData::F32(data) => data,
-            PanelData::Bf16(words) => self.widened.get_or_init(|| {
-                let pairs = self.cin.div_ceil(2);
-                let mut data = Vec::with_capacity(self.count * self.taps * self.cin * PANEL);
-                for panel_tap in words.chunks_exact(pairs * PANEL) {
-                    for ci in 0..self.cin {
-                        let row = &panel_tap[(ci / 2) * PANEL..][..PANEL];
-                        let shift = 16 * (ci % 2);
-                        data.extend(row.iter().map(|&w| f32::from_bits((w >> shift) << 16)));
-                    }
-                }
-                data
-            }),
+            PanelData::Bf16(words) => self
+                .widened
+                .get_or_init(|| widen_pair_rows(words, self.cin, PANEL)),
         }
     }
 
@@ -223,6 +214,23 @@ pub fn fold_batch_norm(
         })
         .collect();
     Ok((folded_weights, folded_bias))
+}
+
+/// bf16 pair words laid out `[block][pair][row_len]` (channel `2p` in the low half, `2p + 1` in
+/// the high half) widened to f32 `[block][channel][row_len]` for `channels` channels: exact,
+/// every bf16 is an f32. The f32 layout of bf16 weights that run through the f32 kernels.
+pub(crate) fn widen_pair_rows(words: &[u32], channels: usize, row_len: usize) -> Vec<f32> {
+    let pairs = channels.div_ceil(2);
+    let blocks = words.len() / (pairs * row_len).max(1);
+    let mut data = Vec::with_capacity(blocks * channels * row_len);
+    for block in words.chunks_exact(pairs * row_len) {
+        for c in 0..channels {
+            let row = &block[(c / 2) * row_len..][..row_len];
+            let shift = 16 * (c % 2);
+            data.extend(row.iter().map(|&w| f32::from_bits((w >> shift) << 16)));
+        }
+    }
+    data
 }
 
 #[cfg(test)]

@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use super::bf16::ConvWorkspace;
 use super::error::{ConvError, check_isa, check_len};
 use super::head::MAX_CLASSES;
-use super::pack::{WeightDtype, bf16_bits, bias_or_zeros};
+use super::pack::{WeightDtype, bf16_bits, bias_or_zeros, widen_pair_rows};
 use super::transposed_head_micro::{
     CLASS_ALIGN, HeadArgs, HeadKernel, LANES, bf16_head_kernel, f32_head_kernel,
 };
@@ -141,21 +141,8 @@ impl TransposedArgmaxHead {
     /// The bf16 pair words `[child][pair][padded classes]` widened to the f32 layout
     /// `[child][channel][padded classes]` (every bf16 is an f32: exact), once.
     fn widened_f32(&self, words: &[u32]) -> &[f32] {
-        self.widened.get_or_init(|| {
-            let (pairs, k) = (self.channels.div_ceil(2), self.padded_classes);
-            let mut data = Vec::with_capacity(words.len() / pairs * self.channels);
-            for child in words.chunks_exact(pairs * k) {
-                for c in 0..self.channels {
-                    let row = &child[(c / 2) * k..(c / 2 + 1) * k];
-                    let shift = if c % 2 == 0 { 16 } else { 0 };
-                    data.extend(
-                        row.iter()
-                            .map(|&w| f32::from_bits((w << shift) & 0xFFFF_0000)),
-                    );
-                }
-            }
-            data
-        })
+        self.widened
+            .get_or_init(|| widen_pair_rows(words, self.channels, self.padded_classes))
     }
 
     /// Number of classes.
