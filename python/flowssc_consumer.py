@@ -52,6 +52,10 @@ DROP_REASONS = [
     "late",
     "transport",
     "restart",
+    "write",
+    "bad-header",
+    "foreign-model",
+    "poison",
 ]
 
 
@@ -125,6 +129,23 @@ def open_labels(prefix: str):
     events = node.service_builder(name).event().open()
     listener = events.listener_builder().create()
     return node, service, subscriber, events, listener
+
+
+def open_when_ready(open_service, service: str, prefix: str, timeout: float):
+    """`open_service()` retried until the pipeline has created the service (at most `timeout`
+    seconds); prints the ready line and returns its result, or prints why and returns None."""
+    give_up = time.monotonic() + timeout
+    while True:
+        try:
+            opened = open_service()
+            break
+        except Exception as error:  # the pipeline has not created the service yet
+            if time.monotonic() > give_up:
+                print(f"cannot open {service} of prefix {prefix!r}: {error!r}", file=sys.stderr)
+                return None
+            time.sleep(0.05)
+    print(json.dumps({"ready": True, "service": service, "prefix": prefix}), flush=True)
+    return opened
 
 
 def describe(header: FrameHeaderV1, payload, expect_rank: int) -> dict:
@@ -239,17 +260,10 @@ def main() -> int:
     if not args.prefix:
         parser.error("--prefix is required")
 
-    give_up = time.monotonic() + args.open_timeout
-    while True:
-        try:
-            node, service, subscriber, events, listener = open_labels(args.prefix)
-            break
-        except Exception as error:  # the pipeline has not created the service yet
-            if time.monotonic() > give_up:
-                print(f"cannot open {SERVICE} of prefix {args.prefix!r}: {error!r}", file=sys.stderr)
-                return 1
-            time.sleep(0.05)
-    print(json.dumps({"ready": True, "service": SERVICE, "prefix": args.prefix}), flush=True)
+    opened = open_when_ready(lambda: open_labels(args.prefix), SERVICE, args.prefix, args.open_timeout)
+    if opened is None:
+        return 1
+    node, service, subscriber, events, listener = opened
 
     waitset = iox2.WaitSetBuilder.new().create(iox2.ServiceType.Ipc)
     guard = waitset.attach_notification(listener)

@@ -61,8 +61,9 @@ const STAGES: [&str; 4] = [
     "flowssc-refine",
     "flowssc-decode",
 ];
-const SHARED: [&str; 6] = [
+const SHARED: [&str; 7] = [
     "flowssc-wire",
+    "flowssc-producer",
     "flowssc-kernels",
     "flowssc-model",
     "flowssc-scene",

@@ -51,6 +51,36 @@ fn the_two_core_layout_differs_from_the_defaults_only_in_its_stage_layout() {
 }
 
 #[test]
+fn the_producer_config_differs_from_the_defaults_only_in_mode_source_and_prefix() {
+    use flowssc_stage::{Mode, PipelineConfig, SourceKind};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let path = root.join("config/pipeline-service.toml");
+    let service = PipelineConfig::from_file(&path).expect("config/pipeline-service.toml loads");
+    service.validate(&path).expect("and validates");
+    assert_eq!(
+        (service.mode, service.source.kind),
+        (Mode::Live, SourceKind::Service)
+    );
+    // Its camera (relative to the repository root, where the README's commands run) reads.
+    let camera = service.source.camera.clone().expect("a camera");
+    let camera = flowssc_scene::camera::Camera::read_toml(&root.join(camera)).unwrap();
+    assert_eq!((camera.config().width, camera.config().height), (1226, 370));
+    let defaults = PipelineConfig::from_toml(
+        &flowssc_stage::default_config_text(),
+        std::path::Path::new("defaults"),
+    )
+    .unwrap();
+    let mut back = service.clone();
+    back.mode = defaults.mode;
+    back.source = defaults.source.clone();
+    back.transport.prefix = defaults.transport.prefix.clone();
+    assert_eq!(
+        back, defaults,
+        "only mode, [source] and the prefix may differ"
+    );
+}
+
+#[test]
 fn an_unknown_key_is_refused_with_file_and_key() {
     let dir = std::env::temp_dir().join(format!("flowssc-badcfg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

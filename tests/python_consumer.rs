@@ -181,3 +181,58 @@ fn the_python_consumer_sees_every_frame_of_a_live_pipeline() {
     drop(pipeline);
     assert_clean(&config, rust);
 }
+
+/// The Python producer (`python/flowssc_producer.py`) feeds a live pipeline whose source is
+/// `kind = "service"`: its frames (raw RGB files of the test pattern, checksummed as the
+/// config asks) come out as the test transform's grids of their frame ids, and its `--last`
+/// frame ends the run.
+#[test]
+fn the_python_producer_feeds_a_running_pipeline() {
+    let Some(python) = python_with_bindings() else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("flowssc-pyproducer-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = service_config("pyp", &dir);
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    let frames = 6u64;
+    for id in 0..frames {
+        std::fs::write(images.join(format!("{id:06}.rgb")), pattern(id)).unwrap();
+    }
+    let (_, config_path) = write_config(&config);
+    let mut consumer = Consumer::new(&config);
+    let mut pipeline = Pipeline::start(&config);
+    let producer = Command::new(&python)
+        .arg(Path::new(ROOT).join("python/flowssc_producer.py"))
+        .arg("--config")
+        .arg(&config_path)
+        .arg("--images")
+        .arg(&images)
+        .args(["--rate-hz", "10", "--last"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let status = consumer.receive_until_exit(&mut pipeline);
+    let out = producer.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.contains("\"sent\": 6"),
+        "{stdout}{}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        pipeline.log()
+    );
+    let log = pipeline.log();
+    assert!(status.is_some_and(|s| s.success()), "{status:?}\n{log}");
+    assert!(log.contains("6 frames in"), "{log}");
+    // Live mode stops when ingest has sent the last frame: what came out is complete and right.
+    assert!(!consumer.frames.is_empty(), "{log}");
+    for f in &consumer.frames {
+        assert!(f.correct && !f.header.is_dropped(), "{f:?}\n{log}");
+    }
+    let ids: Vec<u64> = consumer.frames.iter().map(|f| f.header.frame_id).collect();
+    assert_eq!(ids, (0..ids.len() as u64).collect::<Vec<_>>(), "{log}");
+    drop(pipeline);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -14,6 +14,7 @@ use flowssc_scene::image_io::{RgbImage, write_png};
 use flowssc_stage::{ComputeKind, Mode, PipelineConfig, SourceKind};
 use flowssc_testkit::faults::release_path;
 pub use flowssc_testkit::faults::{Hold, HoldPoint};
+use flowssc_testkit::transform::pattern_into;
 pub use flowssc_testkit::{TEST_FAULTS_ENV, TestFaults};
 use flowssc_testkit::{expected_coarse, expected_output};
 use flowssc_wire::iceoryx2::prelude::*;
@@ -190,6 +191,18 @@ impl Consumer {
                 )
                 .unwrap();
         }
+    }
+
+    /// Receives while `pipeline` runs, until its LAST frame arrives or the supervisor exits
+    /// (live mode stops once ingest has sent its last frame, so frames still in flight may
+    /// never come; a subscriber only connects while it receives, so it must receive during
+    /// the run); returns the supervisor's exit status (bounded wait).
+    pub fn receive_until_exit(&mut self, pipeline: &mut Pipeline) -> Option<ExitStatus> {
+        let _ = self.wait_until(|got| {
+            got.last().is_some_and(|f| f.header.has_flag(flags::LAST))
+                || pipeline.child.try_wait().ok().flatten().is_some()
+        });
+        pipeline.wait()
     }
 
     /// Sequence numbers received, in order.
@@ -410,4 +423,35 @@ pub fn stage_pids(config: &PipelineConfig) -> Vec<(String, i32)> {
         .filter_map(|n| Some((n.name.strip_prefix("flowssc-")?.to_owned(), n.pid)))
         .filter(|(name, _)| flowssc_wire::Stage::from_name(name).is_some())
         .collect()
+}
+
+/// Camera width of [`service_config`]'s pipelines.
+pub const WIDTH: u32 = 10;
+/// Camera height of [`service_config`]'s pipelines.
+pub const HEIGHT: u32 = 8;
+
+/// A live test pipeline fed by external producers (`source.kind = "service"`), with a
+/// `WIDTH` x `HEIGHT` camera TOML in `dir`.
+pub fn service_config(tag: &str, dir: &Path) -> PipelineConfig {
+    std::fs::create_dir_all(dir).unwrap();
+    let demo = Path::new(cli_support::ROOT).join(cli_support::DEMO);
+    let calib = Calib::read(&demo.join("calib.txt")).unwrap();
+    let camera = dir.join("camera.toml");
+    Camera::from_calib(&calib, WIDTH, HEIGHT, Projection::Exact)
+        .write_toml(&camera)
+        .unwrap();
+    let mut c = test_config(tag, 0);
+    c.mode = Mode::Live;
+    c.source.kind = SourceKind::Service;
+    c.source.rate_hz = 0.0;
+    c.source.camera = Some(camera);
+    c.source.image_shape = [3, HEIGHT as usize, WIDTH as usize];
+    c
+}
+
+/// The test pattern of frame `id`, the image the test transform's expected output is of.
+pub fn pattern(id: u64) -> Vec<u8> {
+    let mut rgb = vec![0u8; (WIDTH * HEIGHT * 3) as usize];
+    pattern_into(id, &mut rgb);
+    rgb
 }

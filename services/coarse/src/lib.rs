@@ -69,7 +69,7 @@ impl Calibration {
         let Some(path) = source
             .camera
             .as_ref()
-            .filter(|_| source.kind == SourceKind::Camera)
+            .filter(|_| matches!(source.kind, SourceKind::Camera | SourceKind::Service))
         else {
             return Ok(Self::PerSequence {
                 data: KittiRoot::new(&source.root),

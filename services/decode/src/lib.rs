@@ -101,15 +101,21 @@ impl ModelDecode {
         }
         stage_ms[Stage::Decode.index()] = decode_ms;
         let end_to_end = ms(header.capture_ns, now_ns());
+        // Capture to the coarse stage's start: the camera's (or producer's) hop and ingest.
+        let to_coarse = ms(
+            header.capture_ns,
+            header.stage_start_ns[Stage::Coarse.index()],
+        );
         println!(
-            "{}/{}: ingest {:7.1} ms  coarse {:7.1} ms  refine {:7.1} ms  decode {:7.1} ms  end-to-end {:7.1} ms  -> {path}",
+            "{}/{}: ingest {:7.1} ms  coarse {:7.1} ms  refine {:7.1} ms  decode {:7.1} ms  end-to-end {:7.1} ms (capture to coarse {:.3} ms)  -> {path}",
             sequence_name(header.scene),
             header.frame_id,
             stage_ms[0],
             stage_ms[1],
             stage_ms[2],
             stage_ms[3],
-            end_to_end
+            end_to_end,
+            to_coarse
         );
     }
 }
@@ -206,10 +212,12 @@ impl ModelDecode {
 }
 
 /// The sequence names the source produces (their manifests start afresh): every sequence of a
-/// KITTI root, "00" for a camera (scene 0).
+/// KITTI root, "00" for a camera or external producers (scene 0).
 fn source_sequences(config: &PipelineConfig) -> Result<Vec<String>, SceneError> {
     match config.source.kind {
         SourceKind::Kitti => KittiRoot::new(&config.source.root).list_sequences(),
-        SourceKind::Camera | SourceKind::TestPattern => Ok(vec![sequence_name(0)]),
+        SourceKind::Camera | SourceKind::Service | SourceKind::TestPattern => {
+            Ok(vec![sequence_name(0)])
+        }
     }
 }

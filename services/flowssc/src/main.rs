@@ -34,6 +34,8 @@ enum Command {
     Run(commands::run::RunArgs),
     /// Run the live pipeline under random kills and stalls and report its invariants.
     Soak(commands::soak::SoakArgs),
+    /// Play a folder of PNG images into a running pipeline's camera service (`source.kind = "service"`).
+    Produce(commands::produce::ProduceArgs),
     /// Watch a running pipeline: rate, latency, drops, restarts, CPU, RSS, shared memory.
     Top(commands::top::TopArgs),
     /// Print the default pipeline config (`config/pipeline.toml`).
@@ -59,6 +61,7 @@ fn main() -> std::process::ExitCode {
         Command::Infer(args) => commands::infer::run(args),
         Command::Run(args) => commands::run::run(args),
         Command::Soak(args) => commands::soak::run(args),
+        Command::Produce(args) => commands::produce::run(args),
         Command::Top(args) => commands::top::run(args),
         Command::GenConfig(args) => commands::gen_config::run(args),
         Command::Stage(args) => commands::stage::run(args),

@@ -6,14 +6,17 @@
 //! the sequence number and `frame_id` the frame number. The coarse stage reads the sequence's
 //! `calib.txt` itself (the calibration is per sequence, so the file is its side channel).
 //! Every frame of a sequence must have that sequence's image size (see `sequence_size`).
-//! [`CameraSource`] plays a folder of images as a live camera.
+//! [`CameraSource`] plays a folder of images as a live camera; [`ServiceSource`] takes the
+//! frames other processes publish into the `flowssc/camera` service.
 
 mod camera;
 mod png_frame;
 mod sequence_size;
+mod service;
 
 pub use camera::CameraSource;
 pub use png_frame::PngFrame;
+pub use service::{RefusedFrame, ServiceSource};
 
 use std::cell::RefCell;
 use std::path::{Path, PathBuf};

@@ -115,10 +115,43 @@ pub trait StageCompute {
     }
 }
 
+/// The wake-up listener of a source fed by another process ([`FrameSource::connect`]).
+pub type SourceListener =
+    flowssc_wire::iceoryx2::port::listener::Listener<flowssc_wire::iceoryx2::prelude::ipc::Service>;
+
 /// A frame source for the ingest stage: fills the loaned image in place.
+///
+/// File sources (KITTI roots, camera folders) can fill any frame at any time. A source fed by
+/// another process (`source.kind = "service"`) opens its input in [`FrameSource::connect`],
+/// wakes the ingest loop through the listener it returns and says with
+/// [`FrameSource::ready`] whether a frame has arrived.
 pub trait FrameSource {
     /// Frames available (`None` = endless).
     fn frame_count(&self) -> Option<u64>;
+
+    /// Opens what the source reads from on the ingest's own node, once, before the first
+    /// frame; returns the listener whose events say a frame may have arrived (the ingest loop
+    /// waits on it). File sources have nothing to open.
+    fn connect(
+        &mut self,
+        node: &flowssc_wire::IpcNode,
+        transport: &flowssc_wire::TransportConfig,
+    ) -> Result<Option<SourceListener>, flowssc_wire::WireError> {
+        let _ = (node, transport);
+        Ok(None)
+    }
+
+    /// Whether the next frame can be filled now (file sources: always).
+    fn ready(&mut self) -> Result<bool, flowssc_wire::WireError> {
+        Ok(true)
+    }
+
+    /// Frames the source lost before they became pipeline frames (e.g. an external
+    /// producer's frames overwritten in the input service's buffer), since the last call:
+    /// counted by ingest as [`DropReason::Overload`] without a sequence number.
+    fn take_lost(&mut self) -> u64 {
+        0
+    }
 
     /// Image elements of frame `index` (at most the image hop's `max-len`).
     fn image_len(&self, index: u64) -> usize;

@@ -42,6 +42,12 @@ pub enum SourceKind {
     /// A live camera: the images of a folder (`ROOT/*.png`, in name order), once or looping
     /// (`source.loop`), with the calibration of `source.camera` (a camera TOML).
     Camera,
+    /// External producers: any process publishes camera frames (u8 RGB of the camera's size)
+    /// into the pipeline's `flowssc/camera` service (`flowssc produce`, the
+    /// `flowssc-producer` crate, `python/flowssc_producer.py`); ingest checks each one and
+    /// sends it on. Live mode, calibration and size from `source.camera`, paced by the
+    /// producer (`rate-hz = 0`).
+    Service,
 }
 
 /// The `[source]` section.
@@ -425,7 +431,10 @@ impl PipelineConfig {
                         ),
                     ));
                 }
-                if !(self.source.rate_hz > 0.0 && self.source.rate_hz.is_finite()) {
+                // External producers pace themselves (checked below).
+                if self.source.kind != SourceKind::Service
+                    && !(self.source.rate_hz > 0.0 && self.source.rate_hz.is_finite())
+                {
                     return Err(invalid(
                         "source.rate-hz",
                         format!("live mode needs a rate > 0, found {}", self.source.rate_hz),
@@ -461,11 +470,35 @@ impl PipelineConfig {
                 "pictures need an output root (model.out), found none".into(),
             ));
         }
-        if self.source.kind == SourceKind::Camera && self.source.camera.is_none() {
+        let kind = self.source.kind;
+        if matches!(kind, SourceKind::Camera | SourceKind::Service) && self.source.camera.is_none()
+        {
+            let name = if kind == SourceKind::Camera {
+                "camera"
+            } else {
+                "service"
+            };
             return Err(invalid(
                 "source.camera",
-                "source.kind = \"camera\" needs a camera calibration TOML, found none".into(),
+                format!("source.kind = \"{name}\" needs a camera calibration TOML, found none"),
             ));
+        }
+        if kind == SourceKind::Service {
+            if self.mode != Mode::Live {
+                return Err(invalid(
+                    "mode",
+                    "source.kind = \"service\": expected \"live\" (frames of external producers are not replayable), found \"dataset\"".into(),
+                ));
+            }
+            if self.source.rate_hz != 0.0 {
+                return Err(invalid(
+                    "source.rate-hz",
+                    format!(
+                        "source.kind = \"service\": expected 0 (the producers set the rate), found {}",
+                        self.source.rate_hz
+                    ),
+                ));
+            }
         }
         if !cfg!(feature = "test-kit") {
             if self.compute == ComputeKind::TestTransform {
@@ -579,5 +612,28 @@ mod tests {
         assert!(err.contains("source.rate-hz"), "{err}");
         c.source.rate_hz = 10.0;
         c.validate(Path::new("p.toml")).unwrap();
+    }
+
+    #[test]
+    fn external_producers_need_live_mode_a_camera_and_no_rate_of_their_own() {
+        let mut c = PipelineConfig {
+            mode: Mode::Live,
+            ..PipelineConfig::default()
+        };
+        c.source.kind = SourceKind::Service;
+        let err = c.validate(Path::new("p.toml")).unwrap_err().to_string();
+        assert!(err.contains("source.camera"), "{err}");
+        c.source.camera = Some(PathBuf::from("cam.toml"));
+        c.validate(Path::new("p.toml")).unwrap();
+        c.source.rate_hz = 10.0;
+        let err = c.validate(Path::new("p.toml")).unwrap_err().to_string();
+        assert!(
+            err.contains("source.rate-hz") && err.contains("producers"),
+            "{err}"
+        );
+        c.source.rate_hz = 0.0;
+        c.mode = Mode::Dataset;
+        let err = c.validate(Path::new("p.toml")).unwrap_err().to_string();
+        assert!(err.contains("mode") && err.contains("live"), "{err}");
     }
 }

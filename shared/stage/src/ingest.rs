@@ -107,10 +107,18 @@ impl<S: FrameSource> Ingest<'_, S> {
         }
     }
 
-    /// Sends up to `budget` frames the credits allow.
+    /// Sends up to `budget` frames the credits allow and the source has ready.
     fn pump(&mut self, budget: usize) -> Result<(), StageError> {
         for _ in 0..budget {
             if !self.may_send() {
+                break;
+            }
+            let ready = self.source.ready();
+            let lost = self.source.take_lost();
+            if lost > 0 {
+                self.health.count_dropped(DropReason::Overload, lost);
+            }
+            if !ready? {
                 break;
             }
             self.send_next()?;
@@ -165,6 +173,8 @@ impl<S: FrameSource> Ingest<'_, S> {
         if seq < self.sent_high {
             header.flags |= flags::REPLAYED;
         }
+        // A source that learns its end from its frames (an external producer's LAST).
+        self.frames = self.frames.or(self.source.frame_count());
         if self.frames.is_some_and(|n| index + 1 == n) {
             header.flags |= flags::LAST;
         }
@@ -235,6 +245,8 @@ pub fn run_ingest<S: FrameSource>(
         .create()
         .map_err(|e| waitset_error(stage, e))?;
     let health = HealthReporter::new(open_health(&node, transport)?.sender()?, stage);
+    let mut source = source;
+    let source_listener = source.connect(&node, transport)?;
     let frames = source.frame_count().or(match config.source.frames {
         0 => None,
         n => Some(n),
@@ -273,6 +285,11 @@ pub fn run_ingest<S: FrameSource>(
         .map_err(|e| waitset_error(stage, e))?;
     let control_guard = waitset
         .attach_notification(&control_listener)
+        .map_err(|e| waitset_error(stage, e))?;
+    let source_guard = source_listener
+        .as_ref()
+        .map(|l| waitset.attach_notification(l))
+        .transpose()
         .map_err(|e| waitset_error(stage, e))?;
     let tick_guard = waitset
         .attach_interval(config.flow.heartbeat_interval)
@@ -317,6 +334,14 @@ pub fn run_ingest<S: FrameSource>(
                 ingest.health.send(StageState::Ready)?;
             } else if pace_guard.as_ref().is_some_and(|g| id.has_event_from(g)) {
                 ingest.pump(1)?;
+            } else if let Some(listener) = source_listener
+                .as_ref()
+                .filter(|_| source_guard.as_ref().is_some_and(|g| id.has_event_from(g)))
+            {
+                // A frame arrived (or its producer died): the pump below takes what is there.
+                listener
+                    .try_wait(|_| {})
+                    .map_err(|e| waitset_error(stage, e))?;
             }
             ingest.pump(budget)
         })();

@@ -32,7 +32,8 @@ pub use account::{MAX_GAP_TOMBSTONES, UNKNOWN_FRAME_ID, bounded_gap};
 pub use admit::{Admission, HeaderFault};
 pub use claim::{ClaimError, OutputClaim, RUN_DIR_ENV, claim_path, run_dir_from_env};
 pub use compute::{
-    Cause, ComputeError, FieldError, FrameSource, SetupError, StageCompute, StandbySink,
+    Cause, ComputeError, FieldError, FrameSource, SetupError, SourceListener, StageCompute,
+    StandbySink,
 };
 pub use config::{
     ComputeKind, ConfigError, FlowConfig, Mode, ModelSection, PipelineConfig, SourceConfig,

@@ -348,6 +348,22 @@ impl<S: FrameSource> FrameSource for FaultySource<S> {
         self.inner.frame_count()
     }
 
+    fn connect(
+        &mut self,
+        node: &flowssc_wire::IpcNode,
+        transport: &flowssc_wire::TransportConfig,
+    ) -> Result<Option<flowssc_stage::SourceListener>, flowssc_wire::WireError> {
+        self.inner.connect(node, transport)
+    }
+
+    fn ready(&mut self) -> Result<bool, flowssc_wire::WireError> {
+        self.inner.ready()
+    }
+
+    fn take_lost(&mut self) -> u64 {
+        self.inner.take_lost()
+    }
+
     fn image_len(&self, index: u64) -> usize {
         self.faults.maybe_hold(index, HoldPoint::Received);
         self.inner.image_len(index)

@@ -22,6 +22,10 @@ pub trait Hop: 'static {
 
 /// Camera images (u8 RGB interleaved, `[height, width, 3]`): ingest -> coarse.
 pub struct ImageHop;
+/// Camera frames from external producers (u8 RGB interleaved, `[height, width, 3]`, the
+/// camera's size): any process -> ingest (`source.kind = "service"`). Same payload, header and
+/// QoS as [`ImageHop`]; ingest checks every frame before it becomes a pipeline frame.
+pub struct CameraHop;
 /// Coarse label grids (u8): coarse -> refine.
 pub struct CoarseHop;
 /// Refined latents (f32): refine -> decode.
@@ -32,6 +36,15 @@ pub struct LabelsHop;
 impl Hop for ImageHop {
     type Elem = u8;
     const NAME: &'static str = "image";
+    const DTYPE: DType = DType::U8;
+    fn qos(transport: &TransportConfig) -> &HopQos {
+        &transport.image
+    }
+}
+
+impl Hop for CameraHop {
+    type Elem = u8;
+    const NAME: &'static str = "camera";
     const DTYPE: DType = DType::U8;
     fn qos(transport: &TransportConfig) -> &HopQos {
         &transport.image

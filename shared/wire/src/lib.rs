@@ -4,7 +4,8 @@
 //!   dropped frame travels on as a header-only tombstone ([`flags::DROPPED`], [`DropReason`]).
 //! * [`Hop`]s: `flowssc/image` (u8 RGB), `flowssc/coarse` (u8), `flowssc/latent` (f32) and
 //!   `flowssc/labels` (u8, the output), each opened by [`open_tensor_service`] with the QoS of
-//!   the `[transport]` config section, so every process asks for the same QoS.
+//!   the `[transport]` config section, so every process asks for the same QoS;
+//!   `flowssc/camera` (u8 RGB, [`CameraHop`]) is the input of external producers.
 //! * Control plane: `flowssc/health` ([`Heartbeat`]), `flowssc/progress` ([`FrameDone`]) and
 //!   `flowssc/control` (events).
 //! * Every sample service has an event service of the same name; publishers notify after
@@ -31,7 +32,9 @@ pub use drop::{DROP_REASONS, DropReason, reason_counts_text};
 pub use error::WireError;
 pub use event_loop::{run_event_loop, termination_requested};
 pub use header::{DType, FrameHeader, HEADER_VERSION, MAX_RANK, MAX_SEQUENCE, MODEL_ID_LEN, flags};
-pub use hop::{CoarseHop, Hop, ImageHop, LabelsHop, LatentHop, footprints, service_name};
+pub use hop::{
+    CameraHop, CoarseHop, Hop, ImageHop, LabelsHop, LatentHop, footprints, service_name,
+};
 pub use message::{
     CONTROL, HEALTH, MessagePoller, MessageReceiver, MessageSender, MessageService, PROGRESS,
     attach_health, open_control, open_health, open_progress,

@@ -129,6 +129,20 @@ impl<H: Hop> TensorService<H> {
         })
     }
 
+    /// Subscribers connected to the service right now (e.g. whether a pipeline listens).
+    pub fn subscriber_count(&self) -> usize {
+        self.pubsub.dynamic_config().number_of_subscribers()
+    }
+
+    /// Creates a wake-up listener of its own (for a loop that waits on the service while
+    /// another part of the process holds the subscriber).
+    pub fn listener(&self) -> Result<Listener<ipc::Service>, WireError> {
+        self.event
+            .listener_builder()
+            .create()
+            .map_err(|e| WireError::ipc("create the listener", &self.name, e))
+    }
+
     /// Creates a subscriber with the service's full buffer and its wake-up listener.
     pub fn subscriber(&self) -> Result<TensorSubscriber<H>, WireError> {
         let subscriber = self

@@ -9,6 +9,7 @@ pub mod infer_frame;
 pub mod infer_timings;
 pub mod init_weights;
 pub mod model_info;
+pub mod produce;
 pub mod render;
 pub mod run;
 pub mod soak;

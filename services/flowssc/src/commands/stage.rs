@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use flowssc_coarse::ModelCoarse;
 use flowssc_decode::ModelDecode;
-use flowssc_ingest::{CameraSource, KittiSource};
+use flowssc_ingest::{CameraSource, KittiSource, ServiceSource};
 use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_refine::ModelRefine;
 use flowssc_stage::{
@@ -67,6 +67,10 @@ pub fn run(args: StageArgs) -> Result<()> {
     }
     apply_stage_resources(config.stages.get(stage))?;
     let result = match config.compute {
+        // External producers' frames, whatever the stages compute.
+        _ if stage == Stage::Ingest && config.source.kind == SourceKind::Service => {
+            service_ingest(&config)
+        }
         ComputeKind::TestTransform => run_test_stage(&config, stage),
         // Its errors name the stage and the user's file; the config path is the run's own.
         ComputeKind::Model => run_model_stage(&config, stage),
@@ -93,7 +97,7 @@ pub fn run(args: StageArgs) -> Result<()> {
 fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
     if config.source.kind == SourceKind::TestPattern {
         bail!(
-            "compute = \"model\" needs source.kind = \"kitti\" or \"camera\" (camera frames with calibration)"
+            "compute = \"model\" needs source.kind = \"kitti\", \"camera\" or \"service\" (camera frames with calibration)"
         );
     }
     let t = &config.transport;
@@ -108,6 +112,18 @@ fn run_model_stage(config: &PipelineConfig, stage: Stage) -> Result<StageExit> {
         Stage::Refine => transform(config, stage, ModelRefine::new(config)?)?,
         Stage::Decode => transform(config, stage, ModelDecode::new(config)?)?,
     })
+}
+
+/// Runs the ingest loop over the frames external producers publish (`source.kind =
+/// "service"`).
+fn service_ingest(config: &PipelineConfig) -> Result<StageExit> {
+    let camera = config
+        .source
+        .camera
+        .as_deref()
+        .context("source.kind = \"service\" needs source.camera")?;
+    let source = ServiceSource::new(camera, config.transport.image.max_len, config.flow.checksum)?;
+    ingest(config, source)
 }
 
 /// Runs a model stage's compute; with the test kit, inside the faults of the run's faults file.

@@ -51,7 +51,10 @@ impl UpsampleHead {
         head_bias: &[f32],
     ) -> Option<Self> {
         let classes = head_bias.len();
-        let supported = matches!((cin, cout), (8, 8) | (16, 16) | (16, 8) | (32, 16));
+        let supported = matches!(
+            (cin, cout),
+            (8, 8) | (16, 16) | (16, 8) | (32, 16) | (64, 16)
+        );
         if !supported
             || !(1..=256).contains(&classes)
             || up_weight.len() != cin * cout * TAPS
@@ -104,6 +107,7 @@ impl UpsampleHead {
                     (16, 16) => dispatch::<16, 16>(isa, self, task),
                     (16, 8) => dispatch::<16, 8>(isa, self, task),
                     (32, 16) => dispatch::<32, 16>(isa, self, task),
+                    (64, 16) => dispatch::<64, 16>(isa, self, task),
                     _ => unreachable!("new() accepts only the instantiated channel pairs"),
                 }
             });
@@ -686,7 +690,7 @@ mod tests {
 
     #[test]
     fn labels_match_an_f64_reference_at_odd_shapes() {
-        for (cin, cout) in [(8, 8), (16, 16), (16, 8), (32, 16)] {
+        for (cin, cout) in [(8, 8), (16, 16), (16, 8), (32, 16), (64, 16)] {
             for classes in [1, 3, 4, 5, 20] {
                 for dims in [[1, 1, 1], [2, 3, 5], [3, 4, 4], [1, 17, 1], [2, 5, 7]] {
                     let up_w = values(cin * cout * TAPS, 1);
