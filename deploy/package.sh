@@ -30,6 +30,13 @@ sed -e 's|^root = "data/demo"|root = "/usr/share/flowssc/demo"|' \
     "$root/config/pipeline.toml" > "$stage/etc/flowssc/pipeline.toml"
 grep -q '^root = "/usr/share/flowssc/demo"' "$stage/etc/flowssc/pipeline.toml" \
     || { echo "error: config/pipeline.toml: source.root is not data/demo any more" >&2; exit 1; }
+# The producer-fed layout (source.kind = "service"), its camera beside it.
+install -Dm644 "$root/config/camera-demo.toml" "$share/camera-demo.toml"
+sed -e 's|^root = "data/demo"|root = "/usr/share/flowssc/demo"|' \
+    -e 's|^camera = "config/camera-demo.toml"|camera = "/usr/share/flowssc/camera-demo.toml"|' \
+    "$root/config/pipeline-service.toml" > "$share/pipeline-service.toml"
+grep -q '^camera = "/usr/share/flowssc/camera-demo.toml"' "$share/pipeline-service.toml" \
+    || { echo "error: config/pipeline-service.toml: source.camera is not config/camera-demo.toml any more" >&2; exit 1; }
 for doc in README.md docs/deployment.md docs/pipeline.md weights/edge/MODEL_CARD.md; do
     install -Dm644 "$root/$doc" "$stage/usr/share/doc/flowssc/$(basename "$doc")"
 done

@@ -116,6 +116,8 @@ fn the_package_unpacks_into_a_root_that_runs_the_demo() {
         "usr/share/flowssc/demo/sequences/08/image_2/000000.png",
         "usr/share/flowssc/demo/sequences/08/calib.txt",
         "usr/share/flowssc/models/edge.toml",
+        "usr/share/flowssc/pipeline-service.toml",
+        "usr/share/flowssc/camera-demo.toml",
         "usr/share/doc/flowssc/deployment.md",
     ] {
         assert!(root.join(file).is_file(), "{file} missing from the package");
@@ -134,6 +136,22 @@ fn the_package_unpacks_into_a_root_that_runs_the_demo() {
         installed.contains("root = \"/usr/share/flowssc/demo\""),
         "{installed}"
     );
+
+    // The producer-fed layout's camera is the packaged one, and it reads from there.
+    let service = std::fs::read_to_string(root.join("usr/share/flowssc/pipeline-service.toml"))
+        .unwrap()
+        .replace(
+            "/usr/share/flowssc",
+            &root.join("usr/share/flowssc").display().to_string(),
+        );
+    let service = flowssc_stage::PipelineConfig::from_toml(&service, Path::new("service"))
+        .expect("the packaged pipeline-service.toml parses");
+    let camera = service.source.camera.clone().expect("with a camera");
+    assert!(
+        camera.starts_with(root.join("usr/share/flowssc")),
+        "{camera:?}"
+    );
+    flowssc_scene::camera::Camera::read_toml(&camera).expect("its camera TOML reads");
 
     // The unpacked root stands in for `/`: the config's paths point into it, the prefix is
     // this test's own.
