@@ -215,8 +215,14 @@ fn a_killed_producer_process_is_replaced_without_a_stage_restart() {
     let log = pipeline.log();
     assert!(status.is_some_and(|s| s.success()), "{status:?}\n{log}");
     assert!(log.contains("0 restarts"), "{log}");
-    // Whatever reached the output is the right grid of its frame id, in order.
-    assert!(consumer.frames.len() >= before);
+    // Every output is the right grid of its frame id, in order, and the run ended only once
+    // the replacement's last frame (numbered from 0 again: 4) was out.
+    assert!(consumer.frames.len() > before);
+    let last = &consumer.frames.last().unwrap().header;
+    assert!(
+        last.frame_id == 4 && !last.is_dropped() && last.has_flag(flowssc_wire::flags::LAST),
+        "{last:?}\n{log}"
+    );
     assert!(
         consumer.frames.iter().all(|f| f.correct),
         "{:?}\n{log}",

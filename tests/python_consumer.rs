@@ -225,14 +225,19 @@ fn the_python_producer_feeds_a_running_pipeline() {
     );
     let log = pipeline.log();
     assert!(status.is_some_and(|s| s.success()), "{status:?}\n{log}");
+    // The run ends once every frame ingest sent is out: six outcomes, the grids right (a stage
+    // that fell behind on a loaded machine skips a frame as `overload`), the last one a grid.
     assert!(log.contains("6 frames in"), "{log}");
-    // Live mode stops when ingest has sent the last frame: what came out is complete and right.
-    assert!(!consumer.frames.is_empty(), "{log}");
+    assert_eq!(consumer.sequences(), (0..frames).collect::<Vec<_>>(), "{log}");
     for f in &consumer.frames {
-        assert!(f.correct && !f.header.is_dropped(), "{f:?}\n{log}");
+        let skipped = f.header.reason() == flowssc_wire::DropReason::Overload;
+        assert!(f.correct && (skipped || !f.header.is_dropped()), "{f:?}\n{log}");
     }
-    let ids: Vec<u64> = consumer.frames.iter().map(|f| f.header.frame_id).collect();
-    assert_eq!(ids, (0..ids.len() as u64).collect::<Vec<_>>(), "{log}");
+    let last = &consumer.frames.last().unwrap().header;
+    assert!(
+        last.frame_id == frames - 1 && !last.is_dropped() && last.has_flag(flags::LAST),
+        "{last:?}"
+    );
     drop(pipeline);
     let _ = std::fs::remove_dir_all(&dir);
 }

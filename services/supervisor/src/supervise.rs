@@ -170,6 +170,9 @@ pub struct Supervisor {
     poisoned: BTreeSet<u64>,
     /// systemd's readiness and watchdog notifications (nothing without `NOTIFY_SOCKET`).
     notify: SystemdNotify,
+    /// Live mode: since when ingest has sent its last frame and the run waits for the frames
+    /// still in flight (see [`Supervisor::drained`]).
+    draining_since: Option<Instant>,
 }
 
 /// What the supervisor receives: the stages' heartbeats and decode's acknowledgements.
@@ -198,6 +201,7 @@ impl Supervisor {
             crashes: BTreeMap::new(),
             poisoned: BTreeSet::new(),
             notify: SystemdNotify::from_env(),
+            draining_since: None,
         }
     }
 
@@ -372,8 +376,16 @@ impl Supervisor {
             match child.try_wait() {
                 Ok(Some(status)) => {
                     if slot.stage == Stage::Ingest && status.success() && slot.finished {
-                        tracing::info!("ingest delivered every frame");
                         slot.child = None;
+                        if self.config.mode == Mode::Live {
+                            // Sent is not out in live mode: the last frames are still in flight.
+                            tracing::info!(
+                                "ingest sent its last frame; waiting for the frames in flight"
+                            );
+                            self.draining_since = Some(now);
+                            continue;
+                        }
+                        tracing::info!("ingest delivered every frame");
                         return Ok(Some(RunOutcome::Finished));
                     }
                     if status.code() == Some(flowssc_stage::STAGE_EXIT_OUTPUT_REFUSED) {
@@ -404,6 +416,9 @@ impl Supervisor {
                 self.fail(index, &format!("stalled: {why}"))?;
             }
         }
+        if self.drained() {
+            return Ok(Some(RunOutcome::Finished));
+        }
         // A stage that failed just now, with no backoff, restarts in this tick, not the next.
         // The dead node is cleaned before the spawn: spawning first (to overlap the two) made
         // the new process contend for the cleanup and reach ready later (soak: 55-59 ms p50
@@ -420,6 +435,35 @@ impl Supervisor {
             self.start(index)?;
         }
         Ok(None)
+    }
+
+    /// Live mode, once ingest has sent its last frame: whether every sequence number it sent is
+    /// out of decode (decode publishes each once, as a grid, a DEGRADED grid or a tombstone;
+    /// the standby counts as decode), or the longest stage deadline has passed since (a frame
+    /// still missing then is counted as in flight at stop).
+    fn drained(&self) -> bool {
+        let Some(since) = self.draining_since else {
+            return false;
+        };
+        let sent = self.ledger.last_sequence(Stage::Ingest);
+        let out = self.ledger.last_sequence(Stage::Decode);
+        if sent.is_none_or(|last| out.is_some_and(|o| o >= last)) {
+            tracing::info!("every frame ingest sent is out");
+            return true;
+        }
+        let bound = Stage::ALL
+            .into_iter()
+            .map(|s| self.config.stages.get(s).deadline)
+            .max()
+            .unwrap_or_default();
+        if since.elapsed() > bound {
+            tracing::warn!(
+                ?bound,
+                "frames still in flight after the longest stage deadline; stopping"
+            );
+            return true;
+        }
+        false
     }
 
     /// Runs the pipeline until the source is exhausted or SIGTERM/SIGINT, then stops every
