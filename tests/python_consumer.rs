@@ -228,10 +228,17 @@ fn the_python_producer_feeds_a_running_pipeline() {
     // The run ends once every frame ingest sent is out: six outcomes, the grids right (a stage
     // that fell behind on a loaded machine skips a frame as `overload`), the last one a grid.
     assert!(log.contains("6 frames in"), "{log}");
-    assert_eq!(consumer.sequences(), (0..frames).collect::<Vec<_>>(), "{log}");
+    assert_eq!(
+        consumer.sequences(),
+        (0..frames).collect::<Vec<_>>(),
+        "{log}"
+    );
     for f in &consumer.frames {
         let skipped = f.header.reason() == flowssc_wire::DropReason::Overload;
-        assert!(f.correct && (skipped || !f.header.is_dropped()), "{f:?}\n{log}");
+        assert!(
+            f.correct && (skipped || !f.header.is_dropped()),
+            "{f:?}\n{log}"
+        );
     }
     let last = &consumer.frames.last().unwrap().header;
     assert!(
