@@ -75,6 +75,9 @@ pub enum RefusedFrame {
     },
 }
 
+/// A received frame's check: fine, or the reason and cause of its refusal.
+type Verdict = Result<(), (DropReason, RefusedFrame)>;
+
 /// Camera frames from external producers, checked and copied into the image hop.
 pub struct ServiceSource {
     camera: PathBuf,
@@ -83,8 +86,9 @@ pub struct ServiceSource {
     admission: Admission,
     service: String,
     subscriber: Option<TensorSubscriber<CameraHop>>,
-    /// The frame `ready` received and `fill` has not taken yet.
-    pending: Option<TensorSample<CameraHop>>,
+    /// The frame `ready` received and `fill` has not taken yet, with its check's verdict
+    /// (checked once, on receipt: the checksum covers the whole image).
+    pending: Option<(TensorSample<CameraHop>, Verdict)>,
     /// The last producer frame id received.
     last_frame: Option<u64>,
     /// Producer frames never received since the last `take_lost`.
@@ -153,7 +157,7 @@ impl ServiceSource {
     }
 
     /// Checks a producer's frame before its payload is used.
-    fn check(&self, sample: &TensorSample<CameraHop>) -> Result<(), (DropReason, RefusedFrame)> {
+    fn check(&self, sample: &TensorSample<CameraHop>) -> Verdict {
         let h = sample.user_header();
         let payload = sample.payload();
         let frame = h.frame_id;
@@ -230,7 +234,8 @@ impl FrameSource for ServiceSource {
             return Ok(false);
         };
         self.note_frame(newest.sample.user_header().frame_id);
-        self.pending = Some(newest.sample);
+        let verdict = self.check(&newest.sample);
+        self.pending = Some((newest.sample, verdict));
         Ok(true)
     }
 
@@ -240,9 +245,7 @@ impl FrameSource for ServiceSource {
 
     fn image_len(&self, _index: u64) -> usize {
         match &self.pending {
-            Some(s) if self.check(s).is_ok() && self.frame_len() <= self.admission.max_len => {
-                self.frame_len()
-            }
+            Some((_, Ok(()))) if self.frame_len() <= self.admission.max_len => self.frame_len(),
             _ => 1,
         }
     }
@@ -253,7 +256,7 @@ impl FrameSource for ServiceSource {
         header: &mut FrameHeader,
         image: &mut [u8],
     ) -> Result<(), ComputeError> {
-        let Some(sample) = self.pending.take() else {
+        let Some((sample, verdict)) = self.pending.take() else {
             return Err(ComputeError::new(
                 index,
                 DropReason::SourceRead,
@@ -272,8 +275,7 @@ impl FrameSource for ServiceSource {
         if h.has_flag(flags::LAST) {
             self.end = Some(index + 1);
         }
-        self.check(&sample)
-            .map_err(|(reason, refused)| ComputeError::new(h.frame_id, reason, refused))?;
+        verdict.map_err(|(reason, refused)| ComputeError::new(h.frame_id, reason, refused))?;
         if image.len() != sample.payload().len() {
             return Err(ComputeError::new(
                 h.frame_id,
