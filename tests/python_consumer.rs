@@ -203,17 +203,7 @@ fn the_python_producer_feeds_a_running_pipeline() {
     let (_, config_path) = write_config(&config);
     let mut consumer = Consumer::new(&config);
     let mut pipeline = Pipeline::start(&config);
-    let producer = Command::new(&python)
-        .arg(Path::new(ROOT).join("python/flowssc_producer.py"))
-        .arg("--config")
-        .arg(&config_path)
-        .arg("--images")
-        .arg(&images)
-        .args(["--rate-hz", "10", "--last"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let producer = spawn_python_producer(&python, &config_path, &images, "10");
     let status = consumer.receive_until_exit(&mut pipeline);
     let out = producer.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -247,4 +237,95 @@ fn the_python_producer_feeds_a_running_pipeline() {
     );
     drop(pipeline);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The Python producer against a dataset-mode pipeline is lossless: ingest is SIGKILLed while
+/// writing frame 4 (its kept copies die with it), the producer sends its frames in flight
+/// again on the supervisor's REPLAY, and every frame comes out once, in order, none dropped.
+#[test]
+fn the_python_producer_is_lossless_in_dataset_mode() {
+    let Some(python) = python_with_bindings() else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("flowssc-pyproducer-ds-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut config = service_config("pypd", &dir);
+    config.mode = flowssc_stage::Mode::Dataset;
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    let frames = 10u64;
+    for id in 0..frames {
+        std::fs::write(images.join(format!("{id:06}.rgb")), pattern(id)).unwrap();
+    }
+    let markers = marker_dir(&config);
+    let marker = markers.join("ingest-4");
+    let mut faults = TestFaults::default();
+    faults
+        .holds
+        .push(hold("ingest", 4, HoldPoint::Loaned, marker.clone()));
+    let (_, config_path) = write_config(&config);
+    let mut consumer = Consumer::new(&config);
+    let mut pipeline = Pipeline::start_with_faults(&config, &faults);
+    let producer = spawn_python_producer(&python, &config_path, &images, "0");
+    let Some(pid) = wait_for_marker(&marker) else {
+        let mut producer = producer;
+        let _ = producer.kill();
+        let out = producer.wait_with_output().unwrap();
+        panic!(
+            "ingest never held frame 4: {}{}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr),
+            pipeline.log()
+        );
+    };
+    consumer.wait_until(|_| true);
+    send_signal(pid, libc::SIGKILL);
+    let status = consumer.receive_until_exit(&mut pipeline);
+    let out = producer.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let log = pipeline.log();
+    assert!(
+        out.status.success() && stdout.contains("\"done\": true, \"sent\": 10"),
+        "{stdout}{}\n{log}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!stdout.contains("\"replays\": 0"), "{stdout}\n{log}");
+    assert!(status.is_some_and(|s| s.success()), "{status:?}\n{log}");
+    assert_eq!(
+        consumer.deduplicated().0,
+        (0..frames).collect::<Vec<_>>(),
+        "{log}"
+    );
+    assert!(
+        consumer
+            .frames
+            .iter()
+            .all(|f| f.correct && !f.header.is_dropped()),
+        "{:?}\n{log}",
+        consumer.frames
+    );
+    drop(pipeline);
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&markers);
+}
+
+/// Starts `python/flowssc_producer.py` on `config`, sending the frames of `images` at `rate`
+/// per second (0: as fast as the pipeline takes them) with the last one flagged LAST.
+fn spawn_python_producer(
+    python: &Path,
+    config: &Path,
+    images: &Path,
+    rate: &str,
+) -> std::process::Child {
+    Command::new(python)
+        .arg(Path::new(ROOT).join("python/flowssc_producer.py"))
+        .arg("--config")
+        .arg(config)
+        .arg("--images")
+        .arg(images)
+        .args(["--rate-hz", rate, "--last"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
 }

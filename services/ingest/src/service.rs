@@ -12,10 +12,19 @@
 //! counted tombstone (`bad-header` or `image-shape`) and the pipeline goes on. The image is
 //! copied once, from the producer's sample into ingest's loan on the image hop.
 //!
-//! Latest frame wins: when frames queue up, the older ones are skipped unread. Frames a
-//! producer numbered but ingest never saw (skipped, or overwritten in the service's buffer)
-//! are counted as `overload` drops of ingest without a sequence number: they never became
-//! pipeline frames.
+//! Live mode: latest frame wins. When frames queue up, the older ones are skipped unread.
+//! Frames a producer numbered but ingest never saw (skipped, or overwritten in the service's
+//! buffer) are counted as `overload` drops of ingest without a sequence number: they never
+//! became pipeline frames.
+//!
+//! Dataset mode ([`ServiceSource::lossless`]): nothing is skipped. The producer numbers its
+//! frames 0, 1, 2, ... and frame id `n` becomes sequence number `n`; it keeps at most
+//! `flow.window` frames unacknowledged (the progress service's acknowledgements, as ingest's own
+//! credits) and sends them again after a stage restart (control event REPLAY) or
+//! `flow.replay-after` without progress. Ingest keeps a copy of each frame until it is
+//! acknowledged, so a restart of a later stage is replayed from here, in order; a restarted
+//! ingest gets them again from the producer. Duplicates and frames already finished are
+//! dropped unread. Two copies per frame (into the kept copy, then into the image hop).
 
 use std::path::{Path, PathBuf};
 
@@ -32,7 +41,7 @@ use flowssc_wire::{
 const MAX_COUNTED_GAP: u64 = 1 << 20;
 
 /// Why a producer's frame was refused.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum RefusedFrame {
     /// The header cannot be trusted (version, dtype, shape bounds, length, checksum).
     #[error("camera service `{service}`, producer frame {frame}: {fault}")]
@@ -95,6 +104,26 @@ pub struct ServiceSource {
     lost: u64,
     /// One past the stream's last frame, once a producer sent `LAST`.
     end: Option<u64>,
+    /// Dataset mode: the frames kept until acknowledged (`None` in live mode).
+    kept: Option<KeptFrames>,
+}
+
+/// Dataset mode's copies of the frames received and not yet acknowledged, by frame id.
+struct KeptFrames {
+    frames: std::collections::BTreeMap<u64, KeptFrame>,
+    /// Every frame id below this is finished (acknowledged).
+    floor: u64,
+    /// Frame ids at or above `floor + span` are not kept (the producer sends them again).
+    span: u64,
+    /// Buffers of acknowledged frames, for reuse.
+    spare: Vec<Vec<u8>>,
+}
+
+/// One kept frame: its header, image (empty if refused) and verdict.
+struct KeptFrame {
+    header: FrameHeader,
+    image: Vec<u8>,
+    verdict: Verdict,
 }
 
 impl ServiceSource {
@@ -132,7 +161,21 @@ impl ServiceSource {
             last_frame: None,
             lost: 0,
             end: None,
+            kept: None,
         })
+    }
+
+    /// Dataset mode: lossless and in order, frame id `n` as sequence number `n`, at most
+    /// `window` frames in flight (`flow.window`; see the module docs).
+    pub fn lossless(mut self, window: usize) -> Self {
+        self.kept = Some(KeptFrames {
+            frames: Default::default(),
+            floor: 0,
+            // The producer reads the same acknowledgements, possibly a little earlier.
+            span: 2 * window.max(1) as u64,
+            spare: Vec::new(),
+        });
+        self
     }
 
     /// Bytes of one camera frame.
@@ -201,6 +244,98 @@ impl ServiceSource {
     }
 }
 
+impl ServiceSource {
+    /// Dataset mode's `ready`: keeps every new frame that arrived; whether frame `index` is
+    /// among the kept ones.
+    fn receive_kept(&mut self, index: u64) -> Result<bool, WireError> {
+        let Some(subscriber) = &self.subscriber else {
+            return Ok(false);
+        };
+        while let Some(sample) = subscriber.receive()? {
+            let id = sample.user_header().frame_id;
+            let Some(kept) = &self.kept else { break };
+            if id < kept.floor || kept.frames.contains_key(&id) {
+                continue; // finished, or a copy already kept (a producer's re-send)
+            }
+            if id >= kept.floor.saturating_add(kept.span) {
+                tracing::debug!(
+                    frame = id,
+                    floor = kept.floor,
+                    "frame far ahead of the acknowledgements: not kept (sent again later)"
+                );
+                continue;
+            }
+            let verdict = self.check(&sample);
+            let Some(kept) = &mut self.kept else { break };
+            let mut image = kept.spare.pop().unwrap_or_default();
+            image.clear();
+            if verdict.is_ok() {
+                image.extend_from_slice(sample.payload());
+            }
+            let header = *sample.user_header();
+            kept.frames.insert(
+                id,
+                KeptFrame {
+                    header,
+                    image,
+                    verdict,
+                },
+            );
+        }
+        Ok(self
+            .kept
+            .as_ref()
+            .is_some_and(|k| k.frames.contains_key(&index)))
+    }
+
+    /// Dataset mode's `fill`: frame `index` from its kept copy (kept until acknowledged, for
+    /// a replay).
+    fn fill_kept(
+        &mut self,
+        index: u64,
+        header: &mut FrameHeader,
+        image: &mut [u8],
+    ) -> Result<(), ComputeError> {
+        let (height, width) = (self.height as usize, self.width as usize);
+        let Some(frame) = self.kept.as_ref().and_then(|k| k.frames.get(&index)) else {
+            return Err(ComputeError::new(
+                index,
+                DropReason::SourceRead,
+                format!(
+                    "camera service `{}`: frame {index} not received",
+                    self.service
+                ),
+            ));
+        };
+        if frame.header.has_flag(flags::LAST) {
+            self.end = Some(index + 1);
+        }
+        deliver(
+            &self.service,
+            [height, width, 3],
+            &frame.header,
+            frame.verdict.clone(),
+            &frame.image,
+            header,
+            image,
+        )
+    }
+}
+
+impl KeptFrames {
+    /// Lets the frames before `floor` go (their buffers kept for reuse).
+    fn release_below(&mut self, floor: u64) {
+        if floor <= self.floor {
+            return;
+        }
+        self.floor = floor;
+        let later = self.frames.split_off(&floor);
+        let done = std::mem::replace(&mut self.frames, later);
+        self.spare.extend(done.into_values().map(|f| f.image));
+        self.spare.truncate(self.span as usize);
+    }
+}
+
 impl FrameSource for ServiceSource {
     fn frame_count(&self) -> Option<u64> {
         self.end
@@ -223,7 +358,10 @@ impl FrameSource for ServiceSource {
         Ok(Some(listener))
     }
 
-    fn ready(&mut self) -> Result<bool, WireError> {
+    fn ready(&mut self, index: u64) -> Result<bool, WireError> {
+        if self.kept.is_some() {
+            return self.receive_kept(index);
+        }
         if self.pending.is_some() {
             return Ok(true);
         }
@@ -243,7 +381,21 @@ impl FrameSource for ServiceSource {
         std::mem::take(&mut self.lost)
     }
 
-    fn image_len(&self, _index: u64) -> usize {
+    fn acknowledged(&mut self, first_unfinished: u64) {
+        if let Some(kept) = &mut self.kept {
+            kept.release_below(first_unfinished);
+        }
+    }
+
+    fn image_len(&self, index: u64) -> usize {
+        if let Some(kept) = &self.kept {
+            return match kept.frames.get(&index) {
+                Some(f) if f.verdict.is_ok() && self.frame_len() <= self.admission.max_len => {
+                    self.frame_len()
+                }
+                _ => 1,
+            };
+        }
         match &self.pending {
             Some((_, Ok(()))) if self.frame_len() <= self.admission.max_len => self.frame_len(),
             _ => 1,
@@ -256,6 +408,9 @@ impl FrameSource for ServiceSource {
         header: &mut FrameHeader,
         image: &mut [u8],
     ) -> Result<(), ComputeError> {
+        if self.kept.is_some() {
+            return self.fill_kept(index, header, image);
+        }
         let Some((sample, verdict)) = self.pending.take() else {
             return Err(ComputeError::new(
                 index,
@@ -264,33 +419,55 @@ impl FrameSource for ServiceSource {
             ));
         };
         let h = *sample.user_header();
-        // Identity first, so a refused frame's tombstone names the producer's frame.
-        header.frame_id = h.frame_id;
-        header.scene = 0;
-        header.capture_ns = if h.capture_ns != 0 {
-            h.capture_ns
-        } else {
-            now_ns()
-        };
         if h.has_flag(flags::LAST) {
             self.end = Some(index + 1);
         }
-        verdict.map_err(|(reason, refused)| ComputeError::new(h.frame_id, reason, refused))?;
-        if image.len() != sample.payload().len() {
-            return Err(ComputeError::new(
-                h.frame_id,
-                DropReason::ImageShape,
-                format!(
-                    "camera service `{}`, producer frame {}: {} values, the image hop's loan holds {} (transport.image.max-len)",
-                    self.service,
-                    h.frame_id,
-                    sample.payload().len(),
-                    image.len()
-                ),
-            ));
-        }
-        image.copy_from_slice(sample.payload());
-        header.set_shape(&[self.height as usize, self.width as usize, 3]);
-        Ok(())
+        let shape = [self.height as usize, self.width as usize, 3];
+        deliver(
+            &self.service,
+            shape,
+            &h,
+            verdict,
+            sample.payload(),
+            header,
+            image,
+        )
     }
+}
+
+/// Writes a received frame into the outgoing `header` and the image hop's loan `image`: its
+/// identity first (so a refused frame's tombstone names the producer's frame), then the
+/// verdict of its check, then the image of `shape`.
+fn deliver(
+    service: &str,
+    shape: [usize; 3],
+    received: &FrameHeader,
+    verdict: Verdict,
+    payload: &[u8],
+    header: &mut FrameHeader,
+    image: &mut [u8],
+) -> Result<(), ComputeError> {
+    let frame = received.frame_id;
+    header.frame_id = frame;
+    header.scene = 0;
+    header.capture_ns = if received.capture_ns != 0 {
+        received.capture_ns
+    } else {
+        now_ns()
+    };
+    verdict.map_err(|(reason, refused)| ComputeError::new(frame, reason, refused))?;
+    if image.len() != payload.len() {
+        return Err(ComputeError::new(
+            frame,
+            DropReason::ImageShape,
+            format!(
+                "camera service `{service}`, producer frame {frame}: {} values, the image hop's loan holds {} (transport.image.max-len)",
+                payload.len(),
+                image.len()
+            ),
+        ));
+    }
+    image.copy_from_slice(payload);
+    header.set_shape(&shape);
+    Ok(())
 }

@@ -20,13 +20,23 @@
 //! ones it never saw; the camera id travels as the header's `scene`. In live mode the newest
 //! frame wins: a producer faster than the pipeline loses its older frames, counted as
 //! `overload` drops of ingest.
+//!
+//! In dataset mode (`mode = "dataset"`) nothing is lost: frames are numbered from 0 (frame id
+//! `n` is the pipeline's sequence number `n`), [`CameraProducer::loan`] waits until fewer than
+//! `flow.window` frames are unfinished, the producer keeps a copy of each until the pipeline
+//! acknowledges it and sends them again after any stage restart; [`CameraProducer::finish`]
+//! waits for the last one. A producer started again picks up where the pipeline is with
+//! [`CameraProducer::resume_point`].
+
+mod lossless;
 
 use std::ops::{Deref, DerefMut};
 use std::path::PathBuf;
+use std::time::Duration;
 
 use flowssc_scene::SceneError;
 use flowssc_scene::camera::Camera;
-use flowssc_stage::{ConfigError, PipelineConfig, SourceKind};
+use flowssc_stage::{ConfigError, Mode, PipelineConfig, SourceKind};
 use flowssc_wire::{
     CameraHop, FrameHeader, IpcNode, TensorPublisher, TensorSampleMut, TensorService, WireError,
     cleanup_dead_nodes, create_node, flags, open_tensor_service,
@@ -68,7 +78,32 @@ pub enum ProducerError {
         /// The camera's height.
         height: u32,
     },
+    /// Dataset mode: the pipeline finished no frame for too long to send the next one.
+    #[error(
+        "frame {frame}: no credit within {waited:?} (the pipeline has finished the frames before {acked} and takes at most flow.window more)"
+    )]
+    NoCredit {
+        /// The frame waiting to be sent.
+        frame: u64,
+        /// The first frame id not finished.
+        acked: u64,
+        /// How long it waited.
+        waited: Duration,
+    },
+    /// Dataset mode: frames sent were not all finished in time.
+    #[error("the pipeline finished the frames before {acked} of {sent} sent within {waited:?}")]
+    Unfinished {
+        /// Frames sent.
+        sent: u64,
+        /// The first frame id not finished.
+        acked: u64,
+        /// How long it waited.
+        waited: Duration,
+    },
 }
+
+/// How long a dataset-mode producer waits for credit by default.
+pub const DEFAULT_CREDIT_TIMEOUT: Duration = Duration::from_secs(120);
 
 /// A publisher of camera frames into a pipeline's `flowssc/camera` service.
 pub struct CameraProducer {
@@ -80,6 +115,9 @@ pub struct CameraProducer {
     camera_id: u32,
     checksum: bool,
     next_frame: u64,
+    /// Dataset mode: credits, copies and replays.
+    lossless: Option<lossless::Lossless>,
+    credit_timeout: Duration,
 }
 
 /// A camera frame being written in place, in shared memory: `height * width * 3` bytes.
@@ -104,7 +142,8 @@ impl CameraProducer {
     /// Opens the camera service of the pipeline `config` describes (its `transport.prefix`
     /// and QoS; the camera size from `source.camera`), as the iceoryx2 node
     /// `producer-<name>`, after cleaning up the nodes of dead processes (a crashed producer's
-    /// publisher slot). The pipeline may start before or after the producer.
+    /// publisher slot). The pipeline may start before or after the producer. In dataset mode
+    /// it also reads the pipeline's acknowledgements and control events.
     pub fn open(config: &PipelineConfig, name: &str) -> Result<Self, ProducerError> {
         if config.source.kind != SourceKind::Service {
             return Err(ProducerError::NotAService {
@@ -121,6 +160,10 @@ impl CameraProducer {
         cleanup_dead_nodes(&node);
         let service = open_tensor_service::<CameraHop>(&node, &config.transport)?;
         let publisher = service.publisher()?;
+        let lossless = match config.mode {
+            Mode::Dataset => Some(lossless::Lossless::open(&node, config)?),
+            Mode::Live => None,
+        };
         Ok(Self {
             publisher,
             service,
@@ -130,7 +173,49 @@ impl CameraProducer {
             camera_id: 0,
             checksum: config.flow.checksum,
             next_frame: 0,
+            lossless,
+            credit_timeout: DEFAULT_CREDIT_TIMEOUT,
         })
+    }
+
+    /// Dataset mode: how long [`CameraProducer::loan`] waits for credit before it fails
+    /// (default [`DEFAULT_CREDIT_TIMEOUT`]).
+    pub fn with_credit_timeout(mut self, timeout: Duration) -> Self {
+        self.credit_timeout = timeout;
+        self
+    }
+
+    /// Whether the pipeline is in dataset mode (lossless: credits and replays).
+    pub fn is_lossless(&self) -> bool {
+        self.lossless.is_some()
+    }
+
+    /// Dataset mode: the first frame id the pipeline has not finished, as its acknowledgements
+    /// say after waiting up to `wait` for them (a restarted producer continues there, see
+    /// [`CameraProducer::starting_at`]; 0 for a pipeline that finished nothing yet). Live
+    /// mode: the next frame id.
+    pub fn resume_point(&mut self, wait: Duration) -> Result<u64, ProducerError> {
+        let Some(lossless) = &mut self.lossless else {
+            return Ok(self.next_frame);
+        };
+        match lossless.wait_for_all(1, &self.publisher, wait) {
+            Ok(()) | Err(ProducerError::Unfinished { .. }) => Ok(lossless.acked()),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Dataset mode: waits until the pipeline finished every frame sent (re-sending after a
+    /// restart), at most `timeout`. Live mode: returns at once.
+    pub fn finish(&mut self, timeout: Duration) -> Result<(), ProducerError> {
+        match &mut self.lossless {
+            Some(lossless) => lossless.wait_for_all(self.next_frame, &self.publisher, timeout),
+            None => Ok(()),
+        }
+    }
+
+    /// Dataset mode: how many times the frames in flight were sent again (after restarts).
+    pub fn replays(&self) -> u64 {
+        self.lossless.as_ref().map_or(0, |l| l.replays())
     }
 
     /// Whether a pipeline's ingest is connected to the camera service (frames sent while
@@ -145,7 +230,8 @@ impl CameraProducer {
         self
     }
 
-    /// Starts the frame numbers at `frame` (e.g. a restarted driver continuing its count).
+    /// Starts the frame numbers at `frame` (e.g. a restarted driver continuing its count; in
+    /// dataset mode, its [`CameraProducer::resume_point`]).
     pub fn starting_at(mut self, frame: u64) -> Self {
         self.next_frame = frame;
         self
@@ -162,8 +248,11 @@ impl CameraProducer {
     }
 
     /// Loans a frame of the camera's size in shared memory (its bytes are undefined until
-    /// written).
-    pub fn loan(&self) -> Result<CameraFrame, ProducerError> {
+    /// written). Dataset mode: first waits until the pipeline has credit for it.
+    pub fn loan(&mut self) -> Result<CameraFrame, ProducerError> {
+        if let Some(lossless) = &mut self.lossless {
+            lossless.wait_for_credit(self.next_frame, &self.publisher, self.credit_timeout)?;
+        }
         let sample = self.publisher.loan(self.frame_len())?;
         Ok(CameraFrame { sample })
     }
@@ -214,6 +303,9 @@ impl CameraProducer {
             header.seal_checksum(frame.sample.payload());
         }
         *frame.sample.user_header_mut() = header;
+        if let Some(lossless) = &mut self.lossless {
+            lossless.sent(header, frame.sample.payload());
+        }
         self.publisher.send(frame.sample)?;
         self.next_frame += 1;
         Ok(id)

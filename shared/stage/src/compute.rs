@@ -141,9 +141,18 @@ pub trait FrameSource {
         Ok(None)
     }
 
-    /// Whether the next frame can be filled now (file sources: always).
-    fn ready(&mut self) -> Result<bool, flowssc_wire::WireError> {
+    /// Whether frame `index` can be filled now (file sources: always). A live source fills
+    /// whatever frame arrived last, whatever the index.
+    fn ready(&mut self, index: u64) -> Result<bool, flowssc_wire::WireError> {
+        let _ = index;
         Ok(true)
+    }
+
+    /// Every frame before `first_unfinished` is out of the pipeline (dataset mode's
+    /// acknowledgements): a source that keeps frames for re-sending may let those go. The
+    /// default keeps nothing.
+    fn acknowledged(&mut self, first_unfinished: u64) {
+        let _ = first_unfinished;
     }
 
     /// Frames the source lost before they became pipeline frames (e.g. an external

@@ -45,8 +45,9 @@ pub enum SourceKind {
     /// External producers: any process publishes camera frames (u8 RGB of the camera's size)
     /// into the pipeline's `flowssc/camera` service (`flowssc produce`, the
     /// `flowssc-producer` crate, `python/flowssc_producer.py`); ingest checks each one and
-    /// sends it on. Live mode, calibration and size from `source.camera`, paced by the
-    /// producer (`rate-hz = 0`).
+    /// sends it on. Calibration and size from `source.camera`, paced by the producer
+    /// (`rate-hz = 0`). Live mode: the newest frame wins; dataset mode: lossless, the
+    /// producers number frames from 0 and send again what a restart lost.
     Service,
 }
 
@@ -483,22 +484,14 @@ impl PipelineConfig {
                 format!("source.kind = \"{name}\" needs a camera calibration TOML, found none"),
             ));
         }
-        if kind == SourceKind::Service {
-            if self.mode != Mode::Live {
-                return Err(invalid(
-                    "mode",
-                    "source.kind = \"service\": expected \"live\" (frames of external producers are not replayable), found \"dataset\"".into(),
-                ));
-            }
-            if self.source.rate_hz != 0.0 {
-                return Err(invalid(
-                    "source.rate-hz",
-                    format!(
-                        "source.kind = \"service\": expected 0 (the producers set the rate), found {}",
-                        self.source.rate_hz
-                    ),
-                ));
-            }
+        if kind == SourceKind::Service && self.source.rate_hz != 0.0 {
+            return Err(invalid(
+                "source.rate-hz",
+                format!(
+                    "source.kind = \"service\": expected 0 (the producers set the rate), found {}",
+                    self.source.rate_hz
+                ),
+            ));
         }
         if !cfg!(feature = "test-kit") {
             if self.compute == ComputeKind::TestTransform {
@@ -615,7 +608,7 @@ mod tests {
     }
 
     #[test]
-    fn external_producers_need_live_mode_a_camera_and_no_rate_of_their_own() {
+    fn external_producers_need_a_camera_and_no_rate_of_their_own() {
         let mut c = PipelineConfig {
             mode: Mode::Live,
             ..PipelineConfig::default()
@@ -632,8 +625,8 @@ mod tests {
             "{err}"
         );
         c.source.rate_hz = 0.0;
+        // Dataset mode: the producers replay what a restart lost (lossless).
         c.mode = Mode::Dataset;
-        let err = c.validate(Path::new("p.toml")).unwrap_err().to_string();
-        assert!(err.contains("mode") && err.contains("live"), "{err}");
+        c.validate(Path::new("p.toml")).unwrap();
     }
 }

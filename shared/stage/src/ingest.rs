@@ -70,8 +70,17 @@ impl<S: FrameSource> Ingest<'_, S> {
             self.acked = acked;
             self.next = self.next.max(acked);
             self.last_progress = Instant::now();
+            self.source.acknowledged(acked);
         }
         Ok(())
+    }
+
+    /// The source's frame index of sequence number `seq` (a finite source plays in a loop).
+    fn index_of(&self, seq: u64) -> u64 {
+        match self.frames {
+            Some(n) if n > 0 => seq % n,
+            _ => seq,
+        }
     }
 
     fn replay(&mut self, why: &str) {
@@ -113,7 +122,7 @@ impl<S: FrameSource> Ingest<'_, S> {
             if !self.may_send() {
                 break;
             }
-            let ready = self.source.ready();
+            let ready = self.source.ready(self.index_of(self.next));
             let lost = self.source.take_lost();
             if lost > 0 {
                 self.health.count_dropped(DropReason::Overload, lost);
@@ -128,10 +137,7 @@ impl<S: FrameSource> Ingest<'_, S> {
 
     fn send_next(&mut self) -> Result<(), StageError> {
         let seq = self.next;
-        let index = match self.frames {
-            Some(n) if n > 0 => seq % n,
-            _ => seq,
-        };
+        let index = self.index_of(seq);
         self.health.begin_frame()?;
         let start = now_ns();
         // Live mode: no restart range in front of this frame (see `GapCounter`).
@@ -273,6 +279,7 @@ pub fn run_ingest<S: FrameSource>(
         ingest.acked = seq;
         ingest.next = ingest.next.max(seq);
     }
+    ingest.source.acknowledged(ingest.acked);
     ingest.sent_high = ingest.next;
     // A restarted ingest honours the frames quarantined before it started.
     ingest.read_quarantine();

@@ -488,9 +488,13 @@ pub fn run_transform<C: StageCompute>(
                 orphaned = true;
                 return CallbackProgression::Stop;
             }
-            transform
-                .health
-                .send(StageState::Ready)
+            // A late acknowledgement reader gets the last one within a heartbeat.
+            let history = match &transform.progress {
+                Some(progress) => progress.update_connections(),
+                None => Ok(()),
+            };
+            history
+                .and_then(|()| transform.health.send(StageState::Ready))
                 .map_err(StageError::from)
         } else {
             Ok(())

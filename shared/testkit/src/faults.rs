@@ -356,8 +356,12 @@ impl<S: FrameSource> FrameSource for FaultySource<S> {
         self.inner.connect(node, transport)
     }
 
-    fn ready(&mut self) -> Result<bool, flowssc_wire::WireError> {
-        self.inner.ready()
+    fn ready(&mut self, index: u64) -> Result<bool, flowssc_wire::WireError> {
+        self.inner.ready(index)
+    }
+
+    fn acknowledged(&mut self, first_unfinished: u64) {
+        self.inner.acknowledged(first_unfinished);
     }
 
     fn take_lost(&mut self) -> u64 {

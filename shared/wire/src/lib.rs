@@ -37,7 +37,7 @@ pub use hop::{
 };
 pub use message::{
     CONTROL, HEALTH, MessagePoller, MessageReceiver, MessageSender, MessageService, PROGRESS,
-    attach_health, open_control, open_health, open_progress,
+    ReplayListener, attach_health, open_control, open_health, open_progress,
 };
 pub use node::{
     IpcNode, NodeInfo, cleanup_dead_nodes, create_node, iceoryx_config, list_nodes,

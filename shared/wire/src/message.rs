@@ -147,6 +147,32 @@ pub fn open_control(
         .map_err(|e| WireError::ipc("open the event service", &name, e))
 }
 
+/// A listener on the control event service that reports REPLAY requests (the supervisor's
+/// "a stage was restarted": a dataset-mode producer sends its frames in flight again).
+pub struct ReplayListener {
+    listener: Listener<ipc::Service>,
+}
+
+impl ReplayListener {
+    /// Listens on the control service of `transport`'s pipeline.
+    pub fn open(node: &IpcNode, transport: &TransportConfig) -> Result<Self, WireError> {
+        let listener = open_control(node, transport)?
+            .listener_builder()
+            .create()
+            .map_err(|e| WireError::ipc("create the listener", &service_name(CONTROL), e))?;
+        Ok(Self { listener })
+    }
+
+    /// Whether a REPLAY was requested since the last call (never blocks).
+    pub fn take_replay(&self) -> Result<bool, WireError> {
+        let mut replay = false;
+        self.listener
+            .try_wait(|ev| replay |= ev.id.as_value() == crate::control_event::REPLAY)
+            .map_err(|e| WireError::ipc("read events", &service_name(CONTROL), e))?;
+        Ok(replay)
+    }
+}
+
 impl<T: Debug + ZeroCopySend + Copy + 'static> MessageService<T> {
     /// Creates a sender (publisher + notifier).
     pub fn sender(&self) -> Result<MessageSender<T>, WireError> {
@@ -209,6 +235,16 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> MessageSender<T> {
             .map_err(|e| WireError::ipc("send a message", &self.name, e))?;
         notify(&self.notifier, &self.name)
     }
+
+    /// Connects receivers created since the last send and hands them the service's history
+    /// (iceoryx2 0.10 does it only in a send or here): a late receiver, e.g. a restarted
+    /// producer asking where the pipeline stands, need not wait for the next message.
+    pub fn update_connections(&self) -> Result<(), WireError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher
+            .update_connections()
+            .map_err(|e| WireError::ipc("update connections", &self.name, e))
+    }
 }
 
 /// Receives messages of `T`.
@@ -221,6 +257,15 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> MessageReceiver<T> {
     /// The wake-up listener (attach it to a `WaitSet`).
     pub fn listener(&self) -> &Listener<ipc::Service> {
         &self.listener
+    }
+
+    /// Blocks until a message may have arrived or `timeout` passed (read them with
+    /// [`MessageReceiver::drain`]).
+    pub fn wait(&self, timeout: core::time::Duration) -> Result<(), WireError> {
+        self.listener
+            .timed_wait(|_| {}, timeout)
+            .map(|_| ())
+            .map_err(|e| WireError::ipc("wait", &self.messages.name, e))
     }
 
     /// Consumes pending wake-up events, then returns every queued message, oldest first.

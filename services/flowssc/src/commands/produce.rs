@@ -2,6 +2,11 @@
 //! (`source.kind = "service"`), as a camera driver would: each image is decoded straight into
 //! the loaned shared-memory frame and sent with its capture time, at a steady rate. A
 //! ready-made producer and the reference use of the `flowssc-producer` crate.
+//!
+//! Against a dataset-mode pipeline it is lossless: it starts at the first frame the pipeline has
+//! not finished (a `produce` started again continues), waits for credit, sends frames again
+//! after a stage restart, refuses an image of the wrong size, and exits only once the pipeline
+//! finished every frame it sent.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -22,7 +27,7 @@ pub struct ProduceArgs {
     /// Folder of PNG images of the camera's size (`*.png`, played in name order).
     #[arg(long)]
     pub images: PathBuf,
-    /// Frames per second.
+    /// Frames per second (0: as fast as the pipeline takes them).
     #[arg(long, default_value_t = 10.0)]
     pub rate_hz: f64,
     /// Frames to send (0: every image once, or endless with `--loop`).
@@ -44,9 +49,9 @@ pub struct ProduceArgs {
 
 /// Runs `flowssc produce`.
 pub fn run(args: ProduceArgs) -> Result<()> {
-    if !(args.rate_hz > 0.0 && args.rate_hz.is_finite()) {
+    if !(args.rate_hz >= 0.0 && args.rate_hz.is_finite()) {
         bail!(
-            "--rate-hz: expected a finite rate > 0, found {}",
+            "--rate-hz: expected a finite rate >= 0, found {}",
             args.rate_hz
         );
     }
@@ -74,12 +79,20 @@ pub fn run(args: ProduceArgs) -> Result<()> {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+    // Dataset mode: continue where the pipeline is (its last acknowledgement, within a few
+    // heartbeats; 0 when it finished nothing yet).
+    let first = camera.resume_point(4 * config.flow.heartbeat_interval)?;
+    let lossless = camera.is_lossless();
+    if lossless && first > 0 {
+        println!("the pipeline finished frames 0..{first}: continuing at frame {first}");
+    }
+    let mut camera = camera.starting_at(first);
     let (width, height) = camera.size();
-    let period = Duration::from_secs_f64(1.0 / args.rate_hz);
+    let period = (args.rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / args.rate_hz));
     let mut staging = Vec::new();
     let (mut sent, mut skipped) = (0u64, 0u64);
     let mut due = Instant::now();
-    for n in 0..total {
+    for n in first.min(total)..total {
         if termination_requested() {
             break;
         }
@@ -89,14 +102,24 @@ pub fn run(args: ProduceArgs) -> Result<()> {
         ));
         let png = PngFrame::open(&path)?;
         if (png.width(), png.height()) != (width, height) {
+            if lossless {
+                bail!(
+                    "`{}`: {}x{}, expected the camera's {width}x{height} (source.camera; dataset mode sends every frame)",
+                    path.display(),
+                    png.width(),
+                    png.height()
+                );
+            }
             tracing::warn!(path = %path.display(), "skipped: {}x{}, the camera is {width}x{height}", png.width(), png.height());
             skipped += 1;
             continue;
         }
-        if let Some(wait) = due.checked_duration_since(Instant::now()) {
-            std::thread::sleep(wait);
+        if let Some(period) = period {
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+            due += period;
         }
-        due += period;
         let mut frame = camera.loan()?;
         png.decode_into(&mut frame, &mut staging)?;
         let capture = now_ns();
@@ -106,6 +129,14 @@ pub fn run(args: ProduceArgs) -> Result<()> {
             camera.send(frame, capture)?;
         }
         sent += 1;
+    }
+    if lossless {
+        camera.finish(args.wait.max(flowssc_producer::DEFAULT_CREDIT_TIMEOUT))?;
+        println!(
+            "produced {sent} frames, every one finished by the pipeline ({} replays after restarts)",
+            camera.replays()
+        );
+        return Ok(());
     }
     println!("produced {sent} frames ({skipped} images of another size skipped)");
     Ok(())

@@ -12,7 +12,7 @@ use flowssc_ingest::{CameraSource, KittiSource, ServiceSource};
 use flowssc_model::{ModelConfig, WeightFile};
 use flowssc_refine::ModelRefine;
 use flowssc_stage::{
-    ComputeKind, FrameSource, PipelineConfig, RunDir, STAGE_EXIT_OUTPUT_REFUSED, SourceKind,
+    ComputeKind, FrameSource, Mode, PipelineConfig, RunDir, STAGE_EXIT_OUTPUT_REFUSED, SourceKind,
     StageCompute, StageError, StageExit, apply_stage_resources, exit_with_parent, run_ingest,
     run_transform, supervisor_pid,
 };
@@ -123,7 +123,10 @@ fn service_ingest(config: &PipelineConfig) -> Result<StageExit> {
         .as_deref()
         .context("source.kind = \"service\" needs source.camera")?;
     let source = ServiceSource::new(camera, config.transport.image.max_len, config.flow.checksum)?;
-    ingest(config, source)
+    match config.mode {
+        Mode::Dataset => ingest(config, source.lossless(config.flow.window)),
+        Mode::Live => ingest(config, source),
+    }
 }
 
 /// Runs a model stage's compute; with the test kit, inside the faults of the run's faults file.
