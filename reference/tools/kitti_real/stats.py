@@ -30,7 +30,24 @@ def describe(name, g, fov, valid=None):
     top=[(NAMES[c], 100*cnt[c]/max(occ.sum(),1)) for c in np.argsort(-cnt) if cnt[c]>0][:6]
     ks=np.nonzero(occ)[2]
     print(f"  {name:9s} occupied {100*occ.sum()/n:5.1f}% of in-FOV voxels; mean height {(-2+0.2*ks.mean()+0.1) if len(ks) else float('nan'):.2f} m; max z {(-2+0.2*ks.max()+0.1) if len(ks) else float('nan'):.1f} m; top classes: "+", ".join(f"{a} {b:.1f}%" for a,b in top))
+    surface(g, fov)
     return cnt
+def surface(g, fov):
+    """The columns in view: class shares of their top occupied voxel, the ego lane's top class
+    (|y| < 2 m, x 4-30 m) and the share of columns with >= 1 m (5 voxels) occupied in view."""
+    occ=(g>0)&fov
+    cols=fov.any(2)
+    has=occ.any(2)&cols
+    top_k=31-np.argmax(occ[:,:,::-1],axis=2)
+    top=np.take_along_axis(g,top_k[:,:,None],2)[:,:,0]
+    def shares(mask):
+        c=np.bincount(top[mask].ravel(),minlength=20); t=max(c.sum(),1)
+        return ", ".join(f"{NAMES[k]} {100*c[k]/t:.0f}%" for k in np.argsort(-c)[:3] if c[k]>0)
+    i=np.arange(256)[:,None]; j=np.arange(256)[None,:]
+    x=0.2*i+0.1; y=-25.6+0.2*j+0.1
+    lane=has&(np.abs(y)<2)&(x>=4)&(x<=30)
+    tall=(occ.sum(2)>=5)&cols
+    print(f"            top surface: {shares(has)}; ego lane: {shares(lane)}; columns >= 1 m tall {100*tall.sum()/max(cols.sum(),1):.1f}%")
 if __name__=="__main__":
     from PIL import Image
     root, out = sys.argv[1], sys.argv[2]

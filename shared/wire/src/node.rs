@@ -43,6 +43,7 @@ pub fn create_node(transport: &TransportConfig, name: &str) -> Result<IpcNode, W
         value: name.to_owned(),
         reason: "expected a short node name",
     })?;
+    precreate_node_counter(&transport.prefix, std::path::Path::new(SHM_DIR))?;
     let node = NodeBuilder::new()
         .name(&node_name)
         .config(&config)
@@ -50,6 +51,55 @@ pub fn create_node(transport: &TransportConfig, name: &str) -> Result<IpcNode, W
         .map_err(|e| WireError::ipc("create the node", name, e))?;
     close_namespace(&transport.prefix, std::path::Path::new(SHM_DIR))?;
     Ok(node)
+}
+
+/// What follows the prefix in the name of iceoryx2 0.10's node-counter file: the SHA-1 of its
+/// segment's type name, `_node`, the package version and the config's `global_mgmt_suffix`
+/// (a test checks it against the file iceoryx2 itself creates).
+const NODE_COUNTER_TAIL: &str = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt";
+
+/// The initialised content of a node-counter segment as iceoryx2 0.10 lays it out
+/// (`Data<State>`: the package version as `major << 32 | minor << 16 | patch`, then the
+/// `AtomicU32` node counter at 0, padded to 16 bytes).
+fn node_counter_bytes() -> [u8; 16] {
+    let version: u64 = 10 << 16;
+    let mut bytes = [0u8; 16];
+    bytes[..8].copy_from_slice(&version.to_ne_bytes());
+    bytes
+}
+
+/// Creates the prefix's node-counter file owner-only before iceoryx2 would create it
+/// world-writable (see [`close_namespace`]), so it is never open to other users, not even for
+/// the moment between iceoryx2's creation and the `chmod`. The file is made as iceoryx2 makes
+/// its own: created exclusively, writable only (so an opener waits), the initialised segment
+/// written, then made readable (0600), which tells openers it is ready. An existing file is
+/// left to [`close_namespace`]'s checks.
+pub(crate) fn precreate_node_counter(
+    prefix: &str,
+    shm_dir: &std::path::Path,
+) -> Result<(), WireError> {
+    use std::io::Write;
+    use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+    let path = shm_dir.join(format!("{prefix}{NODE_COUNTER_TAIL}"));
+    let fail = |e: std::io::Error| WireError::Namespace {
+        path: path.display().to_string(),
+        reason: format!("cannot create the node counter owner-only: {e}"),
+    };
+    let mut file = match std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o200)
+        .open(&path)
+    {
+        Ok(file) => file,
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => return Ok(()),
+        // No shared-memory folder to prepare (iceoryx2 reports its own error).
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(fail(e)),
+    };
+    file.write_all(&node_counter_bytes()).map_err(fail)?;
+    file.set_permissions(std::fs::Permissions::from_mode(0o600))
+        .map_err(fail)
 }
 
 /// Where POSIX shared memory (iceoryx2's segments) lives on Linux.
@@ -60,7 +110,8 @@ const SHM_DIR: &str = "/dev/shm";
 /// domain); every other file of a node or service is already 0600. Called after each node is
 /// created (the file exists from then on): a counter file of another user means someone else
 /// holds, or planted, the namespace, and the node is refused. The window between iceoryx2's
-/// creation and this call is what remains open (documented in `docs/pipeline.md`).
+/// creation and this call was open; [`precreate_node_counter`] now closes it by creating the
+/// file first (this check stays for a file made by another process or user).
 pub(crate) fn close_namespace(prefix: &str, shm_dir: &std::path::Path) -> Result<(), WireError> {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
     let Ok(entries) = std::fs::read_dir(shm_dir) else {
@@ -238,6 +289,48 @@ mod tests {
             "{err}"
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The counter file iceoryx2 0.10 creates on its own has the name and content that
+    /// `precreate_node_counter` writes, and iceoryx2 counts nodes in a file made by it.
+    #[test]
+    fn the_precreated_counter_is_the_one_iceoryx2_uses() {
+        let prefix = format!("wireown{}_", std::process::id());
+        let transport = TransportConfig {
+            prefix: prefix.clone(),
+            ..TransportConfig::default()
+        };
+        let name = format!("{SHM_DIR}/{prefix}{NODE_COUNTER_TAIL}");
+        // iceoryx2 alone: its file has our name, our version word and counts one node.
+        let node = NodeBuilder::new()
+            .config(&iceoryx_config(&transport).unwrap())
+            .create::<ipc::Service>()
+            .unwrap();
+        let theirs = std::fs::read(&name).expect("iceoryx2 made the counter file we name");
+        assert_eq!(theirs.len(), 16);
+        assert_eq!(
+            theirs[..8],
+            node_counter_bytes()[..8],
+            "package version word"
+        );
+        assert_eq!(u32::from_ne_bytes(theirs[8..12].try_into().unwrap()), 1);
+        drop(node);
+        release_namespace(&transport).unwrap();
+        assert!(!std::path::Path::new(&name).exists());
+
+        // Ours first: owner-only at once, and iceoryx2 counts its nodes in it.
+        precreate_node_counter(&prefix, std::path::Path::new(SHM_DIR)).unwrap();
+        assert_eq!(mode(std::path::Path::new(&name)), 0o600);
+        let a = create_node(&transport, "own-a").unwrap();
+        let b = create_node(&transport, "own-b").unwrap();
+        let ours = std::fs::read(&name).unwrap();
+        assert_eq!(u32::from_ne_bytes(ours[8..12].try_into().unwrap()), 2);
+        assert_ne!(a.id(), b.id());
+        assert_eq!(mode(std::path::Path::new(&name)), 0o600);
+        // An existing file is left alone.
+        precreate_node_counter(&prefix, std::path::Path::new(SHM_DIR)).unwrap();
+        drop((a, b));
+        release_namespace(&transport).unwrap();
     }
 
     #[test]
