@@ -58,14 +58,23 @@ Description: FlowSSC semantic scene completion on CPUs
  trained edge weights, the demo frames and a systemd unit (Type=notify).
 CONTROL
 echo /etc/flowssc/pipeline.toml > "$stage/DEBIAN/conffiles"
+# The service user, declared for systemd-sysusers (which also serves installs into another root).
+install -Dm644 /dev/stdin "$stage/usr/lib/sysusers.d/flowssc.conf" <<'SYSUSERS'
+# The flowssc pipeline's service user (deploy/systemd/flowssc.service: User=flowssc).
+u flowssc - "FlowSSC pipeline" /var/lib/flowssc
+SYSUSERS
+# Maintainer scripts: DPKG_ROOT is set when dpkg installs into another root (`dpkg --root=R
+# --force-script-chrootless`, e.g. an image build): then they act on that root, never the host.
 cat > "$stage/DEBIAN/postinst" <<'POSTINST'
 #!/bin/sh
 set -e
 if [ "$1" = configure ]; then
-    if ! getent passwd flowssc >/dev/null; then
+    if command -v systemd-sysusers >/dev/null 2>&1; then
+        systemd-sysusers --root="${DPKG_ROOT:-/}" flowssc.conf
+    elif [ -z "${DPKG_ROOT:-}" ] && ! getent passwd flowssc >/dev/null; then
         adduser --system --group --no-create-home --home /var/lib/flowssc flowssc >/dev/null
     fi
-    if [ -d /run/systemd/system ]; then
+    if [ -z "${DPKG_ROOT:-}" ] && [ -d /run/systemd/system ]; then
         systemctl daemon-reload || true
     fi
 fi
@@ -73,7 +82,7 @@ POSTINST
 cat > "$stage/DEBIAN/postrm" <<'POSTRM'
 #!/bin/sh
 set -e
-if [ -d /run/systemd/system ]; then
+if [ -z "${DPKG_ROOT:-}" ] && [ -d /run/systemd/system ]; then
     systemctl daemon-reload || true
 fi
 POSTRM

@@ -9,6 +9,10 @@
 //!   weights, the demo frames, the unit and the docs; the unpacked binary runs the pipeline on the
 //!   unpacked demo with the unpacked weights, found beside it (`../share/flowssc`), from a folder
 //!   outside the source tree. Skipped, saying so, where `dpkg-deb` is missing.
+//! * The same package installed by `dpkg` itself into a scratch root with its own package
+//!   database (`dpkg --root`, maintainer scripts run chrootless on that root, never the host):
+//!   installed and configured, its service user created in the root by `systemd-sysusers`, an
+//!   edited conffile kept across a reinstall, removed (the conffile stays) and purged.
 
 mod cli_support;
 // TEST ONLY stand-ins (the test transform) for the pipeline test: `--features test-kit` (README).
@@ -78,13 +82,8 @@ fn has(tool: &str) -> bool {
     Command::new(tool).arg("--version").output().is_ok()
 }
 
-#[test]
-fn the_package_unpacks_into_a_root_that_runs_the_demo() {
-    if !has("dpkg-deb") {
-        eprintln!("SKIPPED: dpkg-deb is not installed on this machine (docs/deployment.md)");
-        return;
-    }
-    let dir = scratch("deb", "pkg");
+/// Builds the package of this build's binary into `dir/out` (uncompressed, for speed).
+fn build_package(dir: &Path) -> PathBuf {
     let deb = run(Command::new("bash")
         .arg(Path::new(ROOT).join("deploy/package.sh"))
         .arg(dir.join("out"))
@@ -92,6 +91,17 @@ fn the_package_unpacks_into_a_root_that_runs_the_demo() {
         .env("DEB_COMPRESSION", "none"));
     let deb = PathBuf::from(deb.lines().last().unwrap().trim());
     assert!(deb.is_file(), "{deb:?}");
+    deb
+}
+
+#[test]
+fn the_package_unpacks_into_a_root_that_runs_the_demo() {
+    if !has("dpkg-deb") {
+        eprintln!("SKIPPED: dpkg-deb is not installed on this machine (docs/deployment.md)");
+        return;
+    }
+    let dir = scratch("deb", "pkg");
+    let deb = build_package(&dir);
     let field = |name: &str| run(Command::new("dpkg-deb").arg("-f").arg(&deb).arg(name));
     assert_eq!(field("Package").trim(), "flowssc");
     assert_eq!(
@@ -198,6 +208,90 @@ fn the_package_unpacks_into_a_root_that_runs_the_demo() {
     } else {
         eprintln!("SKIPPED (part): systemd-analyze is not installed; the unit was not verified");
     }
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn dpkg_installs_removes_and_purges_the_package_in_a_scratch_root() {
+    if !has("dpkg") || !has("dpkg-deb") {
+        eprintln!("SKIPPED: dpkg is not installed on this machine (docs/deployment.md)");
+        return;
+    }
+    let dir = scratch("deb", "dpkg");
+    let deb = build_package(&dir);
+    let root = dir.join("root");
+    let admin = root.join("var/lib/dpkg");
+    for sub in ["updates", "info"] {
+        std::fs::create_dir_all(admin.join(sub)).unwrap();
+    }
+    std::fs::write(admin.join("status"), "").unwrap();
+    // `--force-depends`: the scratch database knows no libc6 (the host's runs the binary);
+    // `--force-not-root`: no privileges needed; scripts run on the root (DPKG_ROOT), chrootless.
+    let dpkg = |args: &[&str]| {
+        let mut cmd = Command::new("dpkg");
+        cmd.arg(format!("--root={}", root.display()))
+            .args([
+                "--force-script-chrootless",
+                "--force-not-root",
+                "--force-depends",
+            ])
+            .args(args);
+        run(&mut cmd)
+    };
+    let status = || {
+        let out = Command::new("dpkg")
+            .arg(format!("--root={}", root.display()))
+            .args(["-s", "flowssc"])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let deb_arg = deb.display().to_string();
+    dpkg(&["-i", &deb_arg]);
+    assert!(
+        status().contains("Status: install ok installed"),
+        "{}",
+        status()
+    );
+    for file in [
+        "usr/bin/flowssc",
+        "lib/systemd/system/flowssc.service",
+        "usr/lib/sysusers.d/flowssc.conf",
+        "usr/share/flowssc/weights/edge/flowssc-edge.safetensors",
+    ] {
+        assert!(root.join(file).is_file(), "{file} not installed");
+    }
+    let listed = dpkg(&["-L", "flowssc"]);
+    assert!(listed.contains("/usr/bin/flowssc"), "{listed}");
+    if has("systemd-sysusers") {
+        let passwd = std::fs::read_to_string(root.join("etc/passwd")).unwrap_or_default();
+        assert!(
+            passwd.lines().any(|l| l.starts_with("flowssc:")),
+            "no service user in the root: {passwd}"
+        );
+    } else {
+        eprintln!("SKIPPED (part): systemd-sysusers is not installed; no service user checked");
+    }
+    let conffile = root.join("etc/flowssc/pipeline.toml");
+    let edited = std::fs::read_to_string(&conffile).unwrap() + "# edited by the operator\n";
+    std::fs::write(&conffile, &edited).unwrap();
+    dpkg(&["-i", &deb_arg]);
+    assert_eq!(
+        std::fs::read_to_string(&conffile).unwrap(),
+        edited,
+        "a reinstall overwrote the operator's config"
+    );
+    dpkg(&["-r", "flowssc"]);
+    assert!(!root.join("usr/bin/flowssc").exists());
+    assert!(conffile.is_file(), "removal must keep the conffile");
+    assert!(
+        status().contains("Status: deinstall ok config-files"),
+        "{}",
+        status()
+    );
+    dpkg(&["-P", "flowssc"]);
+    assert!(!conffile.exists(), "purge must remove the conffile");
+    assert!(status().is_empty(), "{}", status());
     std::fs::remove_dir_all(dir).unwrap();
 }
 
