@@ -286,7 +286,9 @@ def main() -> int:
     due = time.monotonic()
     sent = 0
     while total is None or sent < total:
-        image = read_image(images[sent % len(images)], frame_len)
+        # Dataset mode: frame id n is image n, also for a producer resumed at --start.
+        first = args.start if pipeline["dataset"] else 0
+        image = read_image(images[(first + sent) % len(images)], frame_len)
         wait = due - time.monotonic()
         if wait > 0:
             time.sleep(wait)

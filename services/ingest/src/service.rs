@@ -117,6 +117,8 @@ struct KeptFrames {
     span: u64,
     /// Buffers of acknowledged frames, for reuse.
     spare: Vec<Vec<u8>>,
+    /// The floor at which a frame far ahead was last reported (one warning per floor).
+    warned_at: Option<u64>,
 }
 
 /// One kept frame: its header, image (empty if refused) and verdict.
@@ -174,6 +176,7 @@ impl ServiceSource {
             // The producer reads the same acknowledgements, possibly a little earlier.
             span: 2 * window.max(1) as u64,
             spare: Vec::new(),
+            warned_at: None,
         });
         self
     }
@@ -253,16 +256,22 @@ impl ServiceSource {
         };
         while let Some(sample) = subscriber.receive()? {
             let id = sample.user_header().frame_id;
-            let Some(kept) = &self.kept else { break };
+            let Some(kept) = &mut self.kept else { break };
             if id < kept.floor || kept.frames.contains_key(&id) {
                 continue; // finished, or a copy already kept (a producer's re-send)
             }
             if id >= kept.floor.saturating_add(kept.span) {
-                tracing::debug!(
-                    frame = id,
-                    floor = kept.floor,
-                    "frame far ahead of the acknowledgements: not kept (sent again later)"
-                );
+                // Once per floor: a producer numbering from elsewhere than the pipeline's next
+                // frame (dataset mode numbers from 0) would otherwise wait for credit silently.
+                if kept.warned_at != Some(kept.floor) {
+                    kept.warned_at = Some(kept.floor);
+                    tracing::warn!(
+                        service = %self.service,
+                        frame = id,
+                        expected = kept.floor,
+                        "camera frame far ahead of the next one the pipeline needs: not kept (dataset mode: a producer numbers its frames from 0, or from its resume point)"
+                    );
+                }
                 continue;
             }
             let verdict = self.check(&sample);

@@ -80,7 +80,7 @@ pub enum ProducerError {
     },
     /// Dataset mode: the pipeline finished no frame for too long to send the next one.
     #[error(
-        "frame {frame}: no credit within {waited:?} (the pipeline has finished the frames before {acked} and takes at most flow.window more)"
+        "frame {frame}: no credit within {waited:?} (no pipeline's ingest connected, or the pipeline has finished only the frames before {acked} and takes at most flow.window more)"
     )]
     NoCredit {
         /// The frame waiting to be sent.
@@ -248,10 +248,17 @@ impl CameraProducer {
     }
 
     /// Loans a frame of the camera's size in shared memory (its bytes are undefined until
-    /// written). Dataset mode: first waits until the pipeline has credit for it.
+    /// written). Dataset mode: first waits until a pipeline's ingest is connected and has credit
+    /// for it.
     pub fn loan(&mut self) -> Result<CameraFrame, ProducerError> {
         if let Some(lossless) = &mut self.lossless {
-            lossless.wait_for_credit(self.next_frame, &self.publisher, self.credit_timeout)?;
+            let service = &self.service;
+            lossless.wait_for_credit(
+                self.next_frame,
+                &self.publisher,
+                self.credit_timeout,
+                || service.subscriber_count() > 0,
+            )?;
         }
         let sample = self.publisher.loan(self.frame_len())?;
         Ok(CameraFrame { sample })

@@ -112,16 +112,19 @@ impl Lossless {
         Ok(())
     }
 
-    /// Waits until frame `next` may be sent (fewer than `flow.window` frames in flight), at
-    /// most `timeout`.
+    /// Waits until frame `next` may be sent (an ingest is `connected`, since a frame sent to
+    /// none is lost, and fewer than `flow.window` frames are in flight), at most `timeout`.
     pub(crate) fn wait_for_credit(
         &mut self,
         next: u64,
         publisher: &TensorPublisher<CameraHop>,
         timeout: Duration,
+        connected: impl Fn() -> bool,
     ) -> Result<(), ProducerError> {
         let window = self.window;
-        if self.wait_until(publisher, timeout, |acked| next < acked + window)? {
+        if self.wait_until(publisher, timeout, |acked| {
+            next < acked + window && connected()
+        })? {
             return Ok(());
         }
         Err(ProducerError::NoCredit {
