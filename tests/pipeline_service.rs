@@ -215,6 +215,8 @@ fn a_killed_producer_process_is_replaced_without_a_stage_restart() {
     let log = pipeline.log();
     assert!(status.is_some_and(|s| s.success()), "{status:?}\n{log}");
     assert!(log.contains("0 restarts"), "{log}");
+    // One process per stage: a finished ingest is not started again while the run drains.
+    assert_eq!(log.matches("stage spawned").count(), 4, "{log}");
     // Every output is the right grid of its frame id, in order, and the run ended only once
     // the replacement's last frame (numbered from 0 again: 4) was out.
     assert!(consumer.frames.len() > before);

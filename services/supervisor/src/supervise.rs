@@ -257,14 +257,7 @@ impl Supervisor {
 
     /// Index of the next stage to start initially: downstream stages must be ready first.
     fn next_initial(&self) -> Option<usize> {
-        let first_unstarted = self
-            .slots
-            .iter()
-            .position(|s| s.child.is_none() && s.restart_at.is_none() && s.failures == 0)?;
-        self.slots[..first_unstarted]
-            .iter()
-            .all(|s| s.ready)
-            .then_some(first_unstarted)
+        next_initial(&self.slots)
     }
 
     fn on_heartbeat(&mut self, beat: Heartbeat) {
@@ -688,6 +681,18 @@ impl Supervisor {
     }
 }
 
+/// Index of the first slot never started, once every slot before it is ready; a finished
+/// ingest (live mode, draining) is done, not waiting to start.
+fn next_initial(slots: &[Slot]) -> Option<usize> {
+    let first_unstarted = slots.iter().position(|s| {
+        s.child.is_none() && s.restart_at.is_none() && s.failures == 0 && !s.finished
+    })?;
+    slots[..first_unstarted]
+        .iter()
+        .all(|s| s.ready)
+        .then_some(first_unstarted)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -718,5 +723,38 @@ mod tests {
         assert_eq!(n, 6, "ready, but not for long enough");
         assert_eq!(failures_in_a_row(n, Some(healthy), healthy), 1);
         assert_eq!(failures_in_a_row(u32::MAX, None, healthy), u32::MAX);
+    }
+
+    #[test]
+    fn stages_start_downstream_first_and_a_finished_ingest_is_not_started_again() {
+        let running = || {
+            Some(
+                std::process::Command::new("true")
+                    .spawn()
+                    .expect("spawn true"),
+            )
+        };
+        let mut slots: Vec<Slot> = [Stage::Decode, Stage::Refine, Stage::Coarse, Stage::Ingest]
+            .into_iter()
+            .map(Slot::new)
+            .collect();
+        assert_eq!(next_initial(&slots), Some(0));
+        slots[0].child = running();
+        assert_eq!(next_initial(&slots), None, "decode is not ready yet");
+        for slot in &mut slots[..3] {
+            if slot.child.is_none() {
+                slot.child = running();
+            }
+            slot.ready = true;
+        }
+        assert_eq!(next_initial(&slots), Some(3));
+        // Ingest sent its last frame and exited: the run drains, nothing is started.
+        slots[3].finished = true;
+        assert_eq!(next_initial(&slots), None);
+        for slot in &mut slots {
+            if let Some(mut child) = slot.child.take() {
+                child.wait().expect("reap true");
+            }
+        }
     }
 }

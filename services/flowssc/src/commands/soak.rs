@@ -416,6 +416,8 @@ fn build_report(
         lost_at_consumer: decoded - seen_decoded,
         duplicates: seen.duplicates,
         corrupted: seen.corrupted,
+        verified: seen.verified,
+        unverified: seen.unverified,
         kills,
         stalls: chaos.injected.len() as u64 - kills,
         faults_by_stage: chaos.injected.iter().fold(Default::default(), |mut m, f| {

@@ -74,6 +74,10 @@ pub struct SoakReport {
     pub duplicates: u64,
     /// Grids that differ from the expected result of their frame id (must be 0).
     pub corrupted: u64,
+    /// Grids compared with the expected result of their frame id.
+    pub verified: u64,
+    /// Grids only checksummed (the model's checks are held to a share of a core).
+    pub unverified: u64,
     /// SIGKILLs injected.
     pub kills: u64,
     /// SIGSTOP/SIGCONT stalls injected.
@@ -168,8 +172,13 @@ impl core::fmt::Display for SoakReport {
         )?;
         writeln!(
             f,
-            "  corrupted {}  shm files before {} after {}  supervisor clean exit {}",
-            self.corrupted, self.shm_files_before, self.shm_files_after, self.supervisor_clean_exit
+            "  corrupted {} (grids verified {}, only checksummed {})  shm files before {} after {}  supervisor clean exit {}",
+            self.corrupted,
+            self.verified,
+            self.unverified,
+            self.shm_files_before,
+            self.shm_files_after,
+            self.supervisor_clean_exit
         )?;
         write!(
             f,

@@ -1,6 +1,12 @@
 //! The soak's in-process consumer: subscribes to the output (`labels`) and the health service,
-//! verifies every output against the expected result for its frame id, and keeps the stages'
+//! verifies the outputs against the expected result for their frame id, and keeps the stages'
 //! latest counters per process.
+//!
+//! Every output's checksum is checked. The test transform's expected grid is cheap, so every
+//! grid is compared; the model's costs a whole frame of compute in this process, so model grids
+//! are compared while that stays within [`MODEL_CHECK_SHARE`] of one core, and the others are
+//! counted as unverified: a verifier that recomputed every frame fell behind on a 2-core machine,
+//! took the cores from the pipeline and starved the fault schedule (docs/faults-and-soak.md).
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::time::{Duration, Instant};
@@ -33,6 +39,10 @@ pub struct Seen {
     pub duplicates: u64,
     /// Grids that differ from the expected result of their frame id.
     pub corrupted: u64,
+    /// Grids compared with the expected result of their frame id.
+    pub verified: u64,
+    /// Grids only checksummed (model checks over their share of a core).
+    pub unverified: u64,
     /// Receive times (and capture times, ns) of every grid, in order.
     pub deliveries: Vec<(Instant, u64)>,
 }
@@ -49,6 +59,9 @@ pub enum Expected {
     /// The model stages run one after another in this process.
     Model(Box<ModelChain>),
 }
+
+/// Share of one core the model's expected-result computations may take.
+pub const MODEL_CHECK_SHARE: f64 = 0.25;
 
 impl Expected {
     /// The TEST ONLY transform's chain for `config`.
@@ -144,6 +157,8 @@ pub struct Verifier {
     /// frame out, arrived (a restarted process's recovery).
     first_ready: HashMap<(u32, u32), Instant>,
     first_output: HashMap<(u32, u32), Instant>,
+    /// The next model grid may be compared from then on (see [`MODEL_CHECK_SHARE`]).
+    check_not_before: Instant,
     /// What was received.
     pub seen: Seen,
 }
@@ -156,6 +171,7 @@ impl Verifier {
             beats: HashMap::new(),
             first_ready: HashMap::new(),
             first_output: HashMap::new(),
+            check_not_before: Instant::now(),
             seen: Seen::default(),
         }
     }
@@ -183,8 +199,22 @@ impl Verifier {
             }
             let degraded = header.has_flag(flags::DEGRADED);
             let payload = sample.payload();
-            let intact = header.verify_checksum(payload) != Some(false)
-                && self.expected.matches(header.frame_id, degraded, payload);
+            let checksum_ok = header.verify_checksum(payload) != Some(false);
+            let model = matches!(self.expected, Expected::Model(_));
+            let intact = if !model || Instant::now() >= self.check_not_before {
+                let started = Instant::now();
+                let same = self.expected.matches(header.frame_id, degraded, payload);
+                if model {
+                    let spent = started.elapsed();
+                    self.check_not_before =
+                        Instant::now() + spent.mul_f64(1.0 / MODEL_CHECK_SHARE - 1.0);
+                }
+                self.seen.verified += 1;
+                checksum_ok && same
+            } else {
+                self.seen.unverified += 1;
+                checksum_ok
+            };
             if !intact {
                 tracing::error!(
                     frame_id = header.frame_id,
