@@ -595,3 +595,28 @@ def test_dit_decoded_loss_trains_the_dit_through_the_frozen_decoder(trained_run)
     assert sum(float(p.grad.abs().sum()) for p in model.dit.parameters() if p.grad is not None) > 0
     _, plain = st.sample_loss(st.dataset[(1, 0, 0)], torch.Generator().manual_seed(0), 0)
     assert "decoded" not in plain
+
+
+def test_warm_start_takes_the_blocks_of_another_configs_dit_and_keeps_its_patch_layers(tmp_path):
+    """`--set warm_start=W` on the edge-t128 candidate: the edge DiT's blocks and embedders
+    (same width and depth) are copied, the latent-shaped patch embedding and output layer kept."""
+    from safetensors.torch import save_file
+
+    from flowssc_ref.dit import TriplaneDiT
+    from flowssc_ref.train.stages import warm_start
+
+    edge = TriplaneDiT(Config.load("edge"))
+    randomise(edge, seed=1)
+    w = tmp_path / "edge-dit.safetensors"
+    save_file({f"dit.{k}": v.contiguous() for k, v in edge.state_dict().items()}, str(w))
+    t128 = TriplaneDiT(Config.load(str(REPO / "config" / "models" / "candidates" / "edge-t128.toml")))
+    before = {k: v.clone() for k, v in t128.state_dict().items()}
+    kept = warm_start(t128, str(w), "dit")
+    after, source = t128.state_dict(), edge.state_dict()
+    assert kept and all(k.startswith(("x_embed.", "final_layer.linear.")) for k in kept), kept
+    for k, v in after.items():
+        want = before[k] if k in kept else source[k]
+        assert torch.equal(v, want), k
+    assert any(k.startswith("blocks.") for k in after if k not in kept)
+    with pytest.raises(ValueError, match="no vae tensor fits"):
+        warm_start(t128, str(w), "vae")

@@ -38,7 +38,7 @@ DEFAULTS = {
             "lambda_ce": 1.0, "lambda_sem": 1.0, "lambda_geo": 1.0, "kl": 0.0, "freeze_encoder": False},
     "latents": {"augment": 8, "coarse_from": None, "universal": False},
     "dit": {"steps": 200, "lr": 1e-4, "warmup": 20, "weight_decay": 0.0, "batch": 4, "bootstrap": 0.25, "ema": 0.999,
-            "decoded": 0.0, "decoded_share": 0.25, "decoded_class_weights": True, "crop": 0.5, "lambda_ce": 1.0, "lambda_sem": 1.0, "lambda_geo": 1.0},
+            "decoded": 0.0, "decoded_share": 0.25, "decoded_class_weights": True, "warm_start": None, "crop": 0.5, "lambda_ce": 1.0, "lambda_sem": 1.0, "lambda_geo": 1.0},
 }
 
 

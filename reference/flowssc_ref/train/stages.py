@@ -271,6 +271,7 @@ class DitStage:
         self.cfg, self.opts, self.full = cfg, opts, model
         self.model = model.dit
         init_from(self.model, opts.get("init"), "dit")
+        warm_start(self.model, opts.get("warm_start"), "dit")
         self.ema = copy.deepcopy(self.model).requires_grad_(False)
         self.decoded = float(opts.get("decoded", 0.0))
         self.decoded_share = float(opts.get("decoded_share", 0.25))
@@ -401,6 +402,27 @@ def init_from(module: torch.nn.Module, path: str | None, prefix: str) -> None:
     missing = [k for k in missing if not k.startswith("latent_")]
     if missing or unexpected:
         raise ValueError(f"{path}: does not fit {prefix}: missing {missing[:5]}, unexpected {unexpected[:5]}")
+
+
+def warm_start(module: torch.nn.Module, path: str | None, prefix: str) -> list[str]:
+    """Overwrites every tensor of `module` whose name and shape match a `prefix.*` tensor of the
+    weights file `path`, which may be of another config (the `warm_start` option: a DiT of the
+    same width and depth on a new latent space takes the shipped DiT's blocks and embedders; its
+    patch embedding and output layer, shaped by the latent, stay as they were). Returns the
+    names left as they were; refuses a file that matches nothing."""
+    if not path:
+        return []
+    from safetensors.torch import load_file
+
+    theirs = {k[len(prefix) + 1 :]: v for k, v in load_file(path).items() if k.startswith(prefix + ".")}
+    ours = module.state_dict()
+    taken = {k: theirs[k].float() for k, v in ours.items() if k in theirs and theirs[k].shape == v.shape}
+    if not taken:
+        raise ValueError(f"{path}: no {prefix} tensor fits this config (names and shapes differ everywhere)")
+    module.load_state_dict(taken, strict=False)
+    kept = sorted(k for k in ours if k not in taken)
+    print(f"{prefix}: warm start from {path}: {len(taken)} of {len(ours)} tensors taken; kept: {kept}", file=sys.stderr)
+    return kept
 
 
 def load_stage_weights(model: FlowSSC, run: Path, stage: str, init: str | None = None) -> None:

@@ -198,10 +198,7 @@ impl CameraProducer {
         let Some(lossless) = &mut self.lossless else {
             return Ok(self.next_frame);
         };
-        match lossless.wait_for_all(1, &self.publisher, wait) {
-            Ok(()) | Err(ProducerError::Unfinished { .. }) => Ok(lossless.acked()),
-            Err(e) => Err(e),
-        }
+        Ok(lossless.first_unfinished(&self.publisher, wait)?)
     }
 
     /// Dataset mode: waits until the pipeline finished every frame sent (re-sending after a

@@ -60,11 +60,6 @@ impl Lossless {
         })
     }
 
-    /// The first frame id not acknowledged yet.
-    pub(crate) fn acked(&self) -> u64 {
-        self.acked
-    }
-
     /// Times the frames in flight were sent again.
     pub(crate) fn replays(&self) -> u64 {
         self.replays
@@ -132,6 +127,18 @@ impl Lossless {
             acked: self.acked,
             waited: timeout,
         })
+    }
+
+    /// The first frame id not yet acknowledged, after waiting up to `wait` for a first
+    /// acknowledgement (the pipeline's history arrives soon after connecting; 0 when it has
+    /// finished nothing).
+    pub(crate) fn first_unfinished(
+        &mut self,
+        publisher: &TensorPublisher<CameraHop>,
+        wait: Duration,
+    ) -> Result<u64, WireError> {
+        self.wait_until(publisher, wait, |acked| acked > 0)?;
+        Ok(self.acked)
     }
 
     /// Waits until every frame below `next` is acknowledged, at most `timeout`.

@@ -53,16 +53,26 @@ pub fn create_node(transport: &TransportConfig, name: &str) -> Result<IpcNode, W
     Ok(node)
 }
 
-/// What follows the prefix in the name of iceoryx2 0.10's node-counter file: the SHA-1 of its
-/// segment's type name, `_node`, the package version and the config's `global_mgmt_suffix`
-/// (a test checks it against the file iceoryx2 itself creates).
-const NODE_COUNTER_TAIL: &str = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt";
+/// The iceoryx2 release (major, minor, patch) whose node-counter file this module reproduces;
+/// Cargo.toml pins iceoryx2 to it, and a test checks the file against iceoryx2's own.
+const ICEORYX2_VERSION: (u64, u64, u64) = (0, 10, 0);
 
-/// The initialised content of a node-counter segment as iceoryx2 0.10 lays it out
-/// (`Data<State>`: the package version as `major << 32 | minor << 16 | patch`, then the
-/// `AtomicU32` node counter at 0, padded to 16 bytes).
+/// The SHA-1 of the node-counter segment's type name, which starts its file name.
+const NODE_COUNTER_TYPE_HASH: &str = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5";
+
+/// What follows the prefix in the name of iceoryx2's node-counter file: the type hash,
+/// `_node`, the package version and the config's `global_mgmt_suffix`.
+fn node_counter_tail() -> String {
+    let (major, minor, patch) = ICEORYX2_VERSION;
+    format!("{NODE_COUNTER_TYPE_HASH}_node.{major}_{minor}_{patch}.global_mgmt")
+}
+
+/// The initialised content of a node-counter segment as iceoryx2 lays it out (`Data<State>`:
+/// the package version as `major << 32 | minor << 16 | patch`, then the `AtomicU32` node
+/// counter at 0, padded to 16 bytes).
 fn node_counter_bytes() -> [u8; 16] {
-    let version: u64 = 10 << 16;
+    let (major, minor, patch) = ICEORYX2_VERSION;
+    let version: u64 = (major << 32) | (minor << 16) | patch;
     let mut bytes = [0u8; 16];
     bytes[..8].copy_from_slice(&version.to_ne_bytes());
     bytes
@@ -80,7 +90,7 @@ pub(crate) fn precreate_node_counter(
 ) -> Result<(), WireError> {
     use std::io::Write;
     use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
-    let path = shm_dir.join(format!("{prefix}{NODE_COUNTER_TAIL}"));
+    let path = shm_dir.join(format!("{prefix}{}", node_counter_tail()));
     let fail = |e: std::io::Error| WireError::Namespace {
         path: path.display().to_string(),
         reason: format!("cannot create the node counter owner-only: {e}"),
@@ -300,7 +310,7 @@ mod tests {
             prefix: prefix.clone(),
             ..TransportConfig::default()
         };
-        let name = format!("{SHM_DIR}/{prefix}{NODE_COUNTER_TAIL}");
+        let name = format!("{SHM_DIR}/{prefix}{}", node_counter_tail());
         // iceoryx2 alone: its file has our name, our version word and counts one node.
         let node = NodeBuilder::new()
             .config(&iceoryx_config(&transport).unwrap())
