@@ -122,6 +122,8 @@ fn top_reports_every_stage_of_a_running_pipeline_and_sees_its_restarts() {
     };
     let coarse = restarted.unwrap_or_else(|| panic!("no restart seen\n{}", pipeline.log()));
     assert_eq!(coarse["state"], "ready", "{coarse}");
+    drop(pipeline);
+    assert_clean(&config, consumer);
 }
 
 #[test]

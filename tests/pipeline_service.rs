@@ -154,7 +154,8 @@ fn producer_frames_flow_and_rogue_frames_become_counted_tombstones() {
         "ingest row `{ingest}`\n{log}"
     );
     assert!(log.contains("8 frames in"), "{log}");
-    drop(pipeline);
+    drop((pipeline, producer));
+    assert_clean(&config, consumer);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -233,5 +234,6 @@ fn a_killed_producer_process_is_replaced_without_a_stage_restart() {
     let sequences = consumer.sequences();
     assert!(sequences.windows(2).all(|w| w[0] < w[1]), "{sequences:?}");
     drop(pipeline);
+    assert_clean(&config, consumer);
     let _ = std::fs::remove_dir_all(&dir);
 }

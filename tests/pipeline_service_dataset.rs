@@ -112,6 +112,7 @@ fn producer_frames_survive_kills_of_coarse_decode_and_ingest() {
     );
     assert!(log.contains("3 restarts"), "{log}");
     drop(pipeline);
+    assert_clean(&config, consumer);
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&markers);
 }
@@ -174,6 +175,7 @@ fn a_killed_produce_process_is_continued_by_another_without_loss() {
     assert_lossless(&consumer, frames, &log);
     assert!(log.contains("0 restarts"), "{log}");
     drop(pipeline);
+    assert_clean(&config, consumer);
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&markers);
 }

@@ -236,6 +236,7 @@ fn the_python_producer_feeds_a_running_pipeline() {
         "{last:?}"
     );
     drop(pipeline);
+    assert_clean(&config, consumer);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -305,6 +306,7 @@ fn the_python_producer_is_lossless_in_dataset_mode() {
         consumer.frames
     );
     drop(pipeline);
+    assert_clean(&config, consumer);
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&markers);
 }

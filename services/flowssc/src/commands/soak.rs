@@ -430,9 +430,34 @@ fn build_report(
         restart_ready_ms,
         restart_output_ms,
         recovery_stall_ms: recovery_of(Some(Fault::Stall)),
+        max_output_gap_ms: longest_gap_ms(&seen.deliveries),
         standby_published: 0,
         shm_files_before: shm_before,
         shm_files_after: 0,
         supervisor_clean_exit: clean_exit,
+    }
+}
+
+/// The longest time between two consecutive receptions in `deliveries` (ms; 0 for fewer than
+/// two).
+fn longest_gap_ms(deliveries: &[(Instant, u64)]) -> f64 {
+    deliveries
+        .windows(2)
+        .map(|w| w[1].0.saturating_duration_since(w[0].0).as_secs_f64() * 1e3)
+        .fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_longest_gap_is_the_widest_space_between_consecutive_grids() {
+        let t0 = Instant::now();
+        let at = |ms: u64| (t0 + Duration::from_millis(ms), 0);
+        assert_eq!(longest_gap_ms(&[]), 0.0);
+        assert_eq!(longest_gap_ms(&[at(5)]), 0.0);
+        let gap = longest_gap_ms(&[at(0), at(100), at(350), at(400)]);
+        assert!((gap - 250.0).abs() < 1e-6, "{gap}");
     }
 }

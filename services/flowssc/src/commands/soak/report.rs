@@ -99,6 +99,9 @@ pub struct SoakReport {
     /// The same after the stalls only (at least the stage's deadline: a stopped process is
     /// only known dead when its heartbeats are missing for that long).
     pub recovery_stall_ms: Percentiles,
+    /// The longest wait between two grids the soak's consumer received (ms; 0 with fewer than
+    /// two): how long the output went dark.
+    pub max_output_gap_ms: f64,
     /// Of decode's outputs (grids and tombstones, in `published` and `dropped`), those the
     /// supervisor's standby published while decode was silent (`--frame-deadline`).
     pub standby_published: u64,
@@ -167,8 +170,8 @@ impl core::fmt::Display for SoakReport {
         let (r, o) = (&self.restart_ready_ms, &self.restart_output_ms);
         writeln!(
             f,
-            "  killed stage's new process: ready ms p50 {:.1} p99 {:.1} max {:.1} ({}); first frame out p50 {:.1} p99 {:.1} max {:.1} ({})",
-            r.p50, r.p99, r.max, r.count, o.p50, o.p99, o.max, o.count
+            "  killed stage's new process: ready ms p50 {:.1} p99 {:.1} max {:.1} ({}); first frame out p50 {:.1} p99 {:.1} max {:.1} ({}); longest gap between grids {:.1} ms",
+            r.p50, r.p99, r.max, r.count, o.p50, o.p99, o.max, o.count, self.max_output_gap_ms
         )?;
         writeln!(
             f,
