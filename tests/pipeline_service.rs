@@ -154,7 +154,7 @@ fn producer_frames_flow_and_rogue_frames_become_counted_tombstones() {
         "ingest row `{ingest}`\n{log}"
     );
     assert!(log.contains("8 frames in"), "{log}");
-    drop((pipeline, producer));
+    drop((pipeline, producer, rogue, service, node));
     assert_clean(&config, consumer);
     let _ = std::fs::remove_dir_all(&dir);
 }
