@@ -389,15 +389,19 @@ class DitStage:
         return res
 
 
+def prefixed_tensors(path: str, prefix: str) -> dict[str, torch.Tensor]:
+    """The `prefix.*` tensors of an exported weights file, in f32, named without the prefix."""
+    from safetensors.torch import load_file
+
+    return {k[len(prefix) + 1 :]: v.float() for k, v in load_file(path).items() if k.startswith(prefix + ".")}
+
+
 def init_from(module: torch.nn.Module, path: str | None, prefix: str) -> None:
     """Starts `module` from the `prefix.*` tensors of an exported weights file (the `init`
     option: continue training from shipped weights in a new run)."""
     if not path:
         return
-    from safetensors.torch import load_file
-
-    sd = {k[len(prefix) + 1 :]: v.float() for k, v in load_file(path).items() if k.startswith(prefix + ".")}
-    sd = {k: v for k, v in sd.items() if not k.startswith("latent_")}
+    sd = {k: v for k, v in prefixed_tensors(path, prefix).items() if not k.startswith("latent_")}
     missing, unexpected = module.load_state_dict(sd, strict=False)
     missing = [k for k in missing if not k.startswith("latent_")]
     if missing or unexpected:
@@ -412,11 +416,9 @@ def warm_start(module: torch.nn.Module, path: str | None, prefix: str) -> list[s
     names left as they were; refuses a file that matches nothing."""
     if not path:
         return []
-    from safetensors.torch import load_file
-
-    theirs = {k[len(prefix) + 1 :]: v for k, v in load_file(path).items() if k.startswith(prefix + ".")}
+    theirs = prefixed_tensors(path, prefix)
     ours = module.state_dict()
-    taken = {k: theirs[k].float() for k, v in ours.items() if k in theirs and theirs[k].shape == v.shape}
+    taken = {k: theirs[k] for k, v in ours.items() if k in theirs and theirs[k].shape == v.shape}
     if not taken:
         raise ValueError(f"{path}: no {prefix} tensor fits this config (names and shapes differ everywhere)")
     module.load_state_dict(taken, strict=False)

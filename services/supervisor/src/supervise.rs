@@ -255,11 +255,6 @@ impl Supervisor {
         }
     }
 
-    /// Index of the next stage to start initially: downstream stages must be ready first.
-    fn next_initial(&self) -> Option<usize> {
-        next_initial(&self.slots)
-    }
-
     fn on_heartbeat(&mut self, beat: Heartbeat) {
         // Every beat of a process we spawned counts, also one read after the process died,
         // and this process's own (the standby publishing for decode).
@@ -424,7 +419,7 @@ impl Supervisor {
                 self.start(index)?;
             }
         }
-        if let Some(index) = self.next_initial() {
+        if let Some(index) = next_initial(&self.slots) {
             self.start(index)?;
         }
         Ok(None)
@@ -681,8 +676,9 @@ impl Supervisor {
     }
 }
 
-/// Index of the first slot never started, once every slot before it is ready; a finished
-/// ingest (live mode, draining) is done, not waiting to start.
+/// Index of the next stage to start initially: the first slot never started, once every slot
+/// before it (downstream) is ready; a finished ingest (live mode, draining) is not waiting to
+/// start.
 fn next_initial(slots: &[Slot]) -> Option<usize> {
     let first_unstarted = slots.iter().position(|s| {
         s.child.is_none() && s.restart_at.is_none() && s.failures == 0 && !s.finished
